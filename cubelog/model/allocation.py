@@ -1,0 +1,172 @@
+"""Sequential two-step control allocation (paper Sec. III-A, Eqs. 9-11).
+
+Step 1 solves M(p_hat, C2) C1 = [T; F_z] for the thrusts with the servo angles in force (from the
+servo model or measured). Step 2 turns the collective thrusts into servo commands with
+asin(F_y / F_A1) and asin(F_x / -F_A2). Saturation is clipped and reported in the returned flags,
+never hidden.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+from numba import njit
+
+from cubelog.model.geometry import mapping_matrix
+from cubelog.model.params import VehicleParams
+
+FloatArray = npt.NDArray[np.float64]
+
+# Saturation flags (bit mask) returned by :func:`allocate`.
+THRUST_LOW = 1
+THRUST_HIGH = 2
+SERVO1_SAT = 4
+SERVO2_SAT = 8
+SERVO_SAT = SERVO1_SAT | SERVO2_SAT
+THRUST_SAT = THRUST_LOW | THRUST_HIGH
+
+
+def limits_array(vehicle: VehicleParams) -> FloatArray:
+    """``[thrust_min, thrust_max, servo_limit]`` for :func:`allocate`."""
+    return np.array([vehicle.thrust_min, vehicle.thrust_max, vehicle.servo_limit])
+
+
+@njit(cache=True)
+def solve4(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Solve a 4x4 linear system by Gaussian elimination with partial pivoting."""
+    m = a.copy()
+    x = b.copy()
+    n = 4
+    for col in range(n):
+        piv = col
+        best = abs(m[col, col])
+        for row in range(col + 1, n):
+            if abs(m[row, col]) > best:
+                best = abs(m[row, col])
+                piv = row
+        if piv != col:
+            for k in range(n):
+                tmp = m[col, k]
+                m[col, k] = m[piv, k]
+                m[piv, k] = tmp
+            tmp = x[col]
+            x[col] = x[piv]
+            x[piv] = tmp
+        inv = 1.0 / m[col, col]
+        for row in range(col + 1, n):
+            f = m[row, col] * inv
+            if f != 0.0:
+                for k in range(col, n):
+                    m[row, k] -= f * m[col, k]
+                x[row] -= f * x[col]
+    for row in range(n - 1, -1, -1):
+        s = x[row]
+        for k in range(row + 1, n):
+            s -= m[row, k] * x[k]
+        x[row] = s / m[row, row]
+    return x
+
+
+@njit(cache=True)
+def allocate(
+    torque_des: FloatArray,
+    force_des: FloatArray,
+    p_hat: FloatArray,
+    th1: float,
+    th2: float,
+    geo: FloatArray,
+    limits: FloatArray,
+) -> tuple[FloatArray, FloatArray, int]:
+    """Allocate a desired body wrench to thrusts and servo angles.
+
+    Args:
+        torque_des: Desired body torque, N m (3).
+        force_des: Desired body force, N (3), dither included.
+        p_hat: CoM estimate used by the allocation, m (3).
+        th1, th2: Servo angles in force (servo model output or measured), rad.
+        geo: ``[r, l, xi]``.
+        limits: ``[thrust_min, thrust_max, servo_limit]``.
+
+    Returns:
+        (C1 thrust commands (4) N, C2 servo commands (2) rad, saturation flags).
+    """
+    m = mapping_matrix(p_hat, th1, th2, geo)
+    rhs = np.empty(4)
+    rhs[0] = torque_des[0]
+    rhs[1] = torque_des[1]
+    rhs[2] = torque_des[2]
+    rhs[3] = force_des[2]
+    c1 = solve4(m, rhs)
+    flags = 0
+    for i in range(4):
+        if c1[i] < limits[0]:
+            c1[i] = limits[0]
+            flags |= THRUST_LOW
+        elif c1[i] > limits[1]:
+            c1[i] = limits[1]
+            flags |= THRUST_HIGH
+    fa1 = c1[0] + c1[2]
+    fa2 = c1[1] + c1[3]
+    c2 = np.empty(2)
+    s1 = force_des[1] / fa1
+    s2 = force_des[0] / (-fa2)
+    lim = limits[2]
+    if s1 > 1.0:
+        s1 = 1.0
+    elif s1 < -1.0:
+        s1 = -1.0
+    if s2 > 1.0:
+        s2 = 1.0
+    elif s2 < -1.0:
+        s2 = -1.0
+    c2[0] = np.arcsin(s1)
+    c2[1] = np.arcsin(s2)
+    if c2[0] > lim:
+        c2[0] = lim
+        flags |= SERVO1_SAT
+    elif c2[0] < -lim:
+        c2[0] = -lim
+        flags |= SERVO1_SAT
+    if c2[1] > lim:
+        c2[1] = lim
+        flags |= SERVO2_SAT
+    elif c2[1] < -lim:
+        c2[1] = -lim
+        flags |= SERVO2_SAT
+    return c1, c2, flags
+
+
+def allocate_settled(
+    torque_des: FloatArray,
+    force_des: FloatArray,
+    p_hat: FloatArray,
+    vehicle: VehicleParams,
+    iterations: int = 100,
+) -> tuple[FloatArray, FloatArray, int]:
+    """Allocation once the servos have settled on their commands (fixed point of the two steps).
+
+    Returns:
+        (C1, C2, flags) with C2 the settled servo angles.
+    """
+    from cubelog.model.geometry import geo_array
+
+    geo = geo_array(vehicle)
+    lim = limits_array(vehicle)
+    th = np.zeros(2)
+    c1 = np.zeros(4)
+    flags = 0
+    for _ in range(iterations):
+        c1, c2, flags = allocate(
+            np.asarray(torque_des, float),
+            np.asarray(force_des, float),
+            np.asarray(p_hat, float),
+            th[0],
+            th[1],
+            geo,
+            lim,
+        )
+        if np.max(np.abs(c2 - th)) < 1e-15:
+            th = c2
+            break
+        th = c2
+    return c1, th, flags

@@ -1,0 +1,114 @@
+"""The plant: 6-DOF rigid body about the true CoM (Eq. 4) with rotor and servo dynamics.
+
+State vector layout (``X_*``): CoM position (world NED), CoM velocity, quaternion (body FRD to
+world NED), body rates, actual thrusts, actual servo angles, and the last linear (world) and angular
+(body) accelerations, which the accelerometer model needs.
+
+- Rotors: first-order lag toward the (already bounded) thrust command.
+- Servos: first-order lag with a rate limit and the hard +-0.3 rad stop.
+- Rigid body: m a = R F + m g; J w_dot = T - w x J w, T about the true CoM (Eq. 6 with p_c true).
+  Integrated with semi-implicit Euler and an exact quaternion update at the physics rate.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+from numba import njit
+
+from cubelog.model.geometry import m_tau, net_force
+from cubelog.model.params import VehicleParams
+from cubelog.model.rotation import matvec, quat_integrate, quat_to_rot
+
+FloatArray = npt.NDArray[np.float64]
+
+X_POS = 0
+X_VEL = 3
+X_QUAT = 6
+X_OMEGA = 10
+X_THRUST = 13
+X_SERVO = 17
+X_ACC = 19
+X_DOMEGA = 22
+X_SIZE = 25
+
+# Plant constants vector.
+V_MASS = 0
+V_G = 1
+V_ROTOR_K = 2
+V_SERVO_TAU = 3
+V_SERVO_RATE = 4
+V_SERVO_LIMIT = 5
+V_SIZE = 6
+
+
+def plant_constants(vehicle: VehicleParams, true_mass: float, h: float) -> FloatArray:
+    """Plant constants for :func:`plant_step` at physics step ``h``."""
+    v = np.zeros(V_SIZE)
+    v[V_MASS] = true_mass
+    v[V_G] = vehicle.g
+    v[V_ROTOR_K] = 1.0 - math.exp(-h / vehicle.rotor_tau)
+    v[V_SERVO_TAU] = vehicle.servo_tau
+    v[V_SERVO_RATE] = vehicle.servo_rate
+    v[V_SERVO_LIMIT] = vehicle.servo_limit
+    return v
+
+
+@njit(cache=True)
+def plant_step(
+    x: FloatArray,
+    c1_cmd: FloatArray,
+    c2_cmd: FloatArray,
+    h: float,
+    v: FloatArray,
+    inertia: FloatArray,
+    inertia_inv: FloatArray,
+    pc: FloatArray,
+    geo: FloatArray,
+) -> None:
+    """Advance the plant state ``x`` by ``h`` seconds in place."""
+    k = v[V_ROTOR_K]
+    for i in range(4):
+        x[X_THRUST + i] += (c1_cmd[i] - x[X_THRUST + i]) * k
+    tau_s = v[V_SERVO_TAU]
+    rate = v[V_SERVO_RATE]
+    lim = v[V_SERVO_LIMIT]
+    for i in range(2):
+        th = x[X_SERVO + i]
+        thd = (c2_cmd[i] - th) / tau_s
+        if thd > rate:
+            thd = rate
+        elif thd < -rate:
+            thd = -rate
+        th += thd * h
+        if th > lim:
+            th = lim
+        elif th < -lim:
+            th = -lim
+        x[X_SERVO + i] = th
+    thrust = x[X_THRUST : X_THRUST + 4]
+    th1 = x[X_SERVO]
+    th2 = x[X_SERVO + 1]
+    fb = net_force(thrust, th1, th2)
+    tq = matvec(m_tau(pc, th1, th2, geo), thrust)
+    q = x[X_QUAT : X_QUAT + 4]
+    r = quat_to_rot(q)
+    w = x[X_OMEGA : X_OMEGA + 3]
+    jw = matvec(inertia, w)
+    gyro_term = np.empty(3)
+    gyro_term[0] = w[1] * jw[2] - w[2] * jw[1]
+    gyro_term[1] = w[2] * jw[0] - w[0] * jw[2]
+    gyro_term[2] = w[0] * jw[1] - w[1] * jw[0]
+    dw = matvec(inertia_inv, tq - gyro_term)
+    m = v[V_MASS]
+    acc = matvec(r, fb) / m
+    acc[2] += v[V_G]
+    for i in range(3):
+        x[X_VEL + i] += acc[i] * h
+        x[X_POS + i] += x[X_VEL + i] * h
+        x[X_OMEGA + i] += dw[i] * h
+        x[X_ACC + i] = acc[i]
+        x[X_DOMEGA + i] = dw[i]
+    x[X_QUAT : X_QUAT + 4] = quat_integrate(q, x[X_OMEGA : X_OMEGA + 3], h)
