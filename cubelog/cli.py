@@ -199,6 +199,358 @@ def _print_sim_summary(s: dict[str, Any], out: Path) -> None:
     c.print(f"log             {out}", highlight=False)
 
 
+MappingOpt = Annotated[
+    Path | None,
+    typer.Option("--mapping", "-m", help="TOML mapping file, tried before the built-in presets."),
+]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object.")]
+QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")]
+
+
+def load_log(path: Path, mapping: Path | None, quiet: bool) -> Any:
+    """Load a log with a progress bar; errors become one line and exit code 2."""
+    from cubelog.log import load
+
+    try:
+        with progress_bar(f"reading {path.name}", quiet) as cb:
+            return load(path, mapping=mapping, progress=cb)
+    except CubelogError as exc:
+        fail(exc.one_line())
+
+
+def info_dict(log: Any) -> dict[str, Any]:
+    """The ``cubelog info --json`` object."""
+    from datetime import UTC, datetime
+
+    sigs = log.available_signals()
+    start = log.start_ns
+    return {
+        "path": log.path,
+        "format": log.format,
+        "duration_s": round(log.duration_s, 6),
+        "start_time": None
+        if start is None
+        else datetime.fromtimestamp(start * 1e-9, UTC).isoformat().replace("+00:00", "Z"),
+        "topics": [s.as_dict() for s in log.topic_stats()],
+        "signals": list(sigs),
+        "signal_sources": {n: s.source for n, s in sigs.items()},
+        "missing_for_replay": log.missing_for_replay(),
+        "warnings": list(log.damage.warnings),
+        "damage": {
+            "bad_frames": log.damage.bad_frames,
+            "bytes_skipped": log.damage.bytes_skipped,
+            "truncated": log.damage.truncated,
+        },
+        "params": len(log.meta.params),
+        "text_messages": len(log.meta.text),
+    }
+
+
+@app.command()
+def info(
+    log_path: Annotated[Path, typer.Argument(metavar="LOG", help="Log file or bag folder.")],
+    mapping: MappingOpt = None,
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
+) -> None:
+    """Show what a log holds: topics, rates, canonical signals, what replay lacks, damage."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    log = load_log(log_path, mapping, quiet or as_json)
+    d = info_dict(log)
+    if as_json:
+        _print_json(d)
+        return
+    c = out_console
+    c.print(
+        f"[bold]{escape(d['path'])}[/bold]  format {d['format']}, "
+        f"{d['duration_s']:.3f} s, start {d['start_time'] or 'unknown (boot time only)'}"
+    )
+    table = Table(title="topics", title_justify="left")
+    for col in ("topic", "type", "count", "rate Hz", "span s"):
+        table.add_column(col, justify="right" if col in ("count", "rate Hz") else "left")
+    for s in log.topic_stats():
+        table.add_row(
+            escape(s.name),
+            escape(s.type),
+            str(s.count),
+            f"{s.rate_hz:.1f}",
+            f"{s.start_s:.2f}-{s.end_s:.2f}",
+        )
+    c.print(table)
+    sig = Table(title="canonical signals", title_justify="left")
+    sig.add_column("signal")
+    sig.add_column("from")
+    for n, src in d["signal_sources"].items():
+        sig.add_row(n, escape(src))
+    c.print(sig)
+    if d["missing_for_replay"]:
+        c.print("replay needs, missing: " + ", ".join(d["missing_for_replay"]))
+    else:
+        c.print("replay: every input is present")
+    for w in d["warnings"]:
+        c.print(f"[yellow]warning:[/yellow] {escape(w)}")
+
+
+class ConvertTo(StrEnum):
+    parquet = "parquet"
+    csv = "csv"
+    mcap = "mcap"
+
+
+@app.command()
+def convert(
+    log_path: Annotated[Path, typer.Argument(metavar="LOG", help="Log file or bag folder.")],
+    out: Annotated[Path, typer.Argument(metavar="OUT", help="Output file (mcap) or folder.")],
+    to: Annotated[ConvertTo, typer.Option("--to", help="Output format.")],
+    mapping: MappingOpt = None,
+    quiet: QuietOpt = False,
+) -> None:
+    """Convert a log to cubelog's Parquet/CSV export or to MCAP."""
+    from cubelog.parsers import export
+    from cubelog.parsers import mcap as mcap_format
+
+    log = load_log(log_path, mapping, quiet)
+    topics = list(log.topics.values())
+    try:
+        if to == ConvertTo.mcap:
+            _check_writable(out)
+            mcap_format.write(out, topics, log.meta)
+        else:
+            if out.exists() and not out.is_dir():
+                fail(f"{out}: exists and is not a folder")
+            export.write(out, topics, log.meta, kind=to.value, source_format=log.format)
+    except CubelogError as exc:
+        fail(exc.one_line())
+    except OSError as exc:
+        fail(f"{out}: cannot write ({exc.strerror or exc})")
+    for w in log.damage.warnings:
+        sys.stderr.write(f"cubelog: warning: {w}\n")
+    out_console.print(f"wrote {out} ({len(topics)} topics, {to.value})", highlight=False)
+
+
+def parse_truth(text: str | None) -> tuple[float, float, float] | None:
+    """``"0.0175,0.0085,-0.043"`` -> a tuple (metres); one-line error otherwise."""
+    if text is None:
+        return None
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        fail(f"--truth: expected three numbers x,y,z in metres, got {text!r}")
+    if len(vals) != 3 or not all(v == v and abs(v) != float("inf") for v in vals):
+        fail(f"--truth: expected three finite numbers x,y,z in metres, got {text!r}")
+    return vals[0], vals[1], vals[2]
+
+
+class ServoSource(StrEnum):
+    measured = "measured"
+    model = "model"
+
+
+class Differentiator(StrEnum):
+    causal = "causal"
+    smooth = "smooth"
+
+
+def _fmt_vec_mm(v: Any) -> str:
+    if v is None:
+        return "-"
+    return "[" + ", ".join("n/a" if x is None else f"{1000 * x:+.2f}" for x in v) + "] mm"
+
+
+@app.command()
+def replay(
+    log_path: Annotated[Path, typer.Argument(metavar="LOG", help="Log file or bag folder.")],
+    estimator: Annotated[str, typer.Option(help="Estimator: esc.")] = "esc",
+    check: Annotated[
+        bool,
+        typer.Option(
+            "--check",
+            help="Replay with the onboard parameters and compare "
+            "with the logged onboard estimate (exit 1 if it differs > 1e-6 m).",
+        ),
+    ] = False,
+    sweep: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--sweep", help="NAME=v1,v2,... (repeatable: cartesian product), e.g. g1=1,1.5,2."
+        ),
+    ] = None,
+    params_file: Annotated[Path | None, typer.Option("--params", help="Parameter TOML.")] = None,
+    set_: Annotated[
+        list[str] | None, typer.Option("--set", help="Override a parameter: esc.g1=2.0.")
+    ] = None,
+    servo: Annotated[ServoSource, typer.Option(help="Servo angles: measured or model.")] = (
+        ServoSource.measured
+    ),
+    diff: Annotated[
+        Differentiator,
+        typer.Option("--diff", help="Angular acceleration: causal (onboard) or smooth (offline)."),
+    ] = Differentiator.causal,
+    truth: Annotated[str | None, typer.Option(help="True CoM x,y,z in metres.")] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Save the result archive.")
+    ] = None,
+    mapping: MappingOpt = None,
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
+) -> None:
+    """Rerun the CoM estimator (and the allocation) on a log's recorded data."""
+    from cubelog.replay import ESTIMATORS, build_inputs, params_for_log
+    from cubelog.replay import replay as run_replay
+
+    if estimator not in ESTIMATORS:
+        fail(f"unknown estimator {estimator!r} (known: {', '.join(ESTIMATORS)})")
+    ref = parse_truth(truth)
+    if out is not None:
+        _check_writable(out)
+    log = load_log(log_path, mapping, quiet or as_json)
+    try:
+        params, origin = params_for_log(log, params_file, set_)
+        inputs = build_inputs(log, params, servo=servo.value, differentiator=diff.value)
+        if sweep:
+            _run_sweep(log, inputs, params, sweep, ref, as_json, out)
+            return
+        result = run_replay(
+            log, estimator, params, servo.value, diff.value, check, ref, inputs, origin
+        )
+        if out is not None:
+            result.save(out)
+    except CubelogError as exc:
+        fail(exc.one_line())
+    s = result.summary
+    if as_json:
+        _print_json({k: v for k, v in s.items()})
+    else:
+        c = out_console
+        c.print(f"estimator       {s['estimator']} ({origin})", highlight=False)
+        c.print(
+            f"samples         {s['samples']} over {s['duration_s']:.1f} s, "
+            f"dithered {s['dither_s']:.1f} s",
+            highlight=False,
+        )
+        c.print(f"CoM estimate    {_fmt_vec_mm(s['com'])}", highlight=False)
+        c.print(f"CoM truth       {_fmt_vec_mm(s['com_true'])}", highlight=False)
+        if s["error_mm"] is not None:
+            c.print(
+                "error           ["
+                + ", ".join("n/a" if e is None else f"{e:+.2f}" for e in s["error_mm"])
+                + "] mm",
+                highlight=False,
+            )
+        conv = s["convergence_s"]
+        c.print(
+            f"convergence     {'not converged' if conv is None else f'{conv:.1f} s'} "
+            f"(2 mm of the {s['convergence_reference']})",
+            highlight=False,
+        )
+        if check:
+            c.print(
+                f"check           max |replay - onboard| = {s['check_max_diff_m']:.3g} m",
+                highlight=False,
+            )
+        for w in s["warnings"]:
+            sys.stderr.write(f"cubelog: warning: {w}\n")
+        if out is not None:
+            c.print(f"result          {out}", highlight=False)
+    if check and not s["check_max_diff_m"] <= 1e-6:
+        error_line(
+            f"{log_path}: replay differs from the onboard estimate by "
+            f"{s['check_max_diff_m']:.3g} m (> 1e-6 m)"
+        )
+        raise typer.Exit(1)
+
+
+def _run_sweep(
+    log: Any,
+    inputs: Any,
+    params: Any,
+    specs: list[str],
+    truth: tuple[float, float, float] | None,
+    as_json: bool,
+    out: Path | None,
+) -> None:
+    import numpy as np
+
+    from cubelog.model.esc import geometry_terms_all
+    from cubelog.model.geometry import geo_array
+    from cubelog.replay.run import convergence_time
+    from cubelog.replay.sweep import combinations, parse_sweep, run_sweep
+
+    grid = parse_sweep(specs)
+    combos = combinations(grid)
+    tg, fo = geometry_terms_all(inputs.thrust, inputs.servo, geo_array(params.vehicle))
+    res = run_sweep(
+        combos,
+        params,
+        inputs.dt,
+        inputs.gyro,
+        tg,
+        fo,
+        inputs.dither,
+        inputs.active,
+        inputs.time_ns,
+        inputs.dw_ext,
+    )
+    ref = None
+    if truth is not None:
+        ref = np.asarray(truth)
+    elif (sig := log.signal("com_true")) is not None:
+        ref = sig.values[-1]
+    t_s = (res.time_ns - inputs.time_ns[0]) * 1e-9
+    rows: list[dict[str, Any]] = []
+    axes = np.ones(3, dtype=bool)
+    for combo, tr, final in zip(combos, res.traces, res.final, strict=True):
+        rows.append(
+            {
+                **combo,
+                "com": [float(x) for x in final],
+                "error_mm": None if ref is None else [float(x) for x in (final - ref) * 1000],
+                "convergence_s": convergence_time(t_s, tr, ref if ref is not None else final, axes),
+            }
+        )
+    if out is not None:
+        import pandas as pd
+
+        pd.DataFrame(
+            [
+                {
+                    **{k: v for k, v in r.items() if k not in ("com", "error_mm")},
+                    **{f"com_{a}": r["com"][i] for i, a in enumerate("xyz")},
+                    **(
+                        {f"error_mm_{a}": r["error_mm"][i] for i, a in enumerate("xyz")}
+                        if r["error_mm"]
+                        else {}
+                    ),
+                }
+                for r in rows
+            ]
+        ).to_parquet(out)
+    if as_json:
+        _print_json({"sweep": rows, "parameters": list(grid), "combinations": len(rows)})
+        return
+    from rich.table import Table
+
+    table = Table(title=f"sweep: {len(rows)} combinations", title_justify="left")
+    for name in grid:
+        table.add_column(name, justify="right")
+    table.add_column("CoM estimate (mm)")
+    table.add_column("error (mm)")
+    table.add_column("conv. s", justify="right")
+    for r in rows:
+        table.add_row(
+            *[f"{r[n]:g}" for n in grid],
+            _fmt_vec_mm(r["com"]).removesuffix(" mm"),
+            "-"
+            if r["error_mm"] is None
+            else "[" + ", ".join(f"{e:+.2f}" for e in r["error_mm"]) + "]",
+            "-" if r["convergence_s"] is None else f"{r['convergence_s']:.1f}",
+        )
+    out_console.print(table)
+
+
 def main() -> None:
     """Console-script entry point: usage errors too are one line on stderr, exit code 2."""
     try:  # typer >= 0.20 vendors click

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from cubelog import schema as S
-from cubelog.model.esc import coefficients, esc_run, initial_state
+from cubelog.model.esc import coefficients, esc_run, geometry_terms_all, initial_state
 from cubelog.model.geometry import geo_array
 from cubelog.sim import kernel as K
 from cubelog.sim.scenario import builtin
@@ -93,33 +93,22 @@ def test_same_seed_same_bytes(tmp_path: Path) -> None:
 
 
 def test_onboard_estimate_replays_bit_exactly(hover_result) -> None:  # type: ignore[no-untyped-def]
-    """The ESC step on the logged inputs reproduces the onboard estimate (issue: replay)."""
+    """The ESC step on the logged inputs reproduces the onboard estimate to the last bit."""
     r = hover_result
     sc = r.scenario
     n = r.steps
-    servo_hold = r.col(K.O_SERVO_MEAS, 2)
-    active = np.abs(r.col(K.O_DITHER, 3)).sum(1) > 0
-    t = r.time_s
-    active = t >= sc.esc_start
-    phat = np.empty((n, 3))
-    g = np.empty((n, 3))
-    v = np.empty((n, 3))
-    dt_ = np.empty((n, 3))
-    esc_run(
-        initial_state(sc.params.esc.p0),
-        coefficients(sc.params.esc, r.dt_ns * 1e-9),
-        np.ascontiguousarray(r.col(K.O_GYRO, 3)),
-        np.ascontiguousarray(r.col(K.O_C1, 4)),
-        np.ascontiguousarray(servo_hold),
-        np.ascontiguousarray(r.col(K.O_DITHER, 3)),
-        active,
-        geo_array(sc.params.vehicle),
-        phat,
-        g,
-        v,
-        dt_,
+    geo = geo_array(sc.params.vehicle)
+    tg, fo = geometry_terms_all(
+        np.ascontiguousarray(r.col(K.O_C1, 4)), np.ascontiguousarray(r.col(K.O_SERVO_MEAS, 2)), geo
     )
-    assert np.max(np.abs(phat - r.col(K.O_PHAT, 3))) == 0.0
+    active = r.time_s >= sc.esc_start
+    out = [np.empty((n, 3)) for _ in range(4)]
+    esc_run(
+        initial_state(sc.params.esc.p0), coefficients(sc.params.esc, r.dt_ns * 1e-9),
+        np.ascontiguousarray(r.col(K.O_GYRO, 3)), tg, fo,
+        np.ascontiguousarray(r.col(K.O_DITHER, 3)), active, np.zeros((1, 3)), *out, 1,
+    )
+    assert np.max(np.abs(out[0] - r.col(K.O_PHAT, 3))) == 0.0
 
 
 def test_log_opens_with_standard_ros2_decoder(hover_mcap: Path) -> None:

@@ -33,7 +33,7 @@ FORMAT_MODULES: dict[str, str] = {
     "ulog": "cubelog.parsers.ulog",
     "dataflash": "cubelog.parsers.dataflash",
     "tlog": "cubelog.parsers.tlog",
-    "parquet": "cubelog.parsers.export",
+    "parquet": "cubelog.parsers.export",  # also the CSV export (same folder layout)
 }
 
 HEAD_BYTES = 64

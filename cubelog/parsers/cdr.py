@@ -5,8 +5,9 @@ joint names, the same sequence lengths. Every message of such a topic then has t
 its numeric fields sit at the same byte offsets, so a whole topic can be decoded with one
 ``np.frombuffer`` over the joined payloads with a structured dtype (:func:`decode_bulk`) and
 encoded by filling a structured array (:func:`encode_bulk`). A :class:`Layout` describes one
-such shape. Messages that do not fit one layout are decoded one by one with rosbags
-(:func:`decode_each`).
+such shape; every layout is checked against rosbags' own serialiser when it is made. Messages
+that do not fit one layout are decoded one by one with rosbags (:func:`decode_each`);
+:func:`decode_auto` does both (bulk per shape, rosbags for the rest) and is what readers call.
 
 Column naming (shared by every cubelog ROS reader):
 
@@ -741,6 +742,11 @@ def header_time_ns(
 ) -> npt.NDArray[np.int64]:
     """Message times: the header stamp where it is non-zero, else the log (receive) time.
 
+    When the header stamps run on another clock than the log time (their median offset is over
+    a minute, e.g. simulation time in a bag recorded on wall-clock time), the log time is used
+    for every message so that all topics share one clock, and the stamps are kept as the int64
+    column ``header.stamp`` (ns).
+
     Args:
         columns: Decoded columns; ``header.stamp.sec`` and ``header.stamp.nanosec`` are used
             when present (removed from ``columns`` when ``pop``).
@@ -765,4 +771,15 @@ def header_time_ns(
         sec = np.where(ok, sec, 0)
         nsec = np.where(ok, nsec, 0)
     stamp = sec.astype(np.int64) * 1_000_000_000 + nsec.astype(np.int64)
-    return np.where(stamp != 0, stamp, log).astype(np.int64)
+    nonzero = stamp != 0
+    both = nonzero & (log != 0) if len(log) == len(stamp) else np.zeros(0, bool)
+    if both.any():
+        offset = np.median((stamp[both] - log[both]).astype(np.float64))
+        if abs(offset) > CLOCK_MISMATCH_NS:
+            columns["header.stamp"] = stamp
+            return log.copy()
+    return np.where(nonzero, stamp, log).astype(np.int64)
+
+
+CLOCK_MISMATCH_NS = 60_000_000_000
+"""Header stamps further than this from the log time (median) are taken as another clock."""

@@ -1,17 +1,38 @@
-"""MCAP (ros2 profile, CDR or JSON messages): reader and writer.
+"""MCAP (ros2 profile, CDR, ROS 1 or JSON messages): reader and writer.
 
-Writing builds the chunk, message index and summary records directly (numpy for the message
-records, the ``mcap`` library's record classes for the rest), because the library's per-message
-``Writer.add_message`` is too slow for a million messages. The result is a standard indexed
-MCAP: ``mcap.reader.make_reader`` seeks in it and ``mcap_ros2.decoder.DecoderFactory`` decodes it.
+Writing (:func:`write`) builds the chunk, message index and summary records directly (numpy for
+the message records, the ``mcap`` library's record classes for the rest), because the library's
+per-message ``Writer.add_message`` is too slow for a million messages. The result is a standard
+indexed MCAP (chunk and message indexes, statistics, metadata index, summary offsets, CRCs):
+``mcap.reader.make_reader`` seeks in it and ``mcap_ros2.decoder.DecoderFactory`` decodes it.
 
-Reading uses the summary (chunk indexes) when present and decodes each chunk with its message
-indexes, so the payloads of one channel are cut out of the decompressed chunk as one 2-D array,
-and each channel is decoded in bulk (:func:`cubelog.parsers.cdr.decode_array`), falling back to
-rosbags per message for channels whose messages change shape. Topic time is the header stamp
-where non-zero, else the MCAP log time (see :func:`cubelog.parsers.cdr.header_time_ns`).
-Strings constant over a topic go to ``Topic.static`` (``header.frame_id`` to
-``Topic.frame_id``); non-numeric varying fields are dropped.
+Reading (:class:`Reader`):
+
+- With a summary (chunk indexes), each chunk is read at its offset, decompressed, and the
+  messages of each channel are cut out of it by its message indexes as one 2-D array (no
+  per-message Python); chunks without usable message indexes are walked record by record.
+  When the statistics count more messages than the indexes list, the chunks are walked.
+- Without a readable summary (no summary section, or a truncated / damaged end) the file is
+  read front to back with the library's ``StreamReader`` (the machinery of
+  ``NonSeekingReader``), which keeps every record before the damage. A file that ends inside
+  a record sets ``damage.truncated`` with a warning naming the record and the bytes lost; the
+  complete messages of a cut *uncompressed* chunk are recovered too.
+- A damaged chunk (bad length, compression or CRC) is skipped with a warning and counted in
+  ``damage.bad_frames``; messages that rosbags cannot deserialise are dropped the same way.
+- Each channel is decoded in bulk (:func:`cubelog.parsers.cdr.decode_auto`: one structured
+  dtype per message shape, rosbags per message only for odd shapes). Types come from the
+  file's schemas (``ros2msg``, ``ros2idl``, ``ros1msg``) on top of the stock ROS 2 Humble /
+  ROS 1 Noetic types (:mod:`cubelog.parsers.rostypes`). JSON channels are decoded with
+  ``json.loads``: numeric leaves become columns (``a.b``, ``a.c[1]``), constant strings static.
+- Column naming is that of :mod:`cubelog.parsers.cdr`. Topic time is the header stamp where
+  non-zero, else the MCAP log time (:func:`cubelog.parsers.cdr.header_time_ns`); the stamp
+  columns are removed. Constant strings go to ``Topic.static`` (``header.frame_id`` to
+  ``Topic.frame_id``); non-numeric varying fields are dropped.
+- Channels with no messages, channels left out by ``topics=``, and channels whose schema or
+  encoding cannot be decoded (with a warning) are listed in ``ParsedLog.undecoded`` as
+  (type, message count). Metadata records go to ``meta.metadata`` (a later record with the
+  same name replaces an earlier one); ``meta.start_ns`` is the first log time.
+- Lengths are checked against the file size before anything is read or allocated.
 """
 
 from __future__ import annotations
@@ -21,7 +42,7 @@ import json
 import struct
 import zlib
 from collections.abc import Callable, Collection, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -369,6 +390,36 @@ _PARTS: dict[int, str] = {
 }
 
 
+class _BoundedFile:
+    """A read-only file whose ``read(n)`` never asks for more than what is left in the file.
+
+    The ``mcap`` library reads length fields and then ``read(length)``; on a damaged file a
+    length of 2**60 would otherwise make Python allocate that much before finding the end.
+    """
+
+    def __init__(self, f: io.BufferedReader, size: int) -> None:
+        self._f = f
+        self._size = size
+
+    def readable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def read(self, n: int | None = -1) -> bytes:
+        left = max(0, self._size - self._f.tell())
+        if n is None or n < 0 or n > left:
+            n = left
+        return self._f.read(n)
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        return self._f.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self._f.tell()
+
+
 class _Damaged(Exception):
     """A record that cannot be decoded (bad length, compression, CRC)."""
 
@@ -694,12 +745,26 @@ class Reader:
         summary = None
         try:
             self._f.seek(0)
-            summary = SeekingReader(self._f, record_size_limit=self._size).get_summary()
+            bounded: Any = _BoundedFile(self._f, self._size)
+            summary = SeekingReader(bounded, record_size_limit=self._size).get_summary()
         except Exception as exc:
             st.summary_error = f"{type(exc).__name__}: {exc}"
         if summary is not None and summary.chunk_indexes:
             try:
                 self._read_indexed(summary, st, meta, damage, progress)
+                stats = summary.statistics
+                if (
+                    stats is not None
+                    and not damage.bad_frames
+                    and any(
+                        st.counts().get(cid, 0) != n
+                        for cid, n in stats.channel_message_counts.items()
+                    )
+                ):
+                    # the message indexes miss messages the statistics count: walk the chunks
+                    st = _State(want)
+                    meta = LogMeta()
+                    self._read_indexed(summary, st, meta, damage, progress, use_index=False)
             except Exception as exc:
                 damage.warn(f"the MCAP index is damaged ({exc}); read the file linearly instead")
                 st = _State(want)
@@ -710,7 +775,13 @@ class Reader:
         return self._finish(st, meta, damage)
 
     def _read_indexed(
-        self, summary: Any, st: _State, meta: LogMeta, damage: Damage, progress: Progress | None
+        self,
+        summary: Any,
+        st: _State,
+        meta: LogMeta,
+        damage: Damage,
+        progress: Progress | None,
+        use_index: bool = True,
     ) -> None:
         from mcap.data_stream import ReadDataStream
         from mcap.records import Metadata
@@ -729,39 +800,14 @@ class Reader:
             except Exception as exc:
                 damage.bad_frames += 1
                 damage.warn(f"metadata record at byte {mi.offset} is damaged ({exc}); skipped")
+        stats = summary.statistics
+        if not summary.metadata_indexes and (stats is None or stats.metadata_count):
+            self._skim_metadata(meta, damage)
         chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
         done = 0
         for ci in chunks:
             try:
-                rec = self._read_at(ci.chunk_start_offset, ci.chunk_length)
-                if rec[0] != _OP_CHUNK:
-                    raise _Damaged("chunk index does not point at a chunk")
-                (rlen,) = struct.unpack_from("<Q", rec, 1)
-                if 9 + rlen != len(rec):
-                    raise _Damaged("chunk length disagrees with its index")
-                wanted = [
-                    c for c in ci.message_index_offsets if st.wanted_id(c)
-                ]
-                if not wanted and ci.message_index_offsets:
-                    for c in ci.message_index_offsets:
-                        st.count_skipped(c, None)
-                    continue
-                _t0, _crc, data = _parse_chunk(rec[9:])
-                blocks = None
-                if ci.message_index_offsets and ci.message_index_length:
-                    try:
-                        idx_blob = self._read_at(
-                            ci.chunk_start_offset + ci.chunk_length, ci.message_index_length
-                        )
-                        index = _parse_message_indexes(idx_blob)
-                        if set(index) == set(ci.message_index_offsets):
-                            blocks = _split_indexed(data, index)
-                    except _Damaged:
-                        blocks = None
-                if blocks is None:
-                    blocks, others = _split_walk(data)
-                    st.add_records(others)
-                st.add_blocks(blocks)
+                self._read_chunk(ci, st, use_index)
             except (_Damaged, struct.error, IndexError, ValueError) as exc:
                 damage.bad_frames += 1
                 damage.warn(
@@ -772,6 +818,60 @@ class Reader:
             if progress is not None:
                 progress(min(done, self._size), self._size)
 
+    def _skim_metadata(self, meta: LogMeta, damage: Damage) -> None:
+        """Metadata records without a metadata index: hop over the top-level records."""
+        from mcap.data_stream import ReadDataStream
+        from mcap.records import Metadata
+
+        pos = 8
+        while pos + 9 <= self._size:
+            op, length = struct.unpack_from("<BQ", self._read_at(pos, 9))
+            if op in (0x02, 0x0F) or pos + 9 + length > self._size:  # footer, data end
+                break
+            if op == 0x0C:
+                try:
+                    body = self._read_at(pos + 9, length)
+                    md = Metadata.read(ReadDataStream(io.BytesIO(body)))
+                    meta.metadata[md.name] = dict(md.metadata)
+                except Exception as exc:
+                    damage.bad_frames += 1
+                    damage.warn(f"metadata record at byte {pos} is damaged ({exc}); skipped")
+            pos += 9 + length
+
+    def _read_chunk(self, ci: Any, st: _State, use_index: bool) -> None:
+        """One chunk found through its chunk index: cut out by its message indexes when they
+        fit, else walked record by record."""
+        rec = self._read_at(ci.chunk_start_offset, ci.chunk_length)
+        if rec[0] != _OP_CHUNK:
+            raise _Damaged("chunk index does not point at a chunk")
+        (rlen,) = struct.unpack_from("<Q", rec, 1)
+        if 9 + rlen != len(rec):
+            raise _Damaged("chunk length disagrees with its index")
+        index = None
+        if ci.message_index_offsets and ci.message_index_length:
+            try:
+                idx_blob = self._read_at(
+                    ci.chunk_start_offset + ci.chunk_length, ci.message_index_length
+                )
+                index = _parse_message_indexes(idx_blob)
+            except _Damaged:
+                index = None
+            if index is not None and (
+                set(index) != set(ci.message_index_offsets)
+                or any(c not in st.channels for c in index)
+            ):
+                index = None
+        if index is not None and not any(st.wanted_id(c) for c in index):
+            for cid, offs in index.items():  # nothing wanted here: only count
+                st.count_only(cid, len(offs))
+            return
+        _t0, _crc, data = _parse_chunk(rec[9:])
+        blocks = _split_indexed(data, index) if index is not None and use_index else None
+        if blocks is None:
+            blocks, others = _split_walk(data)
+            st.add_records(others)
+        st.add_blocks(blocks)
+
     def _read_linear(
         self, st: _State, meta: LogMeta, damage: Damage, progress: Progress | None
     ) -> None:
@@ -780,8 +880,9 @@ class Reader:
 
         assert self._f is not None
         self._f.seek(0)
-        reader = StreamReader(self._f, emit_chunks=True, record_size_limit=self._size)
-        good_end = 8
+        bounded: Any = _BoundedFile(self._f, self._size)
+        reader = StreamReader(bounded, emit_chunks=True, record_size_limit=self._size)
+        good_end = reported = 8
         top: dict[int, tuple[list[int], list[bytes]]] = {}
         complete = False
         try:
@@ -814,7 +915,8 @@ class Reader:
                 elif isinstance(record, Footer):
                     complete = True
                 good_end = self._f.tell()
-                if progress is not None:
+                if progress is not None and (good_end - reported >= 1 << 20 or complete):
+                    reported = good_end
                     progress(good_end, self._size)
                 if complete:
                     break
@@ -934,7 +1036,7 @@ class Reader:
                 static,
             )
             if ch.topic in result.topics:  # two channels on one topic: keep both
-                topic = Topic(f"{ch.topic}#{ch.id}", *list(topic.__dict__.values())[1:])
+                topic = replace(topic, name=f"{ch.topic}#{ch.id}")
             result.topics[topic.name] = check_times(topic, damage)
         for name, (mtype, count) in st.skipped.items():
             result.undecoded.setdefault(name, (mtype, count))
@@ -1021,10 +1123,14 @@ class _State:
         ch = self.channels.get(cid)
         return ch is None or self.want is None or ch.topic in self.want
 
-    def count_skipped(self, cid: int, n: int | None) -> None:
+    def count_only(self, cid: int, n: int) -> None:
         ch = self.channels.get(cid)
         if ch is not None:
             self.first_seen.setdefault(cid, len(self.first_seen))
+            ch.count += n
+
+    def counts(self) -> dict[int, int]:
+        return {cid: ch.count for cid, ch in self.channels.items()}
 
     def add_blocks(self, blocks: Mapping[int, _Block]) -> None:
         for cid in sorted(blocks, key=lambda c: blocks[c].first):

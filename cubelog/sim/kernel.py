@@ -19,7 +19,7 @@ from numba import njit
 
 from cubelog.model.allocation import allocate
 from cubelog.model.control import attitude_control, position_control
-from cubelog.model.esc import S_GAMMA, S_PHAT, S_V, esc_step
+from cubelog.model.esc import S_GAMMA, S_PHAT, S_V, esc_step, geometry_terms
 from cubelog.model.plant import (
     X_ACC,
     X_DOMEGA,
@@ -155,6 +155,9 @@ def run(
     gyro = np.empty(3)
     accel = np.empty(3)
     d = np.empty(3)
+    tgeom = np.empty(3)
+    force = np.empty(3)
+    no_dw = np.zeros(3)
     r_off = -pc_true  # body origin relative to the CoM, body frame
     for k in range(k_start, k_stop):
         q = x[X_QUAT : X_QUAT + 4]
@@ -214,7 +217,8 @@ def run(
             fb[i] += d[i]
         phat = esc_state[S_PHAT : S_PHAT + 3].copy()
         c1, c2, flags = allocate(tau, fb, phat, servo_meas[0], servo_meas[1], geo, limits)
-        esc_step(esc_state, esc_coef, gyro, c1, servo_meas[0], servo_meas[1], d, esc_active[k], geo)
+        geometry_terms(c1, servo_meas[0], servo_meas[1], geo, tgeom, force)
+        esc_step(esc_state, esc_coef, gyro, tgeom, force, d, esc_active[k], no_dw)
         # Log this step.
         row = out[k]
         for i in range(3):

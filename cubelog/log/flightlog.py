@@ -1,0 +1,284 @@
+"""FlightLog: a log's topics and metadata, with canonical signals through a mapping."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Collection
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from cubelog.errors import MappingError
+from cubelog.log.mapping import CANONICAL, Mapping, Signal, builtin_mapping, load_mapping, resolve
+from cubelog.parsers import read_log
+from cubelog.parsers.base import Damage, LogMeta, ParsedLog
+from cubelog.table import Topic
+
+FloatArray = npt.NDArray[np.float64]
+
+# What the ESC replay needs, with the alternatives that can stand in for each.
+REPLAY_NEEDS: dict[str, tuple[str, ...]] = {
+    "gyro": ("gyro",),
+    "thrust_cmd": ("thrust_cmd",),
+    "servo_meas": ("servo_meas", "servo_cmd"),
+    "dither": ("dither", "wrench_des"),
+}
+
+
+@dataclass(frozen=True)
+class TopicStats:
+    """Counts, rate and time span of one topic."""
+
+    name: str
+    type: str
+    count: int
+    rate_hz: float
+    start_s: float
+    end_s: float
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-friendly form (the ``cubelog info --json`` topic entry)."""
+        return {
+            "name": self.name,
+            "type": self.type,
+            "count": self.count,
+            "rate_hz": round(self.rate_hz, 3),
+        }
+
+
+def _span(t: npt.NDArray[np.int64]) -> tuple[int, int] | None:
+    """First and last non-zero timestamp (None when every stamp is 0)."""
+    valid = t[t > 0]
+    if len(valid) == 0:
+        return None
+    return int(valid.min()), int(valid.max())
+
+
+@dataclass
+class FlightLog:
+    """A log in cubelog's data model.
+
+    Attributes:
+        path: The file or folder.
+        format: Format name (``mcap``, ``ros1``, ``ros2``, ``tlog``, ``dataflash``, ``ulog``, ...).
+        topics: Topic tables by name.
+        meta: Metadata, firmware parameters, text messages, absolute start.
+        damage: What the reader found wrong.
+        undecoded: Topics present but not decoded: name -> (type, count).
+        mapping: The mapping in force (user mapping first, then the built-in presets).
+    """
+
+    path: str
+    format: str
+    topics: dict[str, Topic]
+    meta: LogMeta = field(default_factory=LogMeta)
+    damage: Damage = field(default_factory=Damage)
+    undecoded: dict[str, tuple[str, int]] = field(default_factory=dict)
+    mapping: Mapping = field(default_factory=builtin_mapping)
+    _signals: dict[str, Signal | None] = field(default_factory=dict, repr=False)
+    _tried: dict[str, list[str]] = field(default_factory=dict, repr=False)
+
+    @classmethod
+    def from_parsed(cls, parsed: ParsedLog, mapping: Mapping | None = None) -> FlightLog:
+        """Wrap a reader's result."""
+        m = builtin_mapping() if mapping is None else mapping.then(builtin_mapping())
+        return cls(
+            parsed.path,
+            parsed.format,
+            parsed.topics,
+            parsed.meta,
+            parsed.damage,
+            parsed.undecoded,
+            m,
+        )
+
+    # ------------------------------------------------------------ time
+    @property
+    def time_range_ns(self) -> tuple[int, int] | None:
+        """First and last timestamp over topics that advance in time (stamps of 0, topics whose
+        stamps never change, and lone far-away messages, as in some PX4 logs, do not stretch it)."""
+        spans = [s for t in self.topics.values() if (s := _span(t.time_ns)) and s[1] > s[0]]
+        if not spans:
+            spans = [s for t in self.topics.values() if (s := _span(t.time_ns))]
+        if not spans:
+            return None
+        return min(s[0] for s in spans), max(s[1] for s in spans)
+
+    @property
+    def duration_s(self) -> float:
+        """Duration of the log, s."""
+        r = self.time_range_ns
+        return 0.0 if r is None else (r[1] - r[0]) * 1e-9
+
+    @property
+    def start_ns(self) -> int | None:
+        """Absolute start, ns since the epoch (None where the log has only boot time)."""
+        if self.meta.start_ns is not None:
+            return self.meta.start_ns
+        return None
+
+    def topic_stats(self) -> list[TopicStats]:
+        """Per topic: count, rate and span (relative to the log's start)."""
+        r = self.time_range_ns
+        t0 = r[0] if r else 0
+        out = []
+        for t in self.topics.values():
+            s = _span(t.time_ns)
+            rate = 0.0
+            if s and len(t) >= 2 and s[1] > s[0]:
+                rate = (len(t) - 1) / ((s[1] - s[0]) * 1e-9)
+            start = (s[0] - t0) * 1e-9 if s else 0.0
+            end = (s[1] - t0) * 1e-9 if s else 0.0
+            out.append(TopicStats(t.name, t.type, len(t), rate, start, end))
+        for name, (typ, count) in self.undecoded.items():
+            out.append(TopicStats(name, typ, count, 0.0, 0.0, 0.0))
+        return out
+
+    # ------------------------------------------------------------ signals
+    def signal(self, name: str, required: bool = False) -> Signal | None:
+        """One canonical signal, from the first source the log satisfies.
+
+        Raises:
+            MappingError: For an unknown name, or when ``required`` and no source fits.
+        """
+        if name not in CANONICAL:
+            raise MappingError(
+                name, f"unknown signal (known: {', '.join(CANONICAL)})", path=self.path
+            )
+        if name not in self._signals:
+            sig, tried = resolve(self.mapping, name, self.topics)
+            self._signals[name] = sig
+            self._tried[name] = tried
+        sig = self._signals[name]
+        if sig is None and required:
+            raise MappingError(
+                name,
+                "not found in the log; give a mapping file (--mapping) that provides it",
+                self._tried.get(name),
+                self.path,
+            )
+        return sig
+
+    def tried(self, name: str) -> list[str]:
+        """The sources tried for a signal that was not found."""
+        self.signal(name)
+        return list(self._tried.get(name, []))
+
+    def available_signals(self) -> dict[str, Signal]:
+        """Every canonical signal the log provides."""
+        return {n: s for n in CANONICAL if (s := self.signal(n)) is not None}
+
+    def missing_for_replay(self) -> list[str]:
+        """Canonical signals the ESC replay needs that the log lacks (none means replay works)."""
+        missing = []
+        for need, alternatives in REPLAY_NEEDS.items():
+            if not any(self.signal(a) is not None for a in alternatives):
+                missing.append(need)
+        return missing
+
+    def signals(self, names: Collection[str] | None = None, base: str = "gyro") -> Signals:
+        """Canonical signals on a common time base: the timestamps of signal ``base`` (the gyro
+        clock by default). Values are linearly interpolated; outside a signal's span they are NaN.
+
+        Raises:
+            MappingError: When the base signal is missing.
+        """
+        base_sig = self.signal(base, required=True)
+        assert base_sig is not None
+        t = base_sig.time_ns
+        wanted = list(names) if names is not None else list(CANONICAL)
+        values: dict[str, FloatArray] = {}
+        sources: dict[str, str] = {}
+        for n in wanted:
+            s = self.signal(n)
+            if s is None:
+                continue
+            values[n] = interpolate(s.time_ns, s.values, t)
+            sources[n] = f"{s.source}"
+        return Signals(t, values, sources)
+
+
+@dataclass(frozen=True)
+class Signals:
+    """Canonical signals on one time base.
+
+    Attributes:
+        time_ns: int64 timestamps.
+        values: Signal name to (N, width) float64.
+        sources: Signal name to provenance.
+    """
+
+    time_ns: npt.NDArray[np.int64]
+    values: dict[str, FloatArray]
+    sources: dict[str, str]
+
+    def __getitem__(self, name: str) -> FloatArray:
+        return self.values[name]
+
+    def __contains__(self, name: object) -> bool:
+        return name in self.values
+
+    def to_frame(self) -> Any:
+        """A pandas DataFrame indexed by time (s, relative), columns ``signal[i]``."""
+        import pandas as pd
+
+        t0 = self.time_ns[0] if len(self.time_ns) else 0
+        cols: dict[str, FloatArray] = {}
+        for n, v in self.values.items():
+            for i in range(v.shape[1]):
+                cols[f"{n}[{i}]"] = v[:, i]
+        idx = pd.Index((self.time_ns - t0) * 1e-9, name="time_s")
+        return pd.DataFrame(cols, index=idx, copy=False)
+
+
+def interpolate(
+    t_src: npt.NDArray[np.int64], v: FloatArray, t: npt.NDArray[np.int64]
+) -> FloatArray:
+    """Linear interpolation of (N, k) values onto ``t``; NaN outside [t_src[0], t_src[-1]]."""
+    out = np.empty((len(t), v.shape[1]))
+    if len(t_src) == 0:
+        out[:] = np.nan
+        return out
+    x0 = t_src[0]
+    xs = (t_src - x0).astype(np.float64)
+    xt = (t - x0).astype(np.float64)
+    for i in range(v.shape[1]):
+        out[:, i] = np.interp(xt, xs, v[:, i], left=np.nan, right=np.nan)
+    return out
+
+
+def hold(
+    t_src: npt.NDArray[np.int64], v: FloatArray, t: npt.NDArray[np.int64]
+) -> tuple[FloatArray, npt.NDArray[np.int64]]:
+    """Zero-order hold: the last sample at or before each ``t`` (first sample before it).
+
+    Returns:
+        (values (len(t), k), age in ns of the held sample at each t; negative before the first).
+    """
+    idx = np.searchsorted(t_src, t, side="right") - 1
+    idx0 = np.clip(idx, 0, len(t_src) - 1)
+    return v[idx0], t - t_src[idx0]
+
+
+def load(
+    path: str | Path,
+    mapping: str | Path | Mapping | None = None,
+    topics: Collection[str] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> FlightLog:
+    """Read a log of any supported format (detected from its content).
+
+    Args:
+        path: File or folder (a ROS 2 bag folder, or a cubelog export folder).
+        mapping: A mapping file or object tried before the built-in presets.
+        topics: Only decode these topics.
+        progress: Progress callback.
+
+    Raises:
+        LogFormatError: When the log cannot be read.
+        ConfigError: When the mapping file is bad.
+    """
+    m = load_mapping(mapping) if isinstance(mapping, str | Path) else mapping
+    return FlightLog.from_parsed(read_log(path, topics=topics, progress=progress), m)

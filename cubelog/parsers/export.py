@@ -1,0 +1,196 @@
+"""cubelog's own export: a folder of one Parquet (or CSV) file per topic plus a JSON manifest.
+
+Layout of ``OUT/``::
+
+    cubelog-export.json     format marker, source format, metadata, and per topic: file, name,
+                            type, frame_id, units, static fields
+    topics/0000.parquet     one table per topic: column ``time_ns`` (int64) then the fields
+    ...
+
+The same layout with ``.csv`` files is the CSV export (values written with full float64
+precision, ``repr`` round-trip). Both read back to the same topics.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Collection, Sequence
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+
+from cubelog.errors import LogFormatError
+from cubelog.parsers.base import LogMeta, ParsedLog, Progress, check_times
+from cubelog.table import Topic
+
+FORMAT = "parquet"
+MANIFEST = "cubelog-export.json"
+MARKER = "cubelog-export"
+
+
+def detect(path: Path, head: bytes) -> bool:
+    """A folder holding ``cubelog-export.json`` (or that file itself)."""
+    if path.is_dir():
+        return (path / MANIFEST).is_file()
+    return path.name == MANIFEST
+
+
+def _manifest_for(
+    topics: Sequence[Topic], meta: LogMeta, kind: str, source_format: str
+) -> dict[str, Any]:
+    return {
+        "format": MARKER,
+        "version": 1,
+        "table_format": kind,
+        "source_format": source_format,
+        "start_ns": meta.start_ns,
+        "metadata": meta.metadata,
+        "params": meta.params,
+        "text": [list(t) for t in meta.text],
+        "topics": [
+            {
+                "file": f"topics/{i:04d}.{kind}",
+                "name": t.name,
+                "type": t.type,
+                "frame_id": t.frame_id,
+                "units": dict(t.units),
+                "static": {k: v for k, v in t.static.items()},
+                "count": len(t),
+            }
+            for i, t in enumerate(topics)
+        ],
+    }
+
+
+def write(
+    path: Path,
+    topics: Sequence[Topic],
+    meta: LogMeta,
+    *,
+    kind: str = "parquet",
+    source_format: str = "",
+) -> None:
+    """Write topics as a cubelog export folder (``kind`` is ``parquet`` or ``csv``).
+
+    Raises:
+        OSError: When the folder cannot be written.
+    """
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+    import pyarrow.parquet as pq
+
+    path = Path(path)
+    (path / "topics").mkdir(parents=True, exist_ok=True)
+    manifest = _manifest_for(topics, meta, kind, source_format)
+    for entry, t in zip(manifest["topics"], topics, strict=True):
+        arrays = {"time_ns": pa.array(np.asarray(t.time_ns, dtype=np.int64))}
+        for k, v in t.columns.items():
+            arrays[k] = pa.array(np.asarray(v))
+        table = pa.table(arrays)
+        target = path / entry["file"]
+        if kind == "parquet":
+            pq.write_table(table, target, compression="zstd")
+        else:
+            cols = {}
+            for k, v in arrays.items():
+                a = v.to_numpy(zero_copy_only=False)
+                cols[k] = pa.array([repr(float(x)) for x in a]) if a.dtype.kind == "f" else v
+            pacsv.write_csv(pa.table(cols), target)
+    (path / MANIFEST).write_text(json.dumps(manifest, indent=1, default=str) + "\n", "utf-8")
+
+
+def write_csv(path: Path, topics: Sequence[Topic], meta: LogMeta, source_format: str = "") -> None:
+    """Write topics as a CSV export folder."""
+    write(path, topics, meta, kind="csv", source_format=source_format)
+
+
+class Reader:
+    """Reader of a cubelog export folder (Parquet or CSV)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        if self.path.name == MANIFEST:
+            self.path = self.path.parent
+        self._manifest: dict[str, Any] | None = None
+
+    def open(self) -> None:
+        """Read and check the manifest.
+
+        Raises:
+            LogFormatError: For a missing or malformed manifest.
+        """
+        mpath = self.path / MANIFEST
+        try:
+            manifest = json.loads(mpath.read_text("utf-8"))
+        except (OSError, UnicodeDecodeError) as exc:
+            raise LogFormatError(mpath, f"cannot read the export manifest: {exc}") from None
+        except json.JSONDecodeError as exc:
+            raise LogFormatError(mpath, f"malformed JSON: {exc.msg}", exc.pos) from None
+        if not isinstance(manifest, dict) or manifest.get("format") != MARKER:
+            raise LogFormatError(mpath, "not a cubelog export manifest")
+        self._manifest = manifest
+
+    def close(self) -> None:
+        """Nothing to release."""
+        self._manifest = None
+
+    def __enter__(self) -> Reader:
+        self.open()
+        return self
+
+    def __exit__(
+        self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+    def read(
+        self, topics: Collection[str] | None = None, progress: Progress | None = None
+    ) -> ParsedLog:
+        """Read every topic table (or only ``topics``).
+
+        Raises:
+            LogFormatError: When a table is missing or unreadable.
+        """
+        import pyarrow.csv as pacsv
+        import pyarrow.parquet as pq
+
+        if self._manifest is None:
+            self.open()
+        m = self._manifest
+        assert m is not None
+        meta = LogMeta(
+            metadata={k: dict(v) for k, v in m.get("metadata", {}).items()},
+            params={k: float(v) for k, v in m.get("params", {}).items()},
+            text=[(int(a), str(b), str(c)) for a, b, c in m.get("text", [])],
+            start_ns=m.get("start_ns"),
+        )
+        result = ParsedLog(str(self.path), m.get("table_format", "parquet"), {}, meta)
+        entries = m.get("topics", [])
+        for i, e in enumerate(entries):
+            if topics is not None and e["name"] not in topics:
+                continue
+            f = self.path / e["file"]
+            try:
+                table = pq.read_table(f) if f.suffix == ".parquet" else pacsv.read_csv(f)
+            except Exception as exc:  # pyarrow raises many types
+                result.damage.warn(f"{e['name']}: table {f.name} unreadable ({exc}); skipped")
+                continue
+            if "time_ns" not in table.column_names:
+                result.damage.warn(f"{e['name']}: table {f.name} has no time_ns column; skipped")
+                continue
+            cols = {c: table.column(c).to_numpy() for c in table.column_names if c != "time_ns"}
+            topic = Topic(
+                e["name"],
+                e["type"],
+                table.column("time_ns").to_numpy().astype(np.int64),
+                cols,
+                e.get("frame_id", ""),
+                e.get("units", {}),
+                e.get("static", {}),
+            )
+            result.topics[topic.name] = check_times(topic, result.damage)
+            if progress is not None:
+                progress(i + 1, len(entries))
+        return result

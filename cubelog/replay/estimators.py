@@ -1,0 +1,118 @@
+"""The estimator protocol and the ESC estimator.
+
+Every estimator takes :class:`ReplayInputs` and returns an :class:`EstimatorOutput`: a trace
+(time, p_hat(t) and its internals) and a summary. Replay, compare and reports treat every
+estimator alike through :data:`ESTIMATORS`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from cubelog.model.esc import coefficients, esc_run, geometry_terms_all, initial_state
+from cubelog.model.geometry import geo_array
+from cubelog.model.params import Params
+from cubelog.replay.inputs import ReplayInputs
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass
+class Trace:
+    """An estimator's output over time.
+
+    Attributes:
+        time_ns: Timestamps of the trace rows.
+        com: (M, 3) CoM estimate, m, body FRD.
+        internals: Named (M, 3) internal signals (for the ESC: ``gamma``, ``v``, ``delta_t``).
+    """
+
+    time_ns: npt.NDArray[np.int64]
+    com: FloatArray
+    internals: dict[str, FloatArray] = field(default_factory=dict)
+
+
+@dataclass
+class EstimatorOutput:
+    """What an estimator returns: trace, observability and timing."""
+
+    name: str
+    trace: Trace
+    observable: tuple[bool, bool, bool]
+    seconds: float
+    notes: list[str] = field(default_factory=list)
+
+
+class Estimator(Protocol):
+    """The estimator protocol."""
+
+    name: str
+
+    def run(self, inputs: ReplayInputs, params: Params, stride: int = 1) -> EstimatorOutput:
+        """Estimate the CoM over the inputs (trace every ``stride``-th sample)."""
+        ...
+
+
+def observability(inputs: ReplayInputs) -> tuple[tuple[bool, bool, bool], list[str]]:
+    """Which axes the dither makes observable: x and y need d2 (on z), z needs d1 (on x, y)."""
+    d = inputs.dither[inputs.active] if inputs.active.any() else inputs.dither[:0]
+    has_d1 = bool(len(d)) and bool(np.any(d[:, 0] != 0.0) or np.any(d[:, 1] != 0.0))
+    has_d2 = bool(len(d)) and bool(np.any(d[:, 2] != 0.0))
+    notes = []
+    if not has_d2:
+        notes.append("no dither on z (d2): x and y of the CoM are not observable")
+    if not has_d1:
+        notes.append("no dither on x/y (d1): z of the CoM is not observable")
+    return (has_d2, has_d2, has_d1), notes
+
+
+class EscEstimator:
+    """The ESC estimator of Sec. III-B (compiled kernel, see :mod:`cubelog.model.esc`)."""
+
+    name = "esc"
+
+    def run(self, inputs: ReplayInputs, params: Params, stride: int = 1) -> EstimatorOutput:
+        """Run the ESC on the inputs."""
+        t0 = time.perf_counter()
+        geo = geo_array(params.vehicle)
+        tg, fo = geometry_terms_all(inputs.thrust, inputs.servo, geo)
+        n = len(inputs)
+        m = (n + stride - 1) // stride
+        phat, gamma, v, dtq = (np.empty((m, 3)) for _ in range(4))
+        ext = inputs.dw_ext is not None
+        dw = inputs.dw_ext if inputs.dw_ext is not None else np.zeros((1, 3))
+        esc_run(
+            initial_state(params.esc.p0),
+            coefficients(params.esc, inputs.dt, ext),
+            inputs.gyro,
+            tg,
+            fo,
+            inputs.dither,
+            inputs.active,
+            dw,
+            phat,
+            gamma,
+            v,
+            dtq,
+            stride,
+        )
+        obs, notes = observability(inputs)
+        trace = Trace(inputs.time_ns[::stride], phat, {"gamma": gamma, "v": v, "delta_t": dtq})
+        return EstimatorOutput(self.name, trace, obs, time.perf_counter() - t0, notes)
+
+
+ESTIMATORS: dict[str, Any] = {"esc": EscEstimator}
+
+
+def get_estimator(name: str) -> Estimator:
+    """An estimator by name.
+
+    Raises:
+        KeyError: For an unknown name.
+    """
+    return ESTIMATORS[name]()  # type: ignore[no-any-return]

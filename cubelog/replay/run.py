@@ -1,0 +1,279 @@
+"""Replay an estimator on a log: parameters, inputs, estimator, fidelity check, summary."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import zipfile
+from dataclasses import dataclass, field
+from io import BytesIO
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from cubelog.errors import ConfigError, LogFormatError, ReplayError
+from cubelog.log.flightlog import FlightLog, hold
+from cubelog.model.params import (
+    Params,
+    params_from_dict,
+    parse_toml,
+    read_toml_text,
+    update_dataclass,
+)
+from cubelog.replay.estimators import ESTIMATORS, EstimatorOutput, Trace, get_estimator
+from cubelog.replay.inputs import ReplayInputs, build_inputs
+
+FloatArray = npt.NDArray[np.float64]
+
+CONVERGENCE_TOL_M = 0.002
+MIN_DITHER_S = 20.0
+"""Shorter dithering than this leaves every axis unobservable (the estimate has not converged)."""
+
+
+def params_for_log(
+    log: FlightLog, params_file: str | Path | None = None, overrides: list[str] | None = None
+) -> tuple[Params, str]:
+    """The parameters a replay uses, and where they came from.
+
+    Order: the onboard parameters stored in the log (``cubelog.vehicle`` metadata) or Table 1
+    defaults, then a parameter TOML file, then ``KEY=VALUE`` overrides (``esc.g1=2.0``).
+
+    Raises:
+        ConfigError: For a bad file or override.
+    """
+    origin = "Table 1 defaults"
+    params = Params()
+    rec = log.meta.metadata.get("cubelog.vehicle")
+    if rec and "toml" in rec:
+        try:
+            params = params_from_dict(
+                parse_toml(rec["toml"], "log metadata cubelog.vehicle"),
+                "log metadata cubelog.vehicle",
+            )
+            origin = "onboard parameters from the log"
+        except ConfigError as exc:
+            raise LogFormatError(log.path, f"bad vehicle metadata: {exc.one_line()}") from None
+    if params_file is not None:
+        text = read_toml_text(params_file)
+        params = update_dataclass(params, parse_toml(text, str(params_file)), str(params_file))
+        origin += f" + {params_file}"
+    for ov in overrides or []:
+        key, sep, value = ov.partition("=")
+        if not sep:
+            raise ConfigError("--set", f"expected SECTION.KEY=VALUE, got {ov!r}")
+        parts = key.strip().split(".")
+        try:
+            doc = parse_toml(f"v = {value.strip()}", "--set")["v"]
+        except ConfigError:
+            doc = value.strip()
+        table: dict[str, Any] = {parts[-1]: doc}
+        for p in reversed(parts[:-1]):
+            table = {p: table}
+        params = update_dataclass(params, table, "--set")
+        origin += f" + {ov}"
+    return params, origin
+
+
+def convergence_time(
+    t_s: FloatArray,
+    est: FloatArray,
+    ref: FloatArray,
+    axes: npt.NDArray[np.bool_],
+    tol: float = CONVERGENCE_TOL_M,
+) -> float | None:
+    """Time after which the estimate stays within ``tol`` of ``ref`` on every observable axis."""
+    if not axes.any() or len(t_s) == 0:
+        return None
+    err = np.max(np.abs(est[:, axes] - ref[axes]), axis=1)
+    out = np.flatnonzero(err > tol)
+    if len(out) == 0:
+        return float(t_s[0])
+    if out[-1] == len(t_s) - 1:
+        return None
+    return float(t_s[out[-1] + 1])
+
+
+@dataclass
+class ReplayResult:
+    """A replay: the summary (the ``--json`` object), the trace, and what went into it."""
+
+    summary: dict[str, Any]
+    trace: Trace
+    details: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def estimator(self) -> str:
+        """Estimator name."""
+        return str(self.summary["estimator"])
+
+    def to_frame(self) -> Any:
+        """The trace as a pandas DataFrame (time in s since the first sample)."""
+        import pandas as pd
+
+        t = (self.trace.time_ns - self.trace.time_ns[0]) * 1e-9
+        cols = {f"com_{a}": self.trace.com[:, i] for i, a in enumerate("xyz")}
+        for name, v in self.trace.internals.items():
+            for i, a in enumerate("xyz"):
+                cols[f"{name}_{a}"] = v[:, i]
+        return pd.DataFrame(cols, index=pd.Index(t, name="time_s"))
+
+    def save(self, path: str | Path) -> None:
+        """Write one archive: ``summary.json``, ``details.json`` and ``trace.parquet``."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        cols: dict[str, Any] = {"time_ns": pa.array(self.trace.time_ns)}
+        for i, a in enumerate("xyz"):
+            cols[f"com_{a}"] = pa.array(self.trace.com[:, i])
+        for name, v in self.trace.internals.items():
+            for i, a in enumerate("xyz"):
+                cols[f"{name}_{a}"] = pa.array(v[:, i])
+        buf = BytesIO()
+        pq.write_table(pa.table(cols), buf, compression="zstd")
+        with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED) as z:
+            z.writestr("cubelog-result.json", json.dumps({"kind": "replay", "version": 1}))
+            z.writestr("summary.json", json.dumps(self.summary, indent=1))
+            z.writestr("details.json", json.dumps(self.details, indent=1, default=str))
+            z.writestr("trace.parquet", buf.getvalue())
+
+    @classmethod
+    def load(cls, path: str | Path) -> ReplayResult:
+        """Read an archive written by :meth:`save`.
+
+        Raises:
+            LogFormatError: When the file is not a cubelog replay result.
+        """
+        import pyarrow.parquet as pq
+
+        try:
+            with zipfile.ZipFile(path) as z:
+                kind = json.loads(z.read("cubelog-result.json"))
+                if kind.get("kind") != "replay":
+                    raise LogFormatError(path, "not a cubelog replay result")
+                summary = json.loads(z.read("summary.json"))
+                details = json.loads(z.read("details.json"))
+                table = pq.read_table(BytesIO(z.read("trace.parquet")))
+        except (zipfile.BadZipFile, KeyError, OSError, json.JSONDecodeError) as exc:
+            raise LogFormatError(path, f"not a readable cubelog result ({exc})") from None
+        cols = {c: table.column(c).to_numpy() for c in table.column_names}
+        com = np.column_stack([cols.pop(f"com_{a}") for a in "xyz"])
+        t = cols.pop("time_ns").astype(np.int64)
+        names = sorted({c.rsplit("_", 1)[0] for c in cols})
+        internals = {n: np.column_stack([cols[f"{n}_{a}"] for a in "xyz"]) for n in names}
+        return cls(summary, Trace(t, com, internals), details)
+
+
+def _truth(log: FlightLog, truth: tuple[float, float, float] | None) -> FloatArray | None:
+    if truth is not None:
+        return np.asarray(truth, dtype=np.float64)
+    sig = log.signal("com_true")
+    if sig is None or len(sig) == 0:
+        return None
+    return np.asarray(sig.values[-1], dtype=np.float64)
+
+
+def replay(
+    log: FlightLog,
+    estimator: str = "esc",
+    params: Params | None = None,
+    servo: str = "measured",
+    differentiator: str = "causal",
+    check: bool = False,
+    truth: tuple[float, float, float] | None = None,
+    inputs: ReplayInputs | None = None,
+    params_origin: str = "",
+) -> ReplayResult:
+    """Replay an estimator on a log.
+
+    Args:
+        log: The log.
+        estimator: A name from :data:`cubelog.replay.estimators.ESTIMATORS`.
+        params: Parameters (default: the log's onboard parameters or Table 1).
+        servo: ``measured`` or ``model`` servo angles.
+        differentiator: ``causal`` (onboard) or ``smooth`` (offline).
+        check: Compare with the logged onboard estimate (``check_max_diff_m``).
+        truth: The true CoM, when the log does not carry it.
+        inputs: Prepared inputs (to share between estimators).
+
+    Raises:
+        MappingError: When the log lacks a needed signal.
+        ReplayError: For an unknown estimator or a log that cannot be replayed.
+    """
+    if estimator not in ESTIMATORS:
+        raise ReplayError(f"unknown estimator {estimator!r} (known: {', '.join(ESTIMATORS)})")
+    if params is None:
+        params, params_origin = params_for_log(log)
+    if inputs is None:
+        inputs = build_inputs(log, params, servo=servo, differentiator=differentiator)
+    out: EstimatorOutput = get_estimator(estimator).run(inputs, params)
+    warnings = list(inputs.warnings) + list(out.notes)
+    obs = np.array(out.observable, dtype=bool)
+    dither_s = float(np.count_nonzero(inputs.active) * inputs.dt)
+    if dither_s < MIN_DITHER_S and obs.any():
+        warnings.append(
+            f"the estimator ran (dithered) for only {dither_s:.1f} s, less than "
+            f"{MIN_DITHER_S:g} s: no axis is observable yet, no estimate is reported"
+        )
+        obs[:] = False
+    t_s = (out.trace.time_ns - inputs.time_ns[0]) * 1e-9
+    final = out.trace.com[-1]
+    com: list[float | None] = [float(final[i]) if obs[i] else None for i in range(3)]
+    ref = _truth(log, truth)
+    err = None
+    if ref is not None:
+        err = [
+            None if c is None else round((c - r) * 1000.0, 6) for c, r in zip(com, ref, strict=True)
+        ]
+    conv = convergence_time(t_s, out.trace.com, ref if ref is not None else final, obs)
+    summary: dict[str, Any] = {
+        "estimator": estimator,
+        "com": com,
+        "com_true": None if ref is None else [float(x) for x in ref],
+        "error_mm": err,
+        "convergence_s": conv,
+        "convergence_reference": "truth" if ref is not None else "final estimate",
+        "samples": len(inputs),
+        "duration_s": float(t_s[-1]) if len(t_s) else 0.0,
+        "dither_s": dither_s,
+        "observable": [bool(x) for x in obs],
+        "warnings": warnings,
+    }
+    if check:
+        summary["check_max_diff_m"] = check_against_onboard(log, out.trace)
+    details = {
+        "log": log.path,
+        "format": log.format,
+        "params": params_origin or "given",
+        "params_values": dataclasses.asdict(params),
+        "sources": inputs.sources,
+        "align_error_ns": inputs.align_error_ns,
+        "servo": servo,
+        "differentiator": differentiator,
+        "compute_s": out.seconds,
+    }
+    summary["align_error_ns"] = inputs.align_error_ns
+    return ReplayResult(summary, out.trace, details)
+
+
+def check_against_onboard(log: FlightLog, trace: Trace) -> float:
+    """Largest difference between a trace and the logged onboard estimate, m.
+
+    Raises:
+        ReplayError: When the log has no onboard estimate.
+    """
+    est = log.signal("com_est")
+    if est is None:
+        raise ReplayError(
+            f"{log.path}: --check needs the onboard CoM estimate (com_est), "
+            "which the log does not have"
+        )
+    idx = np.searchsorted(trace.time_ns, est.time_ns)
+    ok = (idx < len(trace.time_ns)) & (
+        trace.time_ns[np.clip(idx, 0, len(idx) and len(trace.time_ns) - 1)] == est.time_ns
+    )
+    if not ok.any():
+        vals, _ = hold(trace.time_ns, trace.com, est.time_ns)
+        return float(np.max(np.abs(vals - est.values)))
+    return float(np.max(np.abs(trace.com[idx[ok]] - est.values[ok])))

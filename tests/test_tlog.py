@@ -1,0 +1,387 @@
+"""MAVLink tlog reader and writer: real logs, damage, round trips, pymavlink cross-checks, fuzz."""
+
+from __future__ import annotations
+
+import os
+import struct
+import tempfile
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+os.environ["MAVLINK20"] = "1"
+
+from cubelog import schema
+from cubelog.errors import LogFormatError
+from cubelog.parsers import detect_format, read_log, tlog
+from cubelog.parsers.base import LogMeta
+from cubelog.table import Topic
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+REAL = SHARED / "data" / "real" / "tlog"
+SMALL = REAL / "small.tlog"
+VTOL = REAL / "vtol.tlog"
+DAMAGED = REAL / "2023-04-18 11-03-34.tlog"
+
+# SOURCES.md, appendix: message type -> count (a selection per file) and totals
+EXPECTED = {
+    "vtol.tlog": (23894, 41, 0, {
+        "ATTITUDE": 888, "RAW_IMU": 795, "SCALED_IMU2": 796, "AHRS": 810, "AHRS2": 889,
+        "AHRS3": 888, "SERVO_OUTPUT_RAW": 797, "RC_CHANNELS": 798, "RC_CHANNELS_RAW": 798,
+        "VIBRATION": 812, "GPS_RAW_INT": 799, "GLOBAL_POSITION_INT": 807, "VFR_HUD": 878,
+        "EKF_STATUS_REPORT": 812, "PARAM_VALUE": 1147, "MISSION_ITEM": 260, "STATUSTEXT": 10,
+        "HEARTBEAT": 199, "SIMSTATE": 889,
+    }),
+    "small.tlog": (35912, 46, 4, {
+        "ATTITUDE": 5245, "AHRS2": 5245, "RAW_IMU": 528, "SCALED_IMU2": 528,
+        "SERVO_OUTPUT_RAW": 528, "RC_CHANNELS": 528, "MANUAL_CONTROL": 1450,
+        "NAMED_VALUE_FLOAT": 4224, "VFR_HUD": 3060, "GPS_INPUT": 1011, "BATTERY_STATUS": 792,
+        "VIBRATION": 792, "PARAM_VALUE": 888, "HEARTBEAT": 1056, "STATUSTEXT": 4,
+        "COMMAND_ACK": 9, "SYSTEM_TIME": 794,
+    }),
+    "2023-04-18 11-03-34.tlog": (50136, 44, 1967, {
+        "ATTITUDE": 6210, "AHRS2": 6210, "RAW_IMU": 627, "SCALED_IMU2": 627,
+        "SERVO_OUTPUT_RAW": 627, "MANUAL_CONTROL": 7463, "PARAM_VALUE": 4443,
+        "DISTANCE_SENSOR": 919, "HEARTBEAT": 1257, "NAMED_VALUE_FLOAT": 5016, "STATUSTEXT": 28,
+    }),
+}
+
+
+def _by_type(log: object) -> Counter[str]:
+    c: Counter[str] = Counter()
+    for t in log.topics.values():  # type: ignore[attr-defined]
+        c[t.type] += len(t)
+    return c
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_real_counts(name: str) -> None:
+    total, n_types, bad, some = EXPECTED[name]
+    path = REAL / name
+    assert detect_format(path) == "tlog"
+    log = read_log(path)
+    counts = _by_type(log)
+    assert sum(counts.values()) == total
+    assert len(counts) == n_types
+    assert log.damage.bad_frames == bad
+    assert log.damage.bytes_skipped == 0
+    assert not log.damage.truncated
+    for k, v in some.items():
+        assert counts[k] == v, k
+    assert log.meta.start_ns is not None and log.meta.start_ns > 1.5e18
+    assert log.meta.params and log.meta.text
+
+
+def test_real_columns_match_pymavlink() -> None:
+    """Field values and timestamps of vtol.tlog equal pymavlink's per-message decode."""
+    from pymavlink import mavutil
+
+    log = read_log(VTOL)
+    conn = mavutil.mavlink_connection(str(VTOL))
+    ref: dict[str, list[tuple[float, float, float]]] = {"RAW_IMU": [], "ATTITUDE": []}
+    stamps: list[float] = []
+    servo: list[int] = []
+    while True:
+        m = conn.recv_match(type=["RAW_IMU", "ATTITUDE", "SERVO_OUTPUT_RAW"])
+        if m is None:
+            break
+        if m.get_type() == "RAW_IMU":
+            ref["RAW_IMU"].append((m.xacc, m.ygyro, m.time_usec))
+            stamps.append(m._timestamp)
+        elif m.get_type() == "ATTITUDE":
+            ref["ATTITUDE"].append((m.roll, m.yawspeed, m.time_boot_ms))
+        else:
+            servo.append(m.servo3_raw)
+    raw = log.topics["RAW_IMU"]
+    np.testing.assert_array_equal(
+        np.column_stack([raw.columns["xacc"], raw.columns["ygyro"], raw.columns["time_usec"]]),
+        np.array(ref["RAW_IMU"]),
+    )
+    np.testing.assert_allclose(raw.time_ns / 1e9, stamps, rtol=0, atol=2e-6)
+    att = log.topics["ATTITUDE"]
+    np.testing.assert_array_equal(att.columns["roll"], np.float32([r[0] for r in ref["ATTITUDE"]]))
+    np.testing.assert_array_equal(att.columns["time_boot_ms"], [r[2] for r in ref["ATTITUDE"]])
+    np.testing.assert_array_equal(log.topics["SERVO_OUTPUT_RAW"].columns["servo3_raw"], servo)
+    assert att.units["roll"] == "rad"
+
+
+def test_sources_and_meta() -> None:
+    log = read_log(SMALL)
+    # several sources of HEARTBEAT: the most frequent keeps the plain name
+    hb = {k: len(v) for k, v in log.topics.items() if v.type == "HEARTBEAT"}
+    assert sum(hb.values()) == 1056 and len(hb) == 4
+    assert hb["HEARTBEAT"] == max(hb.values())
+    assert all("@" in k for k in hb if k != "HEARTBEAT")
+    assert "HEARTBEAT@1.1" in hb
+    # char[] fields: dropped when varying, static when constant
+    nvf = log.topics["NAMED_VALUE_FLOAT"]
+    assert "name" not in nvf.columns and "value" in nvf.columns
+    assert "SYSID_THISMAV" in log.meta.params
+    assert all(isinstance(sev, str) for _, sev, _ in log.meta.text)
+    # v2 payloads truncated of trailing zeros are zero-padded: decoded values still sane
+    att = log.topics["ATTITUDE"]
+    assert np.all(np.abs(att.columns["roll"]) < 3.2)
+
+
+def test_topic_filter() -> None:
+    with tlog.Reader(VTOL) as r:
+        log = r.read(topics=["RAW_IMU"])
+    assert list(log.topics) == ["RAW_IMU"]
+    assert log.undecoded["ATTITUDE"] == ("ATTITUDE", 888)
+    assert log.meta.params  # PARAM_VALUE still fills meta.params
+
+
+def test_damaged_resync(tmp_path: Path) -> None:
+    data = SMALL.read_bytes()[:200_000]
+    full = read_log(SMALL)
+    ref = tlog.scan(np.frombuffer(data, np.uint8).copy())
+    n_ref = ref.pos.size
+    bad = bytearray(data)
+    garbage = bytes(range(37)) * 3
+    cut = 100_000
+    bad[cut:cut] = garbage  # garbage inside the file
+    bad = bad[:-7]  # cut inside the last record
+    p = tmp_path / "bad.tlog"
+    p.write_bytes(bytes(bad))
+    with tlog.Reader(p) as r:
+        log = r.read()
+    n = sum(len(t) for t in log.topics.values())
+    assert log.damage.truncated
+    assert log.damage.bytes_skipped >= len(garbage)
+    # at most the record hit by the garbage and the cut last record are lost
+    assert n_ref - 2 <= n <= n_ref
+    assert full.meta.start_ns == log.meta.start_ns
+
+
+def test_detect_first_frame_bad(tmp_path: Path) -> None:
+    """A tlog whose first frame has a bad CRC is still detected and read."""
+    data = bytearray(SMALL.read_bytes()[:20_000])
+    ref = tlog.scan(np.frombuffer(bytes(data), np.uint8).copy())
+    plen = data[9]
+    data[8 + 10 + plen] ^= 0xFF  # first CRC byte
+    p = tmp_path / "first_bad.tlog"
+    p.write_bytes(bytes(data))
+    assert tlog.detect(p, bytes(data[:64]))
+    log = read_log(p)
+    assert log.damage.bad_frames == ref.bad_frames + 1 and log.damage.bytes_skipped == 0
+    assert sum(len(t) for t in log.topics.values()) == ref.pos.size - 1
+
+
+def test_not_a_tlog(tmp_path: Path) -> None:
+    p = tmp_path / "x.tlog"
+    p.write_bytes(b"\x00" * 1000)
+    assert not tlog.detect(p, p.read_bytes()[:64])
+    with pytest.raises(LogFormatError), tlog.Reader(p) as r:
+        r.read()
+    assert not tlog.detect(SHARED / "data/real/dataflash/small.BIN", b"\xa3\x95\x80" + b"\0" * 61)
+
+
+# ---------------------------------------------------------------------------------------------
+# writer
+
+
+def _schema_topics(n: int, seed: int = 0, t0: int = 1_760_000_000_123_456_789) -> list[Topic]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for k, spec in enumerate(schema.TOPICS):
+        m = n if spec.name == "/imu" else max(1, n // 5)
+        t = t0 + np.cumsum(rng.integers(1_000, 3_000_000, m)) + k
+        cols = {f: rng.normal(scale=3.0, size=m) for f in spec.fields}
+        out.append(Topic(spec.name, spec.type, t.astype(np.int64), cols, spec.frame_id))
+    return out
+
+
+META = LogMeta(
+    metadata={"cubelog.vehicle": {"toml": "[vehicle]\nmass = 1.5\nname = 'cube ü'\n" * 20},
+              "cubelog.scenario": {"toml": "x = 1\n"}},
+    params={"MASS": 1.5, "A_VERY_LONG_PARAMETER_NAME": 2.0},
+)
+
+
+def test_write_roundtrip(tmp_path: Path) -> None:
+    topics = _schema_topics(2000)
+    p = tmp_path / "out.tlog"
+    tlog.write(p, topics, META)
+    assert detect_format(p) == "tlog"
+    log = read_log(p)
+    assert log.damage.ok, log.damage.warnings
+    back = tlog.schema_topics(log)
+    assert list(back) == [s.name for s in schema.TOPICS]
+    for t in topics:
+        b = back[t.name]
+        np.testing.assert_array_equal(b.time_ns, t.time_ns // 1000 * 1000)
+        for f, v in t.columns.items():
+            np.testing.assert_array_equal(b.columns[f], v.astype(np.float32), err_msg=f)
+        assert b.units == {k: u for k, (u, _) in schema.BY_NAME[t.name].fields.items()}
+    assert log.meta.metadata == META.metadata
+    assert log.meta.params["MASS"] == 1.5
+    assert log.meta.params["A_VERY_LONG_PARA"] == 2.0
+    assert log.meta.start_ns == min(int(t.time_ns[0]) for t in topics) // 1000 * 1000
+    imu = log.topics["HIGHRES_IMU"]
+    np.testing.assert_array_equal(imu.columns["time_usec"], topics[0].time_ns // 1000)
+    assert np.all(imu.columns["fields_updated"] == 0x3F)
+
+
+def test_write_shared_stamps(tmp_path: Path) -> None:
+    """Topics stamped at the same instants (one control step) demultiplex and are no damage."""
+    t = 1_760_000_000_000_000_000 + np.arange(100, dtype=np.int64) * 1_000_000
+    rng = np.random.default_rng(2)
+    topics = [Topic(s.name, s.type, t, {f: rng.normal(size=100) for f in s.fields})
+              for s in schema.TOPICS]
+    p = tmp_path / "shared.tlog"
+    tlog.write(p, topics)
+    log = read_log(p)
+    assert log.damage.ok, log.damage.warnings
+    back = tlog.schema_topics(log)
+    for x in topics:
+        np.testing.assert_array_equal(back[x.name].time_ns, t)
+        for f, v in x.columns.items():
+            np.testing.assert_array_equal(back[x.name].columns[f], v.astype(np.float32))
+
+
+def test_write_crosscheck_pymavlink(tmp_path: Path) -> None:
+    """pymavlink's own tlog reader sees the same messages, values and timestamps."""
+    from pymavlink import mavutil
+
+    topics = _schema_topics(300, seed=3)
+    p = tmp_path / "out.tlog"
+    tlog.write(p, topics, META)
+    conn = mavutil.mavlink_connection(str(p))
+    counts: Counter[str] = Counter()
+    gyro: list[tuple[float, float]] = []
+    thrust: list[float] = []
+    bad = 0
+    while True:
+        m = conn.recv_match()
+        if m is None:
+            break
+        if m.get_type() == "BAD_DATA":
+            bad += 1
+            continue
+        counts[m.get_type()] += 1
+        if m.get_type() == "HIGHRES_IMU":
+            gyro.append((m.xgyro, m._timestamp))
+        elif m.get_type() == "ACTUATOR_OUTPUT_STATUS" and m.active == 0x0F:
+            thrust.append(m.actuator[2])
+    assert bad == 0
+    assert counts["HIGHRES_IMU"] == 300
+    assert counts["ATTITUDE_QUATERNION"] == 60 and counts["ATT_POS_MOCAP"] == 60
+    assert counts["ACTUATOR_OUTPUT_STATUS"] == 120
+    assert counts["DEBUG_FLOAT_ARRAY"] == 360
+    assert counts["PARAM_VALUE"] == 2
+    imu = topics[0]
+    np.testing.assert_array_equal([g for g, _ in gyro],
+                                  imu.columns["angular_velocity.x"].astype(np.float32))
+    np.testing.assert_allclose([s for _, s in gyro], imu.time_ns / 1e9, rtol=0, atol=2e-6)
+    np.testing.assert_array_equal(thrust, topics[4].columns["effort[2]"].astype(np.float32))
+
+
+def test_write_engines_identical(tmp_path: Path) -> None:
+    """The compiled packer writes exactly the bytes pymavlink's pack() writes."""
+    topics = _schema_topics(400, seed=7)
+    a, b = tmp_path / "a.tlog", tmp_path / "b.tlog"
+    tlog.write(a, topics, META, engine="numpy")
+    tlog.write(b, topics, META, engine="pymavlink")
+    assert a.read_bytes() == b.read_bytes()
+    with pytest.raises(ValueError):
+        tlog.write(a, topics, META, engine="nope")
+
+
+def test_write_skips_unknown_topic(tmp_path: Path) -> None:
+    t = Topic("/other", "x", np.array([1, 2], np.int64), {"a": np.zeros(2)})
+    with pytest.warns(UserWarning):
+        tlog.write(tmp_path / "o.tlog", [t, *_schema_topics(5)], LogMeta())
+    with pytest.raises(ValueError):
+        tlog.write(tmp_path / "o.tlog",
+                   [Topic("/imu", "x", np.array([1], np.int64), {"a": np.zeros(1)})])
+
+
+# ---------------------------------------------------------------------------------------------
+# fuzz
+
+_FUZZ_SRC = {"v2": SMALL.read_bytes()[:8192] if SMALL.exists() else b"",
+             "v1": VTOL.read_bytes()[:8192] if VTOL.exists() else b""}
+_FUZZ_DIR = Path(tempfile.mkdtemp(prefix="cubelog-fuzz-tlog-"))
+
+_ops = st.lists(
+    st.one_of(
+        st.tuples(st.just("flip"), st.integers(0, 8191), st.integers(0, 7)),
+        st.tuples(st.just("cut"), st.integers(0, 8191), st.just(0)),
+        st.tuples(st.just("splice"), st.integers(0, 8191), st.integers(0, 8191)),
+        st.tuples(st.just("junk"), st.integers(0, 8191), st.integers(1, 64)),
+    ),
+    min_size=1,
+    max_size=6,
+)
+
+
+def _mutate(data: bytes, ops: list[tuple[str, int, int]]) -> bytes:
+    b = bytearray(data)
+    for op, a, c in ops:
+        if not b:
+            break
+        a %= len(b)
+        if op == "flip":
+            b[a] ^= 1 << c
+        elif op == "cut":
+            b = b[:a]
+        elif op == "splice":
+            c %= len(b)
+            chunk = b[c : c + 300]
+            b[a:a] = chunk
+        else:
+            b[a:a] = struct.pack("<Q", a * 2654435761 % 2**64)[: c % 8 + 1] * (c // 8 + 1)
+    return bytes(b)
+
+
+@settings(max_examples=1000, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@given(src=st.sampled_from(["v1", "v2"]), ops=_ops)
+def test_fuzz(src: str, ops: list[tuple[str, int, int]]) -> None:
+    data = _mutate(_FUZZ_SRC[src], ops)
+    p = _FUZZ_DIR / "f.tlog"
+    p.write_bytes(data)
+    t0 = time.perf_counter()
+    try:
+        with tlog.Reader(p) as r:
+            log = r.read()
+    except LogFormatError:
+        return
+    finally:
+        assert time.perf_counter() - t0 < 10
+    for t in log.topics.values():
+        assert len(t.time_ns) == len(t)
+        assert np.all(np.diff(t.time_ns) >= 0)
+
+
+def test_mapping_snippet(tmp_path: Path) -> None:
+    """The mapping entries in docs/formats-mavlink.md find every signal in both writers' files."""
+    from cubelog.log.flightlog import FlightLog
+    from cubelog.log.mapping import load_mapping
+    from cubelog.parsers import dataflash
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "formats-mavlink.md").read_text()
+    block = doc.split("```toml\n", 1)[1].split("```", 1)[0]
+    (tmp_path / "m.toml").write_text(block)
+    mapping = load_mapping(tmp_path / "m.toml")
+    topics = _schema_topics(200, seed=11)
+    tlog.write(tmp_path / "a.tlog", topics, META)
+    dataflash.write(tmp_path / "a.bin", topics, META)
+    fa = FlightLog.from_parsed(read_log(tmp_path / "a.tlog"), mapping)
+    fb = FlightLog.from_parsed(read_log(tmp_path / "a.bin"), mapping)
+    names = ["gyro", "accel", "attitude", "position", "position_sp", "attitude_sp", "thrust_cmd",
+             "servo_cmd", "servo_meas", "wrench_des", "dither", "com_est", "com_true"]
+    for name in names:
+        a, b = fa.signal(name), fb.signal(name)
+        assert a is not None and b is not None, name
+        assert a.topic != b.topic
+        np.testing.assert_array_equal(a.time_ns, b.time_ns)
+        np.testing.assert_allclose(a.values, b.values, rtol=1e-6, atol=1e-6, err_msg=name)
+    gyro = fb.signal("gyro")
+    assert gyro is not None
+    np.testing.assert_array_equal(gyro.values[:, 0], topics[0].columns["angular_velocity.x"])
