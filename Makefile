@@ -14,10 +14,11 @@ $(VENV)/.installed: pyproject.toml
 
 venv: $(VENV)/.installed
 
-## demo: simulate Experiment 1 (hover-com) and print its summary
+## demo: simulate Experiment 1 (hover-com), then replay the ESC on its log, estimate beside truth
 demo: venv
 	mkdir -p $(OUT)
 	$(BIN)/cubelog simulate --scenario hover-com --seed 1 --out $(OUT)/hover-com.mcap
+	$(BIN)/cubelog replay $(OUT)/hover-com.mcap --check --out $(OUT)/hover-com-esc.cubelog
 
 ## test: the whole test suite
 test: venv
@@ -31,6 +32,11 @@ lint: venv
 ## bench: the benchmarks (figures printed, last line JSON)
 bench: venv
 	$(BIN)/python benchmarks/bench_sim.py
+	$(BIN)/python benchmarks/bench_replay.py
+	$(BIN)/python benchmarks/bench_parse.py
 
+## clean: outputs, tool caches and numba's compile cache (numba does not notice edits in
+## functions a cached kernel calls from another module: clean after changing cubelog/model)
 clean:
 	rm -rf $(OUT) .pytest_cache .mypy_cache
+	find cubelog -name '*.nbi' -delete -o -name '*.nbc' -delete

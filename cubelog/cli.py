@@ -31,7 +31,8 @@ app = typer.Typer(
 )
 
 err_console = Console(stderr=True)
-out_console = Console()
+# Tables keep their columns when piped or captured (rich assumes 80 columns there).
+out_console = Console(width=None if sys.stdout.isatty() else 160)
 
 
 def error_line(message: str) -> None:
@@ -91,6 +92,29 @@ class Scenarios(StrEnum):
     transport = "transport"
 
 
+class SimFormat(StrEnum):
+    mcap = "mcap"
+    ros1 = "ros1"
+    ros2 = "ros2"
+    tlog = "tlog"
+    bin = "bin"
+    ulog = "ulog"
+    parquet = "parquet"
+    csv = "csv"
+
+
+SIM_FORMATS = {
+    "mcap": "mcap",
+    "ros1": "ros1",
+    "ros2": "ros2",
+    "tlog": "tlog",
+    "bin": "dataflash",
+    "ulog": "ulog",
+    "parquet": "parquet",
+    "csv": "csv",
+}
+
+
 class OnOff(StrEnum):
     on = "on"
     off = "off"
@@ -129,7 +153,9 @@ def simulate(
     ] = None,
     duration: Annotated[float | None, typer.Option(help="Flight time, s.")] = None,
     seed: Annotated[int | None, typer.Option(help="Random seed.")] = None,
-    fmt: Annotated[str, typer.Option("--format", help="Log format to write.")] = "mcap",
+    fmt: Annotated[
+        SimFormat, typer.Option("--format", help="Log format to write.")
+    ] = SimFormat.mcap,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
@@ -157,7 +183,7 @@ def simulate(
         _check_writable(out)
         with progress_bar("simulating", quiet or as_json) as cb:
             result = run_sim(sc, progress=cb)
-        write_sim_log(result, out, fmt)
+        write_sim_log(result, out, SIM_FORMATS[fmt.value])
     except CubelogError as exc:
         fail(exc.one_line())
     summary = result.summary()
@@ -207,13 +233,15 @@ JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object.")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")]
 
 
-def load_log(path: Path, mapping: Path | None, quiet: bool) -> Any:
+def load_log(path: Path, mapping: Path | None, quiet: bool, for_replay: bool = False) -> Any:
     """Load a log with a progress bar; errors become one line and exit code 2."""
     from cubelog.log import load
+    from cubelog.log.flightlog import load_for_replay
 
+    loader = load_for_replay if for_replay else load
     try:
         with progress_bar(f"reading {path.name}", quiet) as cb:
-            return load(path, mapping=mapping, progress=cb)
+            return loader(path, mapping=mapping, progress=cb)
     except CubelogError as exc:
         fail(exc.one_line())
 
@@ -363,7 +391,7 @@ def _fmt_vec_mm(v: Any) -> str:
 @app.command()
 def replay(
     log_path: Annotated[Path, typer.Argument(metavar="LOG", help="Log file or bag folder.")],
-    estimator: Annotated[str, typer.Option(help="Estimator: esc.")] = "esc",
+    estimator: Annotated[str, typer.Option(help="Estimator: esc, kf, ekf or batch.")] = "esc",
     check: Annotated[
         bool,
         typer.Option(
@@ -406,7 +434,7 @@ def replay(
     ref = parse_truth(truth)
     if out is not None:
         _check_writable(out)
-    log = load_log(log_path, mapping, quiet or as_json)
+    log = load_log(log_path, mapping, quiet or as_json, for_replay=True)
     try:
         params, origin = params_for_log(log, params_file, set_)
         inputs = build_inputs(log, params, servo=servo.value, differentiator=diff.value)
@@ -549,6 +577,182 @@ def _run_sweep(
             "-" if r["convergence_s"] is None else f"{r['convergence_s']:.1f}",
         )
     out_console.print(table)
+
+
+def _num(v: Any, fmt: str = ".2f") -> str:
+    return "-" if v is None else format(v, fmt)
+
+
+@app.command()
+def compare(
+    logs: Annotated[list[Path], typer.Argument(metavar="LOG...", help="One or more logs.")],
+    estimators: Annotated[
+        str, typer.Option("--estimators", "-e", help="Comma-separated: esc,kf,ekf,batch.")
+    ] = "esc",
+    truth: Annotated[str | None, typer.Option(help="True CoM x,y,z in metres.")] = None,
+    diff: Annotated[
+        Differentiator, typer.Option("--diff", help="Angular acceleration: causal or smooth.")
+    ] = Differentiator.causal,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Save the comparison archive (one log).")
+    ] = None,
+    mapping: MappingOpt = None,
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
+) -> None:
+    """Benchmark CoM estimators against each other (and the truth) on logs."""
+    from rich.table import Table
+
+    from cubelog.compare import compare as run_compare
+    from cubelog.compare import parse_estimators
+
+    try:
+        names = parse_estimators(estimators)
+    except CubelogError as exc:
+        fail(exc.one_line())
+    ref = parse_truth(truth)
+    if out is not None:
+        if len(logs) != 1:
+            fail("--out saves the comparison of one log; give one LOG")
+        _check_writable(out)
+    results = {}
+    for path in logs:
+        log = load_log(path, mapping, quiet or as_json, for_replay=True)
+        try:
+            results[str(path)] = run_compare(log, names, truth=ref, differentiator=diff.value)
+        except CubelogError as exc:
+            fail(exc.one_line())
+    if out is not None:
+        next(iter(results.values())).save(out)
+    if as_json:
+        if len(results) == 1:
+            _print_json(next(iter(results.values())).as_json())
+        else:
+            _print_json({p: c.as_json() for p, c in results.items()})
+        return
+    for log_name, comp in results.items():
+        table = Table(
+            title=f"{log_name}"
+            + ("" if comp.truth is None else f"  (truth {_fmt_vec_mm(comp.truth)})"),
+            title_justify="left",
+        )
+        cols = [
+            "estimator",
+            "CoM (mm)",
+            "error (mm)",
+            "|error| mm",
+            "conv. s",
+            "RMS after conv. mm",
+            "peak mm",
+            "us/sample",
+            "agree mm",
+        ]
+        for c in cols:
+            table.add_column(
+                c, justify="left" if c in ("estimator", "CoM (mm)", "error (mm)") else "right"
+            )
+        for name, m in comp.metrics.items():
+            err = m["error_mm"]
+            table.add_row(
+                name,
+                _fmt_vec_mm(m["com"]).removesuffix(" mm"),
+                "-" if err is None else "[" + ", ".join(_num(e) for e in err) + "]",
+                _num(m["error_norm_mm"]),
+                _num(m["convergence_s"], ".1f"),
+                _num(m["rms_after_convergence_mm"]),
+                _num(m["peak_error_mm"], ".1f"),
+                _num(m["us_per_sample"], ".3f"),
+                _num(m.get("agreement_mm")),
+            )
+        out_console.print(table)
+        for note in comp.notes:
+            out_console.print(f"note: {note}", highlight=False)
+
+
+@app.command()
+def bench(
+    runs: Annotated[int, typer.Option(help="Monte-Carlo runs.")] = 20,
+    seed: Annotated[int, typer.Option(help="Seed of every draw (same seed, same table).")] = 0,
+    vary: Annotated[
+        str | None,
+        typer.Option(
+            help="Variations: payload,noise,inertia,thrust-scale,time-offset (default all)."
+        ),
+    ] = None,
+    estimators: Annotated[
+        str | None, typer.Option("--estimators", "-e", help="Comma-separated (default all).")
+    ] = None,
+    duration: Annotated[float, typer.Option(help="Flight time of each run, s.")] = 150.0,
+    workers: Annotated[int | None, typer.Option(help="Processes (default: cores).")] = None,
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the tables.")] = Path(
+        "bench-out"
+    ),
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
+) -> None:
+    """Monte-Carlo benchmark of every estimator over simulated flights with drawn variations."""
+    from rich.table import Table
+
+    from cubelog.compare import parse_estimators
+    from cubelog.compare.bench import bench as run_bench
+    from cubelog.compare.bench import parse_vary, write_tables
+    from cubelog.replay.estimators import ESTIMATORS
+
+    if runs < 1:
+        fail(f"--runs must be at least 1, got {runs}")
+    if not duration >= 20:
+        fail(f"--duration must be at least 20 s (the estimators need time), got {duration}")
+    try:
+        names = parse_estimators(estimators) if estimators else list(ESTIMATORS)
+        variations = parse_vary(vary)
+    except CubelogError as exc:
+        fail(exc.one_line())
+    if out.exists() and not out.is_dir():
+        fail(f"{out}: exists and is not a folder")
+    try:
+        with progress_bar(f"bench ({runs} runs)", quiet or as_json) as cb:
+            table, summary = run_bench(runs, seed, variations, names, duration, workers, cb)
+        paths = write_tables(table, summary, out)
+    except CubelogError as exc:
+        fail(exc.one_line())
+    except OSError as exc:
+        fail(f"{out}: cannot write the tables ({exc.strerror or exc})")
+    if as_json:
+        _print_json(
+            {
+                "runs": runs,
+                "seed": seed,
+                "vary": list(variations),
+                "summary": json.loads(summary.to_json(orient="index")),
+                "files": [str(p) for p in paths],
+            }
+        )
+        return
+    t = Table(
+        title=f"bench: {runs} runs, seed {seed}, vary {', '.join(variations)}", title_justify="left"
+    )
+    for c in (
+        "estimator",
+        "converged",
+        "|error| mm median",
+        "p90",
+        "conv. s median",
+        "p90 ",
+        "us/sample",
+    ):
+        t.add_column(c, justify="left" if c == "estimator" else "right")
+    for name, row in summary.iterrows():
+        t.add_row(
+            str(name),
+            f"{row['converged']}/{row['runs']}",
+            _num(row["error_norm_mm_median"]),
+            _num(row["error_norm_mm_p90"]),
+            _num(row["convergence_s_median"], ".1f"),
+            _num(row["convergence_s_p90"], ".1f"),
+            _num(row["us_per_sample_median"], ".3f"),
+        )
+    out_console.print(t)
+    out_console.print(f"tables: {', '.join(str(p) for p in paths)}", highlight=False)
 
 
 def main() -> None:

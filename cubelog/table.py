@@ -7,11 +7,59 @@ column per leaf field. Field names are the source's own (``angular_velocity.x`` 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping, MutableMapping
 from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
+
+
+class LazyColumns(MutableMapping[str, np.ndarray]):
+    """Columns of a structured record array, each copied out only when first used.
+
+    Bulk decoders return this so that a reader never pays for fields nobody reads (a ROS Imu
+    message has 37 numeric fields; replay needs 3). Behaves as a dict of 1-D arrays.
+    """
+
+    def __init__(self, records: np.ndarray, names: list[str]) -> None:
+        self._records = records
+        self._lazy: dict[str, None] = dict.fromkeys(names)
+        self._done: dict[str, np.ndarray] = {}
+        self.rows = len(records)
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        if key in self._done:
+            return self._done[key]
+        if key in self._lazy:
+            col = np.ascontiguousarray(self._records[key])
+            self._done[key] = col
+            del self._lazy[key]
+            if not self._lazy:
+                self._records = np.empty(0)
+            return col
+        raise KeyError(key)
+
+    def __setitem__(self, key: str, value: np.ndarray) -> None:
+        self._lazy.pop(key, None)
+        self._done[key] = value
+
+    def __delitem__(self, key: str) -> None:
+        if key in self._done:
+            del self._done[key]
+        elif key in self._lazy:
+            del self._lazy[key]
+        else:
+            raise KeyError(key)
+
+    def __iter__(self) -> Iterator[str]:
+        yield from list(self._done)
+        yield from list(self._lazy)
+
+    def __len__(self) -> int:
+        return len(self._done) + len(self._lazy)
+
+    def __contains__(self, key: object) -> bool:
+        return key in self._done or key in self._lazy
 
 
 @dataclass(frozen=True)
@@ -41,6 +89,11 @@ class Topic:
 
     def __post_init__(self) -> None:
         n = len(self.time_ns)
+        if isinstance(self.columns, LazyColumns):
+            lazy_rows = self.columns.rows
+            if lazy_rows != n:
+                raise ValueError(f"topic {self.name}: columns have {lazy_rows} rows, time has {n}")
+            return
         for key, col in self.columns.items():
             if len(col) != n:
                 raise ValueError(

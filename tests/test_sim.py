@@ -104,9 +104,16 @@ def test_onboard_estimate_replays_bit_exactly(hover_result) -> None:  # type: ig
     active = r.time_s >= sc.esc_start
     out = [np.empty((n, 3)) for _ in range(4)]
     esc_run(
-        initial_state(sc.params.esc.p0), coefficients(sc.params.esc, r.dt_ns * 1e-9),
-        np.ascontiguousarray(r.col(K.O_GYRO, 3)), tg, fo,
-        np.ascontiguousarray(r.col(K.O_DITHER, 3)), active, np.zeros((1, 3)), *out, 1,
+        initial_state(sc.params.esc.p0),
+        coefficients(sc.params.esc, r.dt_ns * 1e-9),
+        np.ascontiguousarray(r.col(K.O_GYRO, 3)),
+        tg,
+        fo,
+        np.ascontiguousarray(r.col(K.O_DITHER, 3)),
+        active,
+        np.zeros((1, 3)),
+        *out,
+        1,
     )
     assert np.max(np.abs(out[0] - r.col(K.O_PHAT, 3))) == 0.0
 

@@ -262,6 +262,42 @@ def hold(
     return v[idx0], t - t_src[idx0]
 
 
+REPLAY_SIGNALS = ("gyro", "thrust_cmd", "servo_meas", "servo_cmd", "dither", "wrench_des",
+                  "com_est", "com_true")
+
+
+def topics_for(mapping: Mapping, signals: Collection[str]) -> set[str]:
+    """Topic names that the name-based sources of ``signals`` read (type-based sources are
+    covered by the caller's fallback to a full read)."""
+    names: set[str] = set()
+    for sig in signals:
+        for src in mapping.signals.get(sig, []):
+            if src.topic is None:
+                continue
+            names.add(src.topic)
+    return names
+
+
+def load_for_replay(
+    path: str | Path,
+    mapping: str | Path | Mapping | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> FlightLog:
+    """Load only the topics replay may need (the full log when those do not suffice).
+
+    Raises:
+        LogFormatError, ConfigError: As :func:`load`.
+    """
+    m = load_mapping(mapping) if isinstance(mapping, str | Path) else mapping
+    full = builtin_mapping() if m is None else m.then(builtin_mapping())
+    names = topics_for(full, REPLAY_SIGNALS)
+    if names:
+        log = FlightLog.from_parsed(read_log(path, topics=names, progress=progress), m)
+        if not log.missing_for_replay():
+            return log
+    return FlightLog.from_parsed(read_log(path, progress=progress), m)
+
+
 def load(
     path: str | Path,
     mapping: str | Path | Mapping | None = None,

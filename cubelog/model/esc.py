@@ -17,7 +17,8 @@ Per sample, with dt the fixed sample period:
    transform of H(s) = (w/Q) s / (s^2 + (w/Q) s + w^2) prewarped at w.
 6. Demodulation: gamma = [k~1 d2, k~2 d2, k~3 d1], d1 = a1 sin(w1 t), d2 = a2 sin(w2 t).
 7. Low-pass L(s) = wL / (s + wL) (exact discretisation): v.
-8. Integrators: p_hat += g v dt, with g2 on x, y and g1 on z, while the estimator is active.
+8. Integrators (forward Euler): p_hat += (g dt) v, with g2 on x, y and g1 on z, while the
+   estimator is active.
 """
 
 from __future__ import annotations
@@ -28,7 +29,6 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-from cubelog.model.geometry import m_tau
 from cubelog.model.params import EscParams
 
 FloatArray = npt.NDArray[np.float64]
@@ -88,26 +88,37 @@ def initial_state(p0: tuple[float, float, float] | FloatArray) -> FloatArray:
     return s
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def geometry_terms(
     c1: FloatArray, th1: float, th2: float, geo: FloatArray, tgeom: FloatArray, force: FloatArray
 ) -> None:
     """T_geom (torque about the body origin) and F of actuator values, into ``tgeom``, ``force``.
 
     T_bar(p_hat) = M_tau(p_hat, C2) C1 = T_geom - p_hat x F, so the estimator needs only these
-    two vectors per sample, whatever its estimate.
+    two vectors per sample, whatever its estimate. T_geom is Eq. (6) with p_c = 0.
     """
-    m = m_tau(np.zeros(3), th1, th2, geo)
-    for i in range(3):
-        acc = 0.0
-        for j in range(4):
-            acc += m[i, j] * c1[j]
-        tgeom[i] = acc
-    fa1 = c1[0] + c1[2]
-    fa2 = c1[1] + c1[3]
-    force[0] = -fa2 * np.sin(th2)
-    force[1] = fa1 * np.sin(th1)
-    force[2] = -fa1 * np.cos(th1) - fa2 * np.cos(th2)
+    r = geo[0]
+    l = geo[1]
+    xi = geo[2]
+    s1 = np.sin(th1)
+    c1_ = np.cos(th1)
+    s2 = np.sin(th2)
+    c2_ = np.cos(th2)
+    f1 = c1[0]
+    f2 = c1[1]
+    f3 = c1[2]
+    f4 = c1[3]
+    tgeom[0] = -l * s1 * f1 + (r * c2_ + xi * s2) * f2 - l * s1 * f3 + (-r * c2_ + xi * s2) * f4
+    tgeom[1] = (r * c1_ + xi * s1) * f1 + l * s2 * f2 + (-r * c1_ + xi * s1) * f3 + l * s2 * f4
+    tgeom[2] = (
+        (r * s1 - xi * c1_) * f1 + (-r * s2 + xi * c2_) * f2 + (-r * s1 - xi * c1_) * f3
+        + (r * s2 + xi * c2_) * f4
+    )
+    fa1 = f1 + f3
+    fa2 = f2 + f4
+    force[0] = -fa2 * s2
+    force[1] = fa1 * s1
+    force[2] = -fa1 * c1_ - fa2 * c2_
 
 
 @njit(cache=True)
@@ -121,83 +132,6 @@ def geometry_terms_all(
     for k in range(n):
         geometry_terms(c1[k], c2[k, 0], c2[k, 1], geo, tg[k], fo[k])
     return tg, fo
-
-
-@njit(cache=True)
-def esc_step(
-    s: FloatArray,
-    c: FloatArray,
-    gyro: FloatArray,
-    tgeom: FloatArray,
-    force: FloatArray,
-    d: FloatArray,
-    active: bool,
-    dw_ext: FloatArray,
-) -> None:
-    """Advance the estimator state ``s`` by one sample (in place, no allocation).
-
-    Args:
-        s: State vector (see ``S_*``), updated in place; ``s[0:3]`` is p_hat.
-        c: Coefficients from :func:`coefficients`.
-        gyro: Body rates, rad/s (3).
-        tgeom, force: :func:`geometry_terms` of the thrust commands and the servo angles the
-            allocation used.
-        d: Dither [d1, d1, d2], N (3).
-        active: Whether the integrators run (dithering); the filters always run.
-        dw_ext: Angular acceleration from an offline differentiator, used instead of the causal
-            one when ``c[C_EXTDW]`` is set (else ignored).
-    """
-    px = s[S_PHAT]
-    py = s[S_PHAT + 1]
-    pz = s[S_PHAT + 2]
-    # T_bar = T_geom - p_hat x F
-    tb0 = tgeom[0] - (py * force[2] - pz * force[1])
-    tb1 = tgeom[1] - (pz * force[0] - px * force[2])
-    tb2 = tgeom[2] - (px * force[1] - py * force[0])
-    dt = c[C_DT]
-    alpha = c[C_ALPHA]
-    if s[S_INIT] == 0.0:
-        s[S_PREV] = gyro[0]
-        s[S_PREV + 1] = gyro[1]
-        s[S_PREV + 2] = gyro[2]
-        s[S_TBAR] = tb0
-        s[S_TBAR + 1] = tb1
-        s[S_TBAR + 2] = tb2
-        s[S_INIT] = 1.0
-    ext = c[C_EXTDW] != 0.0
-    for i in range(3):
-        raw = dw_ext[i] if ext else (gyro[i] - s[S_PREV + i]) / dt
-        s[S_PREV + i] = gyro[i]
-        s[S_DW + i] += alpha * (raw - s[S_DW + i])
-    s[S_TBAR] += alpha * (tb0 - s[S_TBAR])
-    s[S_TBAR + 1] += alpha * (tb1 - s[S_TBAR + 1])
-    s[S_TBAR + 2] += alpha * (tb2 - s[S_TBAR + 2])
-    d0 = c[C_JHAT] * s[S_DW] - s[S_TBAR]
-    d1 = c[C_JHAT + 1] * s[S_DW + 1] - s[S_TBAR + 1]
-    d2 = c[C_JHAT + 2] * s[S_DW + 2] - s[S_TBAR + 2]
-    s[S_DT] = d0
-    s[S_DT + 1] = d1
-    s[S_DT + 2] = d2
-    for ch in range(3):
-        if ch == 0:
-            x = d1
-            dm = d[2]
-        elif ch == 1:
-            x = -d0
-            dm = d[2]
-        else:
-            x = d0 if c[C_K3] > 0.0 else -d1
-            dm = d[0]
-        # Direct form II transposed biquad with b1 = 0, b2 = -b0.
-        b0 = c[C_B0 + ch]
-        y = b0 * x + s[S_BPF + 2 * ch]
-        s[S_BPF + 2 * ch] = -c[C_A1 + ch] * y + s[S_BPF + 2 * ch + 1]
-        s[S_BPF + 2 * ch + 1] = -b0 * x - c[C_A2 + ch] * y
-        gamma = y * dm
-        s[S_GAMMA + ch] = gamma
-        s[S_V + ch] += c[C_BETA + ch] * (gamma - s[S_V + ch])
-        if active:
-            s[S_PHAT + ch] += c[C_GAIN + ch] * s[S_V + ch] * dt
 
 
 @njit(cache=True)
@@ -216,17 +150,127 @@ def esc_run(
     dt_out: FloatArray,
     stride: int,
 ) -> None:
-    """Run :func:`esc_step` over N samples, writing every ``stride``-th sample of the trace into
-    the ``*_out`` (ceil(N / stride), 3) arrays (``dw_ext`` is (N, 3), or (1, 3) when unused)."""
+    """Advance the estimator over N samples (the onboard loop calls it with N = 1).
+
+    The state lives in local variables during the loop (no allocation, no aliasing), and is
+    written back to ``s`` at the end.
+
+    Args:
+        s: State vector (see ``S_*``), updated in place; ``s[0:3]`` is p_hat.
+        c: Coefficients from :func:`coefficients`.
+        gyro: Body rates, rad/s, (N, 3).
+        tgeom, force: :func:`geometry_terms` of the thrust commands and the servo angles the
+            allocation used, (N, 3).
+        d: Dither [d1, d1, d2], N, (N, 3).
+        active: (N,) whether the integrators run (dithering); the filters always run.
+        dw_ext: Angular acceleration from an offline differentiator, (N, 3), used instead of the
+            causal one when ``c[C_EXTDW]`` is set (else ignored; may be (1, 3)).
+        phat_out: (ceil(N / stride), 3) trace of p_hat, every ``stride``-th sample.
+        gamma_out, v_out, dt_out: Traces of Gamma, V and Delta T like ``phat_out``, or (0, 3)
+            arrays to skip them.
+    """
     n = gyro.shape[0]
-    ext = dw_ext.shape[0] == n
+    internals = gamma_out.shape[0] > 0
+    px, py, pz = s[S_PHAT], s[S_PHAT + 1], s[S_PHAT + 2]
+    g0p, g1p, g2p = s[S_PREV], s[S_PREV + 1], s[S_PREV + 2]
+    w0, w1, w2 = s[S_DW], s[S_DW + 1], s[S_DW + 2]
+    tf0, tf1, tf2 = s[S_TBAR], s[S_TBAR + 1], s[S_TBAR + 2]
+    za0, zb0 = s[S_BPF], s[S_BPF + 1]
+    za1, zb1 = s[S_BPF + 2], s[S_BPF + 3]
+    za2, zb2 = s[S_BPF + 4], s[S_BPF + 5]
+    v0, v1, v2 = s[S_V], s[S_V + 1], s[S_V + 2]
+    gm0, gm1, gm2 = s[S_GAMMA], s[S_GAMMA + 1], s[S_GAMMA + 2]
+    d0, d1, d2 = s[S_DT], s[S_DT + 1], s[S_DT + 2]
+    init = s[S_INIT]
+    dt = c[C_DT]
+    alpha = c[C_ALPHA]
+    jx, jy, jz = c[C_JHAT], c[C_JHAT + 1], c[C_JHAT + 2]
+    bb0, bb1, bb2 = c[C_B0], c[C_B0 + 1], c[C_B0 + 2]
+    aa0, aa1, aa2 = c[C_A1], c[C_A1 + 1], c[C_A1 + 2]
+    ab0, ab1, ab2 = c[C_A2], c[C_A2 + 1], c[C_A2 + 2]
+    be0, be1, be2 = c[C_BETA], c[C_BETA + 1], c[C_BETA + 2]
+    inv_dt = 1.0 / dt
+    k0g, k1g, k2g = c[C_GAIN] * dt, c[C_GAIN + 1] * dt, c[C_GAIN + 2] * dt
+    k3pos = c[C_K3] > 0.0
+    ext = c[C_EXTDW] != 0.0
     j = 0
     for k in range(n):
-        esc_step(s, c, gyro[k], tgeom[k], force[k], d[k], active[k], dw_ext[k if ext else 0])
+        f0 = force[k, 0]
+        f1 = force[k, 1]
+        f2 = force[k, 2]
+        # T_bar = T_geom - p_hat x F
+        tb0 = tgeom[k, 0] - (py * f2 - pz * f1)
+        tb1 = tgeom[k, 1] - (pz * f0 - px * f2)
+        tb2 = tgeom[k, 2] - (px * f1 - py * f0)
+        gx = gyro[k, 0]
+        gy = gyro[k, 1]
+        gz = gyro[k, 2]
+        if init == 0.0:
+            g0p, g1p, g2p = gx, gy, gz
+            tf0, tf1, tf2 = tb0, tb1, tb2
+            init = 1.0
+        if ext:
+            r0, r1, r2 = dw_ext[k, 0], dw_ext[k, 1], dw_ext[k, 2]
+        else:
+            r0 = (gx - g0p) * inv_dt
+            r1 = (gy - g1p) * inv_dt
+            r2 = (gz - g2p) * inv_dt
+        g0p, g1p, g2p = gx, gy, gz
+        w0 += alpha * (r0 - w0)
+        w1 += alpha * (r1 - w1)
+        w2 += alpha * (r2 - w2)
+        tf0 += alpha * (tb0 - tf0)
+        tf1 += alpha * (tb1 - tf1)
+        tf2 += alpha * (tb2 - tf2)
+        d0 = jx * w0 - tf0
+        d1 = jy * w1 - tf1
+        d2 = jz * w2 - tf2
+        # K (Eq. 15), band-pass (DF-II transposed, b1 = 0, b2 = -b0), demodulation, low-pass.
+        x0 = d1
+        x1 = -d0
+        x2 = d0 if k3pos else -d1
+        y0 = bb0 * x0 + za0
+        za0 = -aa0 * y0 + zb0
+        zb0 = -bb0 * x0 - ab0 * y0
+        y1 = bb1 * x1 + za1
+        za1 = -aa1 * y1 + zb1
+        zb1 = -bb1 * x1 - ab1 * y1
+        y2 = bb2 * x2 + za2
+        za2 = -aa2 * y2 + zb2
+        zb2 = -bb2 * x2 - ab2 * y2
+        gm0 = y0 * d[k, 2]
+        gm1 = y1 * d[k, 2]
+        gm2 = y2 * d[k, 0]
+        v0 += be0 * (gm0 - v0)
+        v1 += be1 * (gm1 - v1)
+        v2 += be2 * (gm2 - v2)
+        if active[k]:
+            px += k0g * v0
+            py += k1g * v1
+            pz += k2g * v2
         if k % stride == 0:
-            for i in range(3):
-                phat_out[j, i] = s[S_PHAT + i]
-                gamma_out[j, i] = s[S_GAMMA + i]
-                v_out[j, i] = s[S_V + i]
-                dt_out[j, i] = s[S_DT + i]
+            phat_out[j, 0] = px
+            phat_out[j, 1] = py
+            phat_out[j, 2] = pz
+            if internals:
+                gamma_out[j, 0] = gm0
+                gamma_out[j, 1] = gm1
+                gamma_out[j, 2] = gm2
+                v_out[j, 0] = v0
+                v_out[j, 1] = v1
+                v_out[j, 2] = v2
+                dt_out[j, 0] = d0
+                dt_out[j, 1] = d1
+                dt_out[j, 2] = d2
             j += 1
+    s[S_PHAT], s[S_PHAT + 1], s[S_PHAT + 2] = px, py, pz
+    s[S_PREV], s[S_PREV + 1], s[S_PREV + 2] = g0p, g1p, g2p
+    s[S_DW], s[S_DW + 1], s[S_DW + 2] = w0, w1, w2
+    s[S_TBAR], s[S_TBAR + 1], s[S_TBAR + 2] = tf0, tf1, tf2
+    s[S_BPF], s[S_BPF + 1] = za0, zb0
+    s[S_BPF + 2], s[S_BPF + 3] = za1, zb1
+    s[S_BPF + 4], s[S_BPF + 5] = za2, zb2
+    s[S_V], s[S_V + 1], s[S_V + 2] = v0, v1, v2
+    s[S_GAMMA], s[S_GAMMA + 1], s[S_GAMMA + 2] = gm0, gm1, gm2
+    s[S_DT], s[S_DT + 1], s[S_DT + 2] = d0, d1, d2
+    s[S_INIT] = init

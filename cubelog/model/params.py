@@ -39,6 +39,8 @@ class VehicleParams:
         servo_tau: Servo first-order lag time constant, s, assumed (Dynamixel 2XC-430).
         servo_rate: Servo rate limit, rad/s, assumed (2XC-430 no-load speed is about 6 rad/s).
         servo_limit: Hard servo angle limit, rad (the paper: +-0.3 rad).
+        thrust_scale: True thrust per unit of command (1: the thrusters produce what is
+            commanded); the Monte-Carlo bench varies it to model a thrust calibration error.
         g: Gravity, m/s^2.
     """
 
@@ -55,6 +57,7 @@ class VehicleParams:
     servo_tau: float = 0.04
     servo_rate: float = 6.0
     servo_limit: float = 0.3
+    thrust_scale: float = 1.0
     g: float = 9.81
 
 

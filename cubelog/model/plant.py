@@ -4,7 +4,8 @@ State vector layout (``X_*``): CoM position (world NED), CoM velocity, quaternio
 world NED), body rates, actual thrusts, actual servo angles, and the last linear (world) and angular
 (body) accelerations, which the accelerometer model needs.
 
-- Rotors: first-order lag toward the (already bounded) thrust command.
+- Rotors: first-order lag toward the (already bounded) thrust command; the force is the
+  rotor state times ``thrust_scale``.
 - Servos: first-order lag with a rate limit and the hard +-0.3 rad stop.
 - Rigid body: m a = R F + m g; J w_dot = T - w x J w, T about the true CoM (Eq. 6 with p_c true).
   Integrated with semi-implicit Euler and an exact quaternion update at the physics rate.
@@ -41,7 +42,8 @@ V_ROTOR_K = 2
 V_SERVO_TAU = 3
 V_SERVO_RATE = 4
 V_SERVO_LIMIT = 5
-V_SIZE = 6
+V_THRUST_SCALE = 6
+V_SIZE = 7
 
 
 def plant_constants(vehicle: VehicleParams, true_mass: float, h: float) -> FloatArray:
@@ -53,6 +55,7 @@ def plant_constants(vehicle: VehicleParams, true_mass: float, h: float) -> Float
     v[V_SERVO_TAU] = vehicle.servo_tau
     v[V_SERVO_RATE] = vehicle.servo_rate
     v[V_SERVO_LIMIT] = vehicle.servo_limit
+    v[V_THRUST_SCALE] = vehicle.thrust_scale
     return v
 
 
@@ -88,7 +91,7 @@ def plant_step(
         elif th < -lim:
             th = -lim
         x[X_SERVO + i] = th
-    thrust = x[X_THRUST : X_THRUST + 4]
+    thrust = x[X_THRUST : X_THRUST + 4] * v[V_THRUST_SCALE]
     th1 = x[X_SERVO]
     th2 = x[X_SERVO + 1]
     fb = net_force(thrust, th1, th2)

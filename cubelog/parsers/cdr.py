@@ -33,14 +33,14 @@ from __future__ import annotations
 
 import keyword
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping, MutableMapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from cubelog.table import Topic
+from cubelog.table import LazyColumns, Topic
 
 __all__ = [
     "MAX_ARRAY_COLUMNS",
@@ -426,26 +426,30 @@ def as_payloads(encoded: npt.NDArray[np.uint8]) -> list[bytes]:
     return [raw[i : i + size] for i in range(0, len(raw), size)]
 
 
-def decode_array(layout: Layout, raw: npt.NDArray[np.uint8]) -> dict[str, np.ndarray] | None:
+def decode_array(
+    layout: Layout, raw: npt.NDArray[np.uint8], *, check: bool = True
+) -> MutableMapping[str, np.ndarray] | None:
     """Decode messages given as one ``(n, layout.size)`` uint8 array (row = message).
 
     Args:
         layout: The layout.
         raw: C-contiguous uint8 array, one serialised message per row.
+        check: Verify the constant bytes (skip when the caller already did).
 
     Returns:
-        Column name to array, or None when a row differs from the template in a constant byte
-        (or the width is not ``layout.size``).
+        Column name to array (a :class:`cubelog.table.LazyColumns`: each column is copied out
+        of the records when first used), or None when a row differs from the template in a
+        constant byte (or the width is not ``layout.size``).
     """
     if raw.ndim != 2 or raw.shape[1] != layout.size:
         return None
     n = raw.shape[0]
-    if len(layout.const_index) and n:
+    if check and len(layout.const_index) and n:
         expect = np.frombuffer(layout.template, dtype=np.uint8)[layout.const_index]
         if not (raw[:, layout.const_index] == expect).all():
             return None
     rec = np.ascontiguousarray(raw).view(layout.dtype).reshape(n)
-    return {name: np.ascontiguousarray(rec[name]) for name in layout.columns}
+    return LazyColumns(rec, list(layout.columns))
 
 
 def decode_bulk(layout: Layout, payloads: Sequence[bytes]) -> dict[str, np.ndarray] | None:
@@ -468,12 +472,11 @@ def decode_bulk(layout: Layout, payloads: Sequence[bytes]) -> dict[str, np.ndarr
     if np.any(sizes != layout.size):
         return None
     raw = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(n, layout.size)
-    return decode_array(layout, raw)
+    cols = decode_array(layout, raw)
+    return None if cols is None else dict(cols)
 
 
-def _layout_of_first(
-    typestore: Any, msgtype: str, first: bytes, ros1: bool
-) -> Layout | None:
+def _layout_of_first(typestore: Any, msgtype: str, first: bytes, ros1: bool) -> Layout | None:
     deser = typestore.deserialize_ros1 if ros1 else typestore.deserialize_cdr
     try:
         msg = deser(first, msgtype)
@@ -492,8 +495,9 @@ def _layout_of_first(
 
 
 def _merge(
-    n: int, groups: list[tuple[npt.NDArray[np.intp], dict[str, np.ndarray], dict[str, object]]]
-) -> tuple[dict[str, np.ndarray], dict[str, object]]:
+    n: int,
+    groups: list[tuple[npt.NDArray[np.intp], MutableMapping[str, np.ndarray], dict[str, object]]],
+) -> tuple[MutableMapping[str, np.ndarray], dict[str, object]]:
     """Columns of message groups (row indices, columns, static) -> columns over all rows."""
     if len(groups) == 1 and len(groups[0][0]) == n:
         return groups[0][1], groups[0][2]
@@ -525,7 +529,7 @@ def decode_auto(
     ros1: bool = False,
     max_groups: int = 16,
     bad: list[int] | None = None,
-) -> tuple[dict[str, np.ndarray], dict[str, object], bool]:
+) -> tuple[MutableMapping[str, np.ndarray], dict[str, object], bool]:
     """Decode a topic's messages, in bulk wherever possible.
 
     The messages are split into groups of one shape each (the first undecoded message gives
@@ -563,7 +567,9 @@ def decode_auto(
         plist = payloads
         sizes = np.fromiter(map(len, plist), dtype=np.int64, count=n)
     remaining = np.arange(n, dtype=np.intp)
-    groups: list[tuple[npt.NDArray[np.intp], dict[str, np.ndarray], dict[str, object]]] = []
+    groups: list[
+        tuple[npt.NDArray[np.intp], MutableMapping[str, np.ndarray], dict[str, object]]
+    ] = []
     attempts = 0
     while len(remaining) and len(groups) < max_groups and attempts < 2 * max_groups:
         attempts += 1
@@ -593,7 +599,7 @@ def decode_auto(
             if not match.all():
                 raw = raw[match]
                 cand = cand[match]
-        cols = decode_array(layout, np.ascontiguousarray(raw))
+        cols = decode_array(layout, np.ascontiguousarray(raw), check=False)
         if cols is None:  # cannot happen: the rows match the template
             break
         groups.append((cand, cols, dict(layout.static)))
@@ -707,9 +713,7 @@ def decode_each(
             msg = deser(raw, msgtype)
         except Exception as exc:  # rosbags raises many types on bad input
             if bad is None:
-                raise ValueError(
-                    f"{msgtype}: message {i} cannot be deserialised: {exc}"
-                ) from None
+                raise ValueError(f"{msgtype}: message {i} cannot be deserialised: {exc}") from None
             bad.append(i)
             continue
         nums: dict[str, Any] = {}
@@ -738,7 +742,7 @@ def decode_each(
 
 
 def header_time_ns(
-    columns: dict[str, np.ndarray], log_time_ns: npt.ArrayLike, *, pop: bool = True
+    columns: MutableMapping[str, np.ndarray], log_time_ns: npt.ArrayLike, *, pop: bool = True
 ) -> npt.NDArray[np.int64]:
     """Message times: the header stamp where it is non-zero, else the log (receive) time.
 

@@ -39,9 +39,11 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import struct
 import zlib
-from collections.abc import Callable, Collection, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, MutableMapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
@@ -336,9 +338,7 @@ def write(
         stats = Statistics(
             attachment_count=0,
             channel_count=len(channels),
-            channel_message_counts={
-                i + 1: int(c) for i, c in enumerate(counts.tolist()) if c > 0
-            },
+            channel_message_counts={i + 1: int(c) for i, c in enumerate(counts.tolist()) if c > 0},
             chunk_count=len(chunk_indexes),
             message_count=n_total,
             message_end_time=int(all_t.max()) if n_total else 0,
@@ -453,7 +453,7 @@ def _decompress(compression: str, data: bytes, size: int) -> bytes:
         import zstandard
 
         try:
-            out = zstandard.ZstdDecompressor().decompressobj().decompress(data)
+            out = zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
         except zstandard.ZstdError as exc:
             raise _Damaged(f"zstd: {exc}") from None
     elif compression == "lz4":
@@ -805,18 +805,30 @@ class Reader:
             self._skim_metadata(meta, damage)
         chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
         done = 0
-        for ci in chunks:
-            try:
-                self._read_chunk(ci, st, use_index)
-            except (_Damaged, struct.error, IndexError, ValueError) as exc:
-                damage.bad_frames += 1
-                damage.warn(
-                    f"chunk at byte {ci.chunk_start_offset} ({ci.chunk_length} bytes) is damaged "
-                    f"({exc}); its messages are lost"
-                )
-            done += ci.chunk_length
-            if progress is not None:
-                progress(min(done, self._size), self._size)
+        # Reading, decompressing and CRC-checking chunks release the GIL: two threads do that
+        # ahead (a bounded window), while this thread cuts the messages out in file order.
+        window = 4
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            futures = [
+                pool.submit(self._prepare_chunk, ci, st, use_index) for ci in chunks[:window]
+            ]
+            for i, ci in enumerate(chunks):
+                if i + window < len(chunks):
+                    futures.append(
+                        pool.submit(self._prepare_chunk, chunks[i + window], st, use_index)
+                    )
+                try:
+                    self._add_chunk(futures[i].result(), st, use_index)
+                except (_Damaged, struct.error, IndexError, ValueError) as exc:
+                    damage.bad_frames += 1
+                    damage.warn(
+                        f"chunk at byte {ci.chunk_start_offset} ({ci.chunk_length} bytes) is "
+                        f"damaged ({exc}); its messages are lost"
+                    )
+                futures[i] = None  # type: ignore[call-overload]
+                done += ci.chunk_length
+                if progress is not None:
+                    progress(min(done, self._size), self._size)
 
     def _skim_metadata(self, meta: LogMeta, damage: Damage) -> None:
         """Metadata records without a metadata index: hop over the top-level records."""
@@ -838,10 +850,23 @@ class Reader:
                     damage.warn(f"metadata record at byte {pos} is damaged ({exc}); skipped")
             pos += 9 + length
 
-    def _read_chunk(self, ci: Any, st: _State, use_index: bool) -> None:
-        """One chunk found through its chunk index: cut out by its message indexes when they
-        fit, else walked record by record."""
-        rec = self._read_at(ci.chunk_start_offset, ci.chunk_length)
+    def _pread(self, offset: int, length: int) -> bytes:
+        """Thread-safe :meth:`_read_at` (positional read)."""
+        assert self._f is not None
+        if offset < 0 or length < 0 or offset + length > self._size:
+            raise _Damaged(f"record at {offset} (+{length}) is outside the file")
+        data = os.pread(self._f.fileno(), length, offset)
+        if len(data) != length:
+            raise _Damaged("short read")
+        return data
+
+    def _prepare_chunk(self, ci: Any, st: _State, use_index: bool) -> tuple[Any, Any]:
+        """Read, check and decompress one chunk (runs in a worker thread).
+
+        Returns:
+            (index, data): data is None when no wanted channel is in the chunk.
+        """
+        rec = self._pread(ci.chunk_start_offset, ci.chunk_length)
         if rec[0] != _OP_CHUNK:
             raise _Damaged("chunk index does not point at a chunk")
         (rlen,) = struct.unpack_from("<Q", rec, 1)
@@ -850,7 +875,7 @@ class Reader:
         index = None
         if ci.message_index_offsets and ci.message_index_length:
             try:
-                idx_blob = self._read_at(
+                idx_blob = self._pread(
                     ci.chunk_start_offset + ci.chunk_length, ci.message_index_length
                 )
                 index = _parse_message_indexes(idx_blob)
@@ -862,10 +887,18 @@ class Reader:
             ):
                 index = None
         if index is not None and not any(st.wanted_id(c) for c in index):
+            return index, None
+        _t0, _crc, data = _parse_chunk(rec[9:])
+        return index, data
+
+    def _add_chunk(self, prepared: tuple[Any, Any], st: _State, use_index: bool) -> None:
+        """Cut a prepared chunk's messages out by its message indexes when they fit, else walk
+        it record by record."""
+        index, data = prepared
+        if data is None:
             for cid, offs in index.items():  # nothing wanted here: only count
                 st.count_only(cid, len(offs))
             return
-        _t0, _crc, data = _parse_chunk(rec[9:])
         blocks = _split_indexed(data, index) if index is not None and use_index else None
         if blocks is None:
             blocks, others = _split_walk(data)
@@ -1050,7 +1083,7 @@ class Reader:
         schema: Any,
         stores: Mapping[bool, tuple[Any, dict[str, str]]],
         bad: list[int],
-    ) -> tuple[dict[str, np.ndarray], dict[str, object]]:
+    ) -> tuple[MutableMapping[str, np.ndarray], dict[str, object]]:
         enc = ch.encoding
         if enc == "json":
             return _decode_json(_payload_list(ch.blocks), bad)

@@ -16,8 +16,11 @@ import numpy.typing as npt
 
 from cubelog.model.esc import coefficients, esc_run, geometry_terms_all, initial_state
 from cubelog.model.geometry import geo_array
-from cubelog.model.params import Params
+from cubelog.model.params import EscParams, Params
+from cubelog.replay.batch import BatchEstimator
+from cubelog.replay.ekf import EkfEstimator
 from cubelog.replay.inputs import ReplayInputs
+from cubelog.replay.kf import KfEstimator
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -39,13 +42,18 @@ class Trace:
 
 @dataclass
 class EstimatorOutput:
-    """What an estimator returns: trace, observability and timing."""
+    """What an estimator returns: trace, observability and timing.
+
+    ``warnings`` are what a user must see (an axis that is not observable); ``notes`` are
+    diagnostics (noise levels used, excitation), kept in the result but not printed as warnings.
+    """
 
     name: str
     trace: Trace
     observable: tuple[bool, bool, bool]
     seconds: float
     notes: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
 
 
 class Estimator(Protocol):
@@ -71,6 +79,27 @@ def observability(inputs: ReplayInputs) -> tuple[tuple[bool, bool, bool], list[s
     return (has_d2, has_d2, has_d1), notes
 
 
+def _warm(geo: FloatArray) -> None:
+    """Load the compiled kernels (from numba's cache) before timing."""
+    one = np.zeros((2, 3))
+    tg, fo = geometry_terms_all(np.ones((2, 4)), np.zeros((2, 2)), geo)
+    esc_run(
+        initial_state((0.0, 0.0, 0.0)),
+        coefficients(EscParams(), 0.001),
+        one,
+        tg,
+        fo,
+        one,
+        np.zeros(2, dtype=np.bool_),
+        np.zeros((1, 3)),
+        np.empty((2, 3)),
+        np.empty((2, 3)),
+        np.empty((2, 3)),
+        np.empty((2, 3)),
+        1,
+    )
+
+
 class EscEstimator:
     """The ESC estimator of Sec. III-B (compiled kernel, see :mod:`cubelog.model.esc`)."""
 
@@ -78,8 +107,9 @@ class EscEstimator:
 
     def run(self, inputs: ReplayInputs, params: Params, stride: int = 1) -> EstimatorOutput:
         """Run the ESC on the inputs."""
-        t0 = time.perf_counter()
         geo = geo_array(params.vehicle)
+        _warm(geo)
+        t0 = time.perf_counter()
         tg, fo = geometry_terms_all(inputs.thrust, inputs.servo, geo)
         n = len(inputs)
         m = (n + stride - 1) // stride
@@ -103,10 +133,15 @@ class EscEstimator:
         )
         obs, notes = observability(inputs)
         trace = Trace(inputs.time_ns[::stride], phat, {"gamma": gamma, "v": v, "delta_t": dtq})
-        return EstimatorOutput(self.name, trace, obs, time.perf_counter() - t0, notes)
+        return EstimatorOutput(self.name, trace, obs, time.perf_counter() - t0, warnings=notes)
 
 
-ESTIMATORS: dict[str, Any] = {"esc": EscEstimator}
+ESTIMATORS: dict[str, Any] = {
+    "esc": EscEstimator,
+    "kf": KfEstimator,
+    "ekf": EkfEstimator,
+    "batch": BatchEstimator,
+}
 
 
 def get_estimator(name: str) -> Estimator:

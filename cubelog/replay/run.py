@@ -8,7 +8,7 @@ import zipfile
 from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 import numpy.typing as npt
@@ -119,7 +119,7 @@ class ReplayResult:
                 cols[f"{name}_{a}"] = v[:, i]
         return pd.DataFrame(cols, index=pd.Index(t, name="time_s"))
 
-    def save(self, path: str | Path) -> None:
+    def save(self, path: str | Path | BinaryIO) -> None:
         """Write one archive: ``summary.json``, ``details.json`` and ``trace.parquet``."""
         import pyarrow as pa
         import pyarrow.parquet as pq
@@ -208,7 +208,7 @@ def replay(
     if inputs is None:
         inputs = build_inputs(log, params, servo=servo, differentiator=differentiator)
     out: EstimatorOutput = get_estimator(estimator).run(inputs, params)
-    warnings = list(inputs.warnings) + list(out.notes)
+    warnings = list(inputs.warnings) + list(out.warnings)
     obs = np.array(out.observable, dtype=bool)
     dither_s = float(np.count_nonzero(inputs.active) * inputs.dt)
     if dither_s < MIN_DITHER_S and obs.any():
@@ -239,6 +239,7 @@ def replay(
         "dither_s": dither_s,
         "observable": [bool(x) for x in obs],
         "warnings": warnings,
+        "notes": list(out.notes),
     }
     if check:
         summary["check_max_diff_m"] = check_against_onboard(log, out.trace)

@@ -16,7 +16,7 @@ import numpy.typing as npt
 from numba import njit, prange
 
 from cubelog.errors import ConfigError
-from cubelog.model.esc import COEF_SIZE, STATE_SIZE, coefficients, esc_step, initial_state
+from cubelog.model.esc import COEF_SIZE, STATE_SIZE, coefficients, esc_run, initial_state
 from cubelog.model.params import EscParams, Params
 
 FloatArray = npt.NDArray[np.float64]
@@ -93,19 +93,23 @@ def _sweep_kernel(
     stride: int,
     out: FloatArray,
 ) -> None:
-    n = gyro.shape[0]
-    ext = dw_ext.shape[0] == n
+    none3 = np.empty((0, 3))
     for j in prange(coefs.shape[0]):
-        s = states[j]
-        c = coefs[j]
-        r = 0
-        for k in range(n):
-            esc_step(s, c, gyro[k], tgeom[k], force[k], d[k], active[k], dw_ext[k if ext else 0])
-            if k % stride == 0:
-                out[j, r, 0] = s[0]
-                out[j, r, 1] = s[1]
-                out[j, r, 2] = s[2]
-                r += 1
+        esc_run(
+            states[j],
+            coefs[j],
+            gyro,
+            tgeom,
+            force,
+            d,
+            active,
+            dw_ext,
+            out[j],
+            none3,
+            none3,
+            none3,
+            stride,
+        )
 
 
 @dataclass

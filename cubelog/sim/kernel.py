@@ -19,7 +19,7 @@ from numba import njit
 
 from cubelog.model.allocation import allocate
 from cubelog.model.control import attitude_control, position_control
-from cubelog.model.esc import S_GAMMA, S_PHAT, S_V, esc_step, geometry_terms
+from cubelog.model.esc import S_GAMMA, S_PHAT, S_V, esc_run, geometry_terms
 from cubelog.model.plant import (
     X_ACC,
     X_DOMEGA,
@@ -155,9 +155,14 @@ def run(
     gyro = np.empty(3)
     accel = np.empty(3)
     d = np.empty(3)
-    tgeom = np.empty(3)
-    force = np.empty(3)
-    no_dw = np.zeros(3)
+    gyro2 = np.empty((1, 3))
+    d2 = np.empty((1, 3))
+    tgeom2 = np.empty((1, 3))
+    force2 = np.empty((1, 3))
+    no_dw = np.zeros((1, 3))
+    active1 = np.zeros(1, dtype=np.bool_)
+    phat1 = np.empty((1, 3))
+    none3 = np.empty((0, 3))
     r_off = -pc_true  # body origin relative to the CoM, body frame
     for k in range(k_start, k_stop):
         q = x[X_QUAT : X_QUAT + 4]
@@ -217,8 +222,13 @@ def run(
             fb[i] += d[i]
         phat = esc_state[S_PHAT : S_PHAT + 3].copy()
         c1, c2, flags = allocate(tau, fb, phat, servo_meas[0], servo_meas[1], geo, limits)
-        geometry_terms(c1, servo_meas[0], servo_meas[1], geo, tgeom, force)
-        esc_step(esc_state, esc_coef, gyro, tgeom, force, d, esc_active[k], no_dw)
+        for i in range(3):
+            gyro2[0, i] = gyro[i]
+            d2[0, i] = d[i]
+        geometry_terms(c1, servo_meas[0], servo_meas[1], geo, tgeom2[0], force2[0])
+        active1[0] = esc_active[k]
+        esc_run(esc_state, esc_coef, gyro2, tgeom2, force2, d2, active1, no_dw, phat1, none3,
+                none3, none3, 1)
         # Log this step.
         row = out[k]
         for i in range(3):

@@ -62,10 +62,11 @@ def sim_topics(result: SimResult) -> list[Topic]:
 
     out = result.out
     topics: list[Topic] = []
+    t_imu = t + round(sc.imu_time_offset * 1e9)
     topics.append(
         _topic(
             S.IMU,
-            t,
+            t_imu,
             {
                 **_cols(_xyz("angular_velocity"), out[:, K.O_GYRO : K.O_GYRO + 3]),
                 **_cols(_xyz("linear_acceleration"), out[:, K.O_ACCEL : K.O_ACCEL + 3]),
@@ -183,6 +184,9 @@ def write_sim_log(result: SimResult, path: str | Path, fmt: str = "mcap") -> Non
     from cubelog.errors import SimulationError
     from cubelog.parsers import format_module
 
+    kwargs: dict[str, str] = {}
+    if fmt == "csv":
+        fmt, kwargs = "parquet", {"kind": "csv"}
     try:
         module = format_module(fmt)
     except (KeyError, ModuleNotFoundError):
@@ -191,6 +195,6 @@ def write_sim_log(result: SimResult, path: str | Path, fmt: str = "mcap") -> Non
     if writer is None:
         raise SimulationError(f"{path}: no writer for format {fmt!r}")
     try:
-        writer(Path(path), sim_topics(result), sim_meta(result))
+        writer(Path(path), sim_topics(result), sim_meta(result), **kwargs)
     except OSError as exc:
         raise SimulationError(f"{path}: cannot write the log ({exc.strerror or exc})") from None

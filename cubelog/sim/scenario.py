@@ -74,6 +74,8 @@ class Scenario:
         start_time_ns: Absolute time of t = 0 in the log (ns since the Unix epoch).
         crash_angle: Roll or pitch beyond which the flight counts as crashed, rad.
         ground_z: World z of the ground (NED, m); reaching it is a crash.
+        imu_time_offset: The IMU's timestamps in the log are late by this much (s) against the
+            actuator streams, as with an unsynchronised IMU (the onboard loop is unaffected).
         params: Model parameters.
     """
 
@@ -90,6 +92,7 @@ class Scenario:
     start_time_ns: int = 1_700_000_000_000_000_000
     crash_angle: float = 0.8
     ground_z: float = 0.0
+    imu_time_offset: float = 0.0
     params: Params = field(default_factory=Params)
 
     def validate(self, source: str = "<scenario>") -> None:

@@ -1,0 +1,103 @@
+"""Parsing speed and memory per format, against each library's per-message path, same run.
+
+For every format a synthetic log of >= N messages (default 1,000,000) in the cubelog schema is
+written, then read by cubelog's bulk decoder and by the library's own per-message path
+(pymavlink ``recv_match``, rosbags ``deserialize``, the ``mcap_ros2`` decoder); see
+``benchmarks/parse_<format>.py``. A second process reads the file with cubelog alone and reports
+its peak RSS against the bytes of the decoded arrays.
+
+Prints a table, then one JSON line last with ``speedup_mcap``, ``speedup_ros2``,
+``speedup_ros1``, ``speedup_dataflash``, ``speedup_tlog`` and ``peak_rss_over_arrays``
+(max over formats of (peak RSS - 300 MB base) / decoded array bytes).
+
+Usage: ``python benchmarks/bench_parse.py [N]``
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+FORMATS = ("mcap", "ros2", "ros1", "dataflash", "tlog")
+BASE_MB = 300.0
+
+RSS_PROBE = r"""
+import json, resource, sys
+from pathlib import Path
+import numpy as np
+from cubelog.parsers import read_log
+base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+log = read_log(Path(sys.argv[1]))
+nbytes = 0
+for t in log.topics.values():
+    nbytes += t.time_ns.nbytes
+    for k in list(t.columns):
+        nbytes += np.asarray(t.columns[k]).nbytes
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+print(json.dumps({"peak_rss": peak, "import_rss": base, "array_bytes": nbytes}))
+"""
+
+
+def bench_format(fmt: str, n: int, tmp: Path) -> dict[str, object] | None:
+    script = HERE / f"parse_{fmt}.py"
+    if not script.exists():
+        return None
+    wd = tmp / fmt
+    wd.mkdir()
+    code = (
+        "import json, sys; from pathlib import Path; sys.path.insert(0, %r)\n"
+        "import parse_%s as b\n"
+        "print(json.dumps(b.run(%d, Path(%r))))\n" % (str(HERE), fmt, n, str(wd))
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    if out.returncode != 0:
+        print(f"{fmt}: benchmark failed:\n{out.stderr[-2000:]}", file=sys.stderr)
+        return None
+    res: dict[str, object] = json.loads(out.stdout.strip().splitlines()[-1])
+    files = [p for p in wd.iterdir() if not p.name.startswith(".")]
+    if files:
+        target = max(files, key=lambda p: p.stat().st_size if p.is_file() else 1 << 62)
+        probe = subprocess.run(
+            [sys.executable, "-c", RSS_PROBE, str(target)], capture_output=True, text=True
+        )
+        if probe.returncode == 0:
+            res.update(json.loads(probe.stdout.strip().splitlines()[-1]))
+    return res
+
+
+def main() -> None:
+    n = int(sys.argv[1]) if len(sys.argv) > 1 else 1_000_000
+    results: dict[str, dict[str, object]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for fmt in FORMATS:
+            r = bench_format(fmt, n, Path(tmp))
+            if r is not None:
+                results[fmt] = r
+    print(
+        f"{'format':<10}{'messages':>10}{'cubelog msg/s':>15}{'library msg/s':>15}"
+        f"{'speedup':>9}{'arrays MB':>11}{'peak RSS MB':>13}{'ratio':>7}"
+    )
+    ratios = []
+    for fmt, r in results.items():
+        arrays = float(r.get("array_bytes", 0) or 0)
+        peak = float(r.get("peak_rss", 0) or 0)
+        ratio = max(0.0, peak / 1e6 - BASE_MB) / (arrays / 1e6) if arrays else float("nan")
+        ratios.append(ratio)
+        print(
+            f"{fmt:<10}{r['messages']:>10}{float(r['cubelog_msgs_per_s']):>15,.0f}"
+            f"{float(r['library_msgs_per_s']):>15,.0f}{float(r['speedup']):>9.1f}"
+            f"{arrays / 1e6:>11.1f}{peak / 1e6:>13.1f}{ratio:>7.2f}"
+        )
+    out: dict[str, object] = {
+        f"speedup_{f}": round(float(results[f]["speedup"]), 2) for f in FORMATS if f in results
+    }
+    out["peak_rss_over_arrays"] = round(max(ratios), 3) if ratios else None
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,227 @@
+"""Monte-Carlo benchmark of the CoM estimators on simulated flights with drawn variations.
+
+Each run flies Experiment 1's hover (``hover-com``) with variations drawn from its own seed
+(spawned from ``--seed``, so the table does not depend on scheduling), builds the log in memory
+exactly as the MCAP writer would lay it out, and runs every estimator on it. Variations
+(``--vary``):
+
+- ``payload``: mass U(0.1, 0.4) kg at x, y U(-0.15, 0.15) m on the top surface (z = -0.121 m);
+- ``noise``: gyro noise x logU(0.5, 10) (accelerometer noise scaled alike);
+- ``inertia``: the estimators' J_hat off by U(-30 %, +30 %) per axis;
+- ``thrust-scale``: the thrusters produce U(0.95, 1.05) times their command;
+- ``time-offset``: the IMU's timestamps late by U(0, 10) ms against the actuator streams.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cubelog.errors import ConfigError
+
+VARIATIONS = ("payload", "noise", "inertia", "thrust-scale", "time-offset")
+
+
+def parse_vary(text: str | None) -> tuple[str, ...]:
+    """``"payload,noise"`` -> the variation names (all when None or ``all``).
+
+    Raises:
+        ConfigError: For an unknown name.
+    """
+    if text is None or text.strip() in ("", "all"):
+        return VARIATIONS
+    names = tuple(v.strip() for v in text.split(",") if v.strip())
+    for v in names:
+        if v not in VARIATIONS:
+            raise ConfigError("--vary", f"unknown variation {v!r} (known: {', '.join(VARIATIONS)})")
+    return names
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One Monte-Carlo run: its index, seed and drawn variations."""
+
+    run: int
+    seed: int
+    payload_mass: float
+    payload_x: float
+    payload_y: float
+    noise_scale: float
+    j_hat_scale: tuple[float, float, float]
+    thrust_scale: float
+    time_offset_ms: float
+
+
+def draw_runs(runs: int, seed: int, vary: tuple[str, ...]) -> list[RunSpec]:
+    """The runs' variations, drawn reproducibly from ``seed``."""
+    specs = []
+    for i, child in enumerate(np.random.SeedSequence(seed).spawn(runs)):
+        rng = np.random.default_rng(child)
+        u = rng.uniform(size=8)
+        pay = "payload" in vary
+        specs.append(
+            RunSpec(
+                run=i,
+                seed=int(rng.integers(0, 2**31 - 1)),
+                payload_mass=0.1 + 0.3 * u[0] if pay else 0.2,
+                payload_x=-0.15 + 0.3 * u[1] if pay else 0.184,
+                payload_y=-0.15 + 0.3 * u[2] if pay else 0.0,
+                noise_scale=math.exp(math.log(0.5) + (math.log(10) - math.log(0.5)) * u[3])
+                if "noise" in vary
+                else 1.0,
+                j_hat_scale=tuple(float(0.7 + 0.6 * x) for x in u[4:7])  # type: ignore[arg-type]
+                if "inertia" in vary
+                else (1.0, 1.0, 1.0),
+                thrust_scale=0.95 + 0.1 * u[7] if "thrust-scale" in vary else 1.0,
+                time_offset_ms=float(rng.uniform(0.0, 10.0)) if "time-offset" in vary else 0.0,
+            )
+        )
+    return specs
+
+
+def run_one(spec: RunSpec, estimators: list[str], duration: float) -> list[dict[str, Any]]:
+    """Fly one run and score every estimator on it (one row per estimator)."""
+    import time
+
+    from cubelog.compare.metrics import estimator_metrics
+    from cubelog.log.flightlog import FlightLog
+    from cubelog.model.params import Params
+    from cubelog.parsers.base import ParsedLog
+    from cubelog.replay.inputs import build_inputs
+    from cubelog.replay.run import replay
+    from cubelog.sim.logs import sim_meta, sim_topics
+    from cubelog.sim.scenario import Payload, builtin
+    from cubelog.sim.simulate import simulate
+
+    base = builtin("hover-com")
+    p = base.params
+    sensors = dataclasses.replace(
+        p.sensors,
+        gyro_noise=p.sensors.gyro_noise * spec.noise_scale,
+        accel_noise=p.sensors.accel_noise * spec.noise_scale,
+    )
+    vehicle = dataclasses.replace(p.vehicle, thrust_scale=spec.thrust_scale)
+    sc = dataclasses.replace(
+        base,
+        seed=spec.seed,
+        duration=duration,
+        payload=Payload(spec.payload_mass, (spec.payload_x, spec.payload_y, -0.121)),
+        imu_time_offset=spec.time_offset_ms * 1e-3,
+        params=dataclasses.replace(p, sensors=sensors, vehicle=vehicle),
+    )
+    t0 = time.perf_counter()
+    result = simulate(sc)
+    sim_s = time.perf_counter() - t0
+    topics = {t.name: t for t in sim_topics(result)}
+    log = FlightLog.from_parsed(
+        ParsedLog(f"bench-run-{spec.run}", "memory", topics, sim_meta(result))
+    )
+    jx, jy, jz = (j * s for j, s in zip(p.esc.j_hat, spec.j_hat_scale, strict=True))
+    est_params = dataclasses.replace(
+        Params(), esc=dataclasses.replace(p.esc, j_hat=(jx, jy, jz)), vehicle=p.vehicle
+    )
+    inputs = build_inputs(log, est_params)
+    truth = np.asarray(result.mass.com)
+    rows = []
+    for name in estimators:
+        res = replay(log, name, est_params, inputs=inputs, params_origin="bench")
+        m = estimator_metrics(res, truth)
+        row: dict[str, Any] = {
+            **dataclasses.asdict(spec),
+            "estimator": name,
+            "crashed": result.crashed,
+            "sim_s": sim_s,
+        }
+        row["j_hat_scale"] = list(spec.j_hat_scale)
+        for key in (
+            "error_norm_mm",
+            "rms_after_convergence_mm",
+            "convergence_s",
+            "peak_error_mm",
+            "us_per_sample",
+        ):
+            row[key] = m[key]
+        for i, a in enumerate("xyz"):
+            err = m["error_mm"]
+            row[f"error_mm_{a}"] = None if err is None else err[i]
+            row[f"com_true_{a}"] = float(truth[i])
+        rows.append(row)
+    return rows
+
+
+def bench(
+    runs: int,
+    seed: int,
+    vary: tuple[str, ...],
+    estimators: list[str],
+    duration: float = 150.0,
+    workers: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[Any, Any]:
+    """Run the Monte-Carlo benchmark.
+
+    Returns:
+        (per-run table, summary table) as pandas DataFrames; the summary has, per estimator,
+        the median and 90th percentile of each metric and the number of runs that converged.
+    """
+    import pandas as pd
+
+    specs = draw_runs(runs, seed, vary)
+    workers = workers or min(runs, os.cpu_count() or 1)
+    rows: list[dict[str, Any]] = []
+    if workers <= 1:
+        for i, spec in enumerate(specs):
+            rows.extend(run_one(spec, estimators, duration))
+            if progress:
+                progress(i + 1, runs)
+    else:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            futures = [pool.submit(run_one, s, estimators, duration) for s in specs]
+            for done, fut in enumerate(as_completed(futures), 1):
+                rows.extend(fut.result())
+                if progress:
+                    progress(done, runs)
+    table = pd.DataFrame(rows).sort_values(["run", "estimator"], kind="stable")
+    table = table.reset_index(drop=True)
+    metrics = [
+        "error_norm_mm",
+        "rms_after_convergence_mm",
+        "convergence_s",
+        "peak_error_mm",
+        "us_per_sample",
+    ]
+    summary_rows = []
+    for name, grp in table.groupby("estimator", sort=False):
+        row: dict[str, Any] = {
+            "estimator": name,
+            "runs": len(grp),
+            "converged": int(grp["convergence_s"].notna().sum()),
+        }
+        for mname in metrics:
+            vals = pd.to_numeric(grp[mname], errors="coerce")
+            row[f"{mname}_median"] = float(vals.median()) if vals.notna().any() else None
+            row[f"{mname}_p90"] = float(vals.quantile(0.9)) if vals.notna().any() else None
+        summary_rows.append(row)
+    summary = pd.DataFrame(summary_rows).set_index("estimator")
+    return table, summary
+
+
+def write_tables(table: Any, summary: Any, out: Path) -> list[Path]:
+    """Write the per-run and summary tables as Parquet and CSV into folder ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    flat = table.copy()
+    flat["j_hat_scale"] = flat["j_hat_scale"].map(lambda v: " ".join(f"{x:.4f}" for x in v))
+    paths = [out / "runs.parquet", out / "runs.csv", out / "summary.parquet", out / "summary.csv"]
+    flat.to_parquet(paths[0])
+    flat.to_csv(paths[1], index=False)
+    summary.to_parquet(paths[2])
+    summary.to_csv(paths[3])
+    return paths

@@ -1,0 +1,160 @@
+"""Compare CoM estimators on a log: every estimator on the same aligned inputs, with metrics."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cubelog.compare.metrics import agreement, estimator_metrics
+from cubelog.errors import ReplayError
+from cubelog.log.flightlog import FlightLog
+from cubelog.model.params import Params
+from cubelog.replay.estimators import ESTIMATORS
+from cubelog.replay.inputs import build_inputs
+from cubelog.replay.run import ReplayResult, _truth, params_for_log, replay
+
+
+def parse_estimators(text: str) -> list[str]:
+    """``"esc,kf"`` -> ``["esc", "kf"]``.
+
+    Raises:
+        ReplayError: For an unknown or empty name.
+    """
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise ReplayError("--estimators: give at least one estimator name")
+    unknown = [n for n in names if n not in ESTIMATORS]
+    if unknown:
+        raise ReplayError(
+            f"--estimators: unknown estimator {unknown[0]!r} (known: {', '.join(ESTIMATORS)})"
+        )
+    return names
+
+
+@dataclass
+class Comparison:
+    """The comparison of estimators on one log.
+
+    Attributes:
+        log: The log's path.
+        truth: The true CoM (m) or None.
+        metrics: Estimator name to its metrics (see :mod:`cubelog.compare.metrics`).
+        results: Estimator name to its replay result (traces).
+        notes: What the comparison could not do (no truth, unobservable axes ...).
+    """
+
+    log: str
+    truth: list[float] | None
+    metrics: dict[str, dict[str, Any]]
+    results: dict[str, ReplayResult] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+    def to_frame(self) -> Any:
+        """One row per estimator: com_x..z, error_mm_x..z, the scalar metrics."""
+        import pandas as pd
+
+        rows = []
+        for name, m in self.metrics.items():
+            row: dict[str, Any] = {"estimator": name}
+            for key in ("com", "error_mm", "spread_mm"):
+                vals = m.get(key) or [None, None, None]
+                for i, a in enumerate("xyz"):
+                    row[f"{key}_{a}"] = np.nan if vals[i] is None else vals[i]
+            for key in (
+                "error_norm_mm",
+                "rms_after_convergence_mm",
+                "convergence_s",
+                "peak_error_mm",
+                "us_per_sample",
+                "agreement_mm",
+            ):
+                v = m.get(key)
+                row[key] = np.nan if v is None else v
+            rows.append(row)
+        return pd.DataFrame(rows).set_index("estimator")
+
+    def as_json(self) -> dict[str, Any]:
+        """The ``cubelog compare --json`` object: estimator name to metrics."""
+        return {name: dict(m) for name, m in self.metrics.items()}
+
+    def save(self, path: str | Path) -> None:
+        """One archive: the comparison (``comparison.json``, ``comparison.parquet``) and each
+        estimator's replay result (``<name>.cubelog``)."""
+        import io
+
+        with zipfile.ZipFile(path, "w") as z:
+            z.writestr("cubelog-result.json", json.dumps({"kind": "compare", "version": 1}))
+            z.writestr(
+                "comparison.json",
+                json.dumps(
+                    {
+                        "log": self.log,
+                        "truth": self.truth,
+                        "metrics": self.metrics,
+                        "notes": self.notes,
+                    },
+                    indent=1,
+                ),
+            )
+            buf = io.BytesIO()
+            self.to_frame().to_parquet(buf)
+            z.writestr("comparison.parquet", buf.getvalue())
+            for name, res in self.results.items():
+                inner = io.BytesIO()
+                res.save(inner)
+                z.writestr(f"{name}.cubelog", inner.getvalue())
+
+
+def compare(
+    log: FlightLog,
+    estimators: list[str],
+    params: Params | None = None,
+    truth: tuple[float, float, float] | None = None,
+    differentiator: str = "causal",
+) -> Comparison:
+    """Run each estimator on the same inputs and compute the metrics.
+
+    Raises:
+        MappingError: When the log lacks a signal the estimators need.
+        ReplayError: For an unknown estimator.
+    """
+    for name in estimators:
+        if name not in ESTIMATORS:
+            raise ReplayError(f"unknown estimator {name!r} (known: {', '.join(ESTIMATORS)})")
+    origin = "given"
+    if params is None:
+        params, origin = params_for_log(log)
+    inputs = build_inputs(log, params, differentiator=differentiator)
+    ref = _truth(log, truth)
+    notes: list[str] = []
+    if ref is None:
+        notes.append(
+            "no truth: the log has no true CoM and none was given (--truth); "
+            "errors and convergence to the truth are not computed, the estimators "
+            "are compared with each other (agreement) and with themselves (spread)"
+        )
+    results = {}
+    metrics = {}
+    for name in estimators:
+        res = replay(
+            log,
+            name,
+            params,
+            inputs=inputs,
+            truth=truth,
+            params_origin=origin,
+            differentiator=differentiator,
+        )
+        results[name] = res
+        metrics[name] = estimator_metrics(res, ref)
+        metrics[name]["warnings"] = list(res.summary["warnings"])
+    for name, value in agreement(list(results.values())).items():
+        metrics[name]["agreement_mm"] = value
+    return Comparison(
+        log.path, None if ref is None else [float(x) for x in ref], metrics, results, notes
+    )

@@ -1,0 +1,215 @@
+"""The Kalman-filter family of CoM estimators (kf, ekf, batch) on a simulated hover-com log."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from cubelog.replay import ESTIMATORS, build_inputs, params_for_log, replay
+from cubelog.replay.batch import BatchEstimator
+from cubelog.replay.ekf import EkfEstimator, ekf_filterpy, ekf_numba
+from cubelog.replay.kf import KfEstimator, kf_filterpy, kf_measurements, kf_numba, residual_noise
+
+TRUTH = np.array([0.0175, 0.0085, -0.0430])
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def hover(hover_mcap: Path) -> dict[str, Any]:
+    """The hover-com MCAP (conftest, seed 1, 150 s) read back, its parameters and inputs."""
+    from cubelog.log import load
+
+    log = load(hover_mcap)
+    params, _ = params_for_log(log)
+    inputs = build_inputs(log, params)
+    return {"log": log, "params": params, "inputs": inputs, "path": hover_mcap}
+
+
+def strict_convergence(t_s: np.ndarray, com: np.ndarray, p0: np.ndarray) -> float | None:
+    """First time after which every axis stays within 2 mm and 10 % of its initial error."""
+    tol = np.minimum(0.002, 0.1 * np.abs(p0 - TRUTH))
+    bad = np.flatnonzero(np.any(np.abs(com - TRUTH) > tol, axis=1))
+    if len(bad) == 0:
+        return float(t_s[0])
+    if bad[-1] == len(t_s) - 1:
+        return None
+    return float(t_s[bad[-1] + 1])
+
+
+def test_registry() -> None:
+    assert {"esc", "kf", "ekf", "batch"} <= set(ESTIMATORS)
+
+
+def test_kf_accurate_and_faster_than_esc(hover: dict[str, Any]) -> None:
+    log, params, inputs = hover["log"], hover["params"], hover["inputs"]
+    p0 = np.asarray(params.esc.p0)
+    res = {}
+    for name in ("kf", "esc"):
+        r = replay(log, name, params, inputs=inputs)
+        t_s = (r.trace.time_ns - inputs.time_ns[0]) * 1e-9
+        res[name] = (r, strict_convergence(t_s, r.trace.com, p0))
+    kf, kf_conv = res["kf"]
+    _, esc_conv = res["esc"]
+    assert kf.summary["observable"] == [True, True, True]
+    err = np.abs(np.array(kf.summary["error_mm"], dtype=float))
+    assert np.all(err <= 1.0), err  # measured [0.004, 0.008, 0.18] mm
+    assert kf_conv is not None and esc_conv is not None
+    assert kf_conv < esc_conv, (kf_conv, esc_conv)  # measured 11.7 s vs ESC 81 s
+    assert kf_conv < 30.0
+    assert set(kf.trace.internals) == {"sigma", "innovation"}
+    assert kf.trace.com.shape == (len(inputs), 3)
+
+
+def test_kf_fast_path_equals_filterpy(hover: dict[str, Any]) -> None:
+    inputs, params = hover["inputs"], hover["params"]
+    meas = kf_measurements(inputs, params)
+    r, _ = residual_noise(meas.force, meas.y)
+    n = 20000  # filterpy runs about 30 k steps/s: a prefix (it includes the dither start)
+    x0 = np.asarray(params.esc.p0, dtype=np.float64)
+    p0 = np.eye(3) * 0.05**2
+    q = np.full(3, 1e-10 * inputs.dt)
+    kf_numba(x0, p0, q, r, meas.force[:10], meas.y[:10])  # compiled / cache loaded
+    t0 = time.perf_counter()
+    fast = kf_numba(x0, p0, q, r, meas.force[:n], meas.y[:n])
+    t_fast = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ref = kf_filterpy(x0, p0, q, r, meas.force[:n], meas.y[:n])
+    t_ref = time.perf_counter() - t0
+    for a, b in zip(fast, ref, strict=True):
+        assert np.max(np.abs(a - b)) <= 1e-9
+    assert t_ref > 0 and t_fast > 0  # the speed itself is shown by benchmarks/bench_estimators.py
+    # the estimator's backends agree too (same data-derived R)
+    sl = inputs.slice(0, 3000)
+    o1 = KfEstimator(backend="numba").run(sl, params, stride=7)
+    o2 = KfEstimator(backend="filterpy").run(sl, params, stride=7)
+    assert np.max(np.abs(o1.trace.com - o2.trace.com)) <= 1e-9
+    assert o1.observable == o2.observable
+
+
+def test_kf_hover_without_dither_z_unobservable(hover: dict[str, Any]) -> None:
+    inputs, params = hover["inputs"], hover["params"]
+    first = int(np.flatnonzero(inputs.active)[0])
+    out = KfEstimator().run(inputs.slice(0, first), params)
+    assert out.observable == (True, True, False)
+    assert any("z of the CoM is not observable" in n for n in out.warnings)
+    err = np.abs(out.trace.com[-1] - TRUTH)
+    assert err[0] <= 1e-4 and err[1] <= 1e-4  # x, y from the hover torque balance alone
+    assert BatchEstimator().run(inputs.slice(0, first), params).observable == (True, True, False)
+    # with a free torque bias, x and y need vertical force variation (the z dither) as well
+    assert EkfEstimator().run(inputs.slice(0, first), params).observable == (False,) * 3
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    n=st.integers(1, 40),
+    seed=st.integers(0, 2**31 - 1),
+    stride=st.integers(1, 5),
+    log_r=st.floats(-8.0, -2.0),
+    log_q=st.floats(-14.0, -6.0),
+)
+def test_kf_kernel_equals_filterpy_random(
+    n: int, seed: int, stride: int, log_r: float, log_q: float
+) -> None:
+    rng = np.random.default_rng(seed)
+    force = rng.normal(0.0, 1.0, (n, 3)) + np.array([0.0, 0.0, -23.6])
+    p_true = rng.normal(0.0, 0.03, 3)
+    y = np.cross(force, p_true) + rng.normal(0.0, 10 ** (log_r / 2), (n, 3))
+    x0 = rng.normal(0.0, 0.01, 3)
+    a0 = rng.normal(0.0, 0.02, (3, 3))
+    p0 = a0 @ a0.T + 1e-4 * np.eye(3)
+    q = np.full(3, 10**log_q)
+    r = 10**log_r * rng.uniform(0.5, 2.0, 3)
+    fast = kf_numba(x0, p0, q, r, force, y, stride)
+    ref = kf_filterpy(x0, p0, q, r, force, y, stride)
+    for a, b in zip(fast, ref, strict=True):  # com, sigma, innovation, final x, final P
+        assert np.max(np.abs(a - b)) <= 1e-9 * max(1.0, float(np.max(np.abs(b))))
+
+
+def test_kf_rejects_unknown_backend() -> None:
+    with pytest.raises(ValueError, match="backend"):
+        KfEstimator(backend="cuda")
+
+
+def test_ekf(hover: dict[str, Any]) -> None:
+    log, params, inputs = hover["log"], hover["params"], hover["inputs"]
+    r = replay(log, "ekf", params, inputs=inputs)
+    err = np.abs(np.array(r.summary["error_mm"], dtype=float))
+    assert np.all(err <= 0.5), err  # measured [0.13, 0.25, 0.02] mm
+    assert r.summary["observable"] == [True, True, True]
+    t_s = (r.trace.time_ns - inputs.time_ns[0]) * 1e-9
+    conv = strict_convergence(t_s, r.trace.com, np.asarray(params.esc.p0))
+    assert conv is not None and conv < 60.0  # measured 46.8 s
+    # diag(J) moves from J_hat toward the true inertia about the CoM (payload included)
+    from cubelog.sim.scenario import builtin
+    from cubelog.sim.simulate import mass_properties
+
+    j_true = np.diag(mass_properties(builtin("hover-com")).inertia)
+    j_est = r.trace.internals["inertia"][-1]
+    j_hat = np.asarray(params.esc.j_hat)
+    assert np.all(np.abs(j_est - j_true) < np.abs(j_hat - j_true)), (j_est, j_true)
+
+
+def test_ekf_fast_path_equals_filterpy(hover: dict[str, Any]) -> None:
+    inputs, params = hover["inputs"], hover["params"]
+    est = EkfEstimator()
+    _, dw, fo, tg = est.prepare(inputs.slice(0, 15000), params)
+    x0 = np.concatenate([np.zeros(3), np.asarray(params.esc.j_hat), np.zeros(3)])
+    p0 = np.diag(np.r_[np.full(3, 0.05), 0.3 * np.asarray(params.esc.j_hat), np.full(3, 0.05)])
+    p0 = p0**2
+    q = np.full(9, 1e-12)
+    r = np.array([3e-3, 2e-3, 4e-4]) ** 2
+    a = ekf_numba(x0, p0, q, r, dw, fo, tg, 3)
+    b = ekf_filterpy(x0, p0, q, r, dw, fo, tg, 3)
+    assert np.max(np.abs(a[0][:, :3] - b[0][:, :3])) <= 1e-9
+    assert np.max(np.abs(a[0] - b[0])) <= 1e-9
+
+
+def test_batch(hover: dict[str, Any]) -> None:
+    log, params, inputs = hover["log"], hover["params"], hover["inputs"]
+    r = replay(log, "batch", params, inputs=inputs)
+    err = np.abs(np.array(r.summary["error_mm"], dtype=float))
+    assert np.all(err <= 0.5), err  # measured [0.0001, 0.00003, 0.27] mm
+    assert r.summary["observable"] == [True, True, True]
+    out = BatchEstimator().run(inputs, params, stride=1000)
+    assert out.trace.com.shape == (150, 3)
+    assert np.max(np.abs(out.trace.com[-1] - r.trace.com[-1])) < 1e-5
+    # the growing-window solution before the dither: z is still the prior's
+    assert abs(out.trace.com[2, 2] - TRUTH[2]) > 0.005
+
+
+def test_batch_smooth_inputs(hover: dict[str, Any]) -> None:
+    log, params = hover["log"], hover["params"]
+    inputs = build_inputs(log, params, differentiator="smooth")
+    out = BatchEstimator().run(inputs, params, stride=500)
+    assert "inputs.dw_ext" in out.notes[0]
+    assert np.all(np.abs(out.trace.com[-1] - TRUTH) <= 5e-4)
+
+
+def test_kf_short_unobservable_input(hover: dict[str, Any]) -> None:
+    inputs, params = hover["inputs"], hover["params"]
+    sl = inputs.slice(0, 50)
+    for est in (KfEstimator(), EkfEstimator(), BatchEstimator()):
+        out = est.run(sl, params)
+        assert out.observable[2] is False  # no lateral force variation in 50 ms of hover
+        assert len(out.trace.com) >= 1
+
+
+def test_cli_replay_kf_json(hover: dict[str, Any]) -> None:
+    cmd = [sys.executable, "-m", "cubelog.cli", "replay", str(hover["path"]), "--estimator", "kf"]
+    proc = subprocess.run(
+        [*cmd, "--json"], capture_output=True, text=True, cwd=REPO, timeout=120, check=False
+    )
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert s["estimator"] == "kf"
+    assert all(abs(e) <= 1.0 for e in s["error_mm"])
+    assert s["observable"] == [True, True, True]
