@@ -49,9 +49,9 @@ def bench_format(fmt: str, n: int, tmp: Path) -> dict[str, object] | None:
     wd = tmp / fmt
     wd.mkdir()
     code = (
-        "import json, sys; from pathlib import Path; sys.path.insert(0, %r)\n"
-        "import parse_%s as b\n"
-        "print(json.dumps(b.run(%d, Path(%r))))\n" % (str(HERE), fmt, n, str(wd))
+        f"import json, sys; from pathlib import Path; sys.path.insert(0, {str(HERE)!r})\n"
+        f"import parse_{fmt} as b\n"
+        f"print(json.dumps(b.run({n}, Path({str(wd)!r}))))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     if out.returncode != 0:
