@@ -755,6 +755,40 @@ def bench(
     out_console.print(f"tables: {', '.join(str(p) for p in paths)}", highlight=False)
 
 
+@app.command()
+def report(
+    inputs: Annotated[
+        list[Path], typer.Argument(metavar="LOG|RESULT...", help="Logs and saved results.")
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="OUT.html or OUT.pdf.")],
+    estimators: Annotated[
+        str, typer.Option("--estimators", "-e", help="Estimators to replay logs with.")
+    ] = "esc",
+    quiet: QuietOpt = False,
+) -> None:
+    """Write an HTML or PDF report (chosen by the suffix of --out) of logs and results."""
+    from cubelog.compare import parse_estimators
+    from cubelog.reports import check_suffix, report_from_paths
+
+    try:
+        check_suffix(out)
+        names = parse_estimators(estimators)
+    except (CubelogError, ValueError) as exc:
+        fail(str(exc) if not isinstance(exc, CubelogError) else exc.one_line())
+    _check_writable(out)
+    for p in inputs:
+        if not p.exists():
+            fail(f"{p}: no such file or folder")
+    try:
+        with progress_bar("report", quiet):
+            path = report_from_paths(inputs, out, estimators=names)
+    except CubelogError as exc:
+        fail(exc.one_line())
+    except OSError as exc:
+        fail(f"{out}: cannot write the report ({exc.strerror or exc})")
+    out_console.print(f"wrote {path}", highlight=False)
+
+
 def main() -> None:
     """Console-script entry point: usage errors too are one line on stderr, exit code 2."""
     try:  # typer >= 0.20 vendors click

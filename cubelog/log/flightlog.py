@@ -262,8 +262,16 @@ def hold(
     return v[idx0], t - t_src[idx0]
 
 
-REPLAY_SIGNALS = ("gyro", "thrust_cmd", "servo_meas", "servo_cmd", "dither", "wrench_des",
-                  "com_est", "com_true")
+REPLAY_SIGNALS = (
+    "gyro",
+    "thrust_cmd",
+    "servo_meas",
+    "servo_cmd",
+    "dither",
+    "wrench_des",
+    "com_est",
+    "com_true",
+)
 
 
 def topics_for(mapping: Mapping, signals: Collection[str]) -> set[str]:

@@ -1,0 +1,620 @@
+"""ROS 1 bags (``#ROSBAG V2.0``): reader and writer.
+
+Reading
+    The bag header, connection records, chunk infos and chunk headers are read with
+    ``rosbags.rosbag1.Reader`` (bz2 and lz4 chunks are decompressed with its decompressors). Its
+    per-message index parsing is replaced by a vectorised one (the 12-byte index entries are
+    read with ``np.frombuffer``), and messages are cut out of each decompressed chunk with numpy
+    gathers at the indexed offsets instead of one header parse per message. Each topic is then
+    decoded at once with ``cdr.decode_bulk(..., ros1=True)`` (per message with
+    ``cdr.decode_each`` when messages differ in shape), with the types defined in the bag's
+    connection records registered on top of ROS 1 Noetic
+    (``rostypes.typestore_for(..., ros1=True)``). Type names are rosbags' ``pkg/msg/Type`` form
+    (``sensor_msgs/msg/Imu``, ``tf/msg/tfMessage``).
+
+    Columns follow the cubelog convention (:mod:`cubelog.parsers.cdr`); the header ``seq`` is
+    dropped; ``time_ns`` is the header stamp where non-zero, else the bag's receive time;
+    ``header.frame_id`` becomes ``Topic.frame_id``. Connections of one topic are joined.
+
+    When rosbags cannot open the bag (damaged or missing index, unindexed or truncated bag) the
+    file is scanned record by record instead, and every readable connection and message is
+    kept (``damage`` says what was lost).
+
+Writing
+    :func:`write` uses ``rosbags.rosbag1.Writer`` with the ROS 1 Noetic types (so md5sums are
+    right), messages serialised with ``cdr.encode_bulk(..., ros1=True)`` and stamped with
+    ``time_ns`` (header stamp and receive time). ``meta.metadata`` and ``meta.params`` are
+    written as one ``std_msgs/msg/String`` message on ``/cubelog/metadata`` holding JSON
+    ``{"metadata": {...}, "params": {...}}``; the reader turns it back into ``meta``.
+"""
+
+from __future__ import annotations
+
+import bz2
+import json
+import struct
+from collections.abc import Callable, Collection, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cubelog.errors import LogFormatError
+from cubelog.parsers import cdr
+from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress
+from cubelog.parsers.ros2 import decode_topic, serialize_topic, typestore
+from cubelog.table import Topic
+
+FORMAT = "ros1"
+MAGIC = b"#ROSBAG V2.0\n"
+METADATA_TOPIC = "/cubelog/metadata"
+
+__all__ = ["FORMAT", "METADATA_TOPIC", "Reader", "detect", "write"]
+
+_OP_MSG, _OP_BAGHEADER, _OP_IDX, _OP_CHUNK, _OP_CHUNKINFO, _OP_CONN = 2, 3, 4, 5, 6, 7
+_IDX_DTYPE = np.dtype([("sec", "<u4"), ("nsec", "<u4"), ("offset", "<u4")])
+
+
+def detect(path: Path, head: bytes) -> bool:
+    """Whether a file is a ROS 1 bag (version 2.0).
+
+    Args:
+        path: The file (unused: detection is by content).
+        head: Its first bytes.
+
+    Returns:
+        True when ``head`` starts with ``#ROSBAG V2.0\\n``.
+    """
+    return head.startswith(MAGIC)
+
+
+# ---------------------------------------------------------------- record helpers
+
+
+def _fields(buf: bytes | memoryview) -> dict[str, bytes]:
+    """Parse a record header (``u32 len, name=value`` fields).
+
+    Raises:
+        ValueError: When the header is malformed.
+    """
+    out: dict[str, bytes] = {}
+    pos, n = 0, len(buf)
+    while pos < n:
+        if pos + 4 > n:
+            raise ValueError("header field size cut")
+        (size,) = struct.unpack_from("<I", buf, pos)
+        pos += 4
+        if pos + size > n:
+            raise ValueError("header field too long")
+        name, sep, value = bytes(buf[pos : pos + size]).partition(b"=")
+        if not sep:
+            raise ValueError("header field without '='")
+        out[name.decode("latin-1")] = value
+        pos += size
+    return out
+
+
+def _u32(h: dict[str, bytes], key: str) -> int:
+    v = h[key]
+    if len(v) != 4:
+        raise ValueError(f"field {key} is not 4 bytes")
+    return int(struct.unpack("<I", v)[0])
+
+
+def _time(h: dict[str, bytes], key: str) -> int:
+    v = h[key]
+    if len(v) != 8:
+        raise ValueError(f"field {key} is not 8 bytes")
+    sec, nsec = struct.unpack("<II", v)
+    return int(sec) * 1_000_000_000 + int(nsec)
+
+
+def _decompressor(name: str) -> Callable[[bytes], bytes]:
+    from rosbags.rosbag1.reader import decompressors
+
+    try:
+        return decompressors[name]
+    except KeyError:
+        raise ValueError(f"compression {name!r} is not supported") from None
+
+
+def _normalize_type(typ: str) -> str:
+    from rosbags.typesys.msg import normalize_msgtype
+
+    return str(normalize_msgtype(typ))
+
+
+@dataclass
+class _Conn:
+    id: int
+    topic: str
+    msgtype: str
+    msgdef: str
+    callerid: str = ""
+
+
+@dataclass
+class _Msgs:
+    """Messages of one connection: per-chunk times and payloads.
+
+    ``parts`` holds, per chunk in order, either a list of payloads or an ``(n, size)`` uint8
+    array of same-size messages; ``times`` holds the matching receive times.
+    """
+
+    times: list[np.ndarray] = field(default_factory=list)
+    parts: list[list[bytes] | np.ndarray] = field(default_factory=list)
+
+    @property
+    def payloads(self) -> list[bytes]:
+        """Every payload as bytes (slow for arrays; used by the scan and the tests)."""
+        out: list[bytes] = []
+        for p in self.parts:
+            out.extend(cdr.as_payloads(p) if isinstance(p, np.ndarray) else p)
+        return out
+
+    def count(self) -> int:
+        """Number of messages."""
+        return sum(len(p) for p in self.parts)
+
+
+# ---------------------------------------------------------------- fast (indexed) path
+
+
+def _fast_reader_class() -> Any:
+    from rosbags.rosbag1 import Reader as RbReader
+    from rosbags.rosbag1.reader import Header, read_uint32
+
+    class _FastReader(RbReader):  # type: ignore[misc]
+        """rosbags' reader with the per-entry index parsing replaced by numpy."""
+
+        def __init__(self, path: Path) -> None:
+            super().__init__(path)
+            self.np_index: dict[int, list[tuple[int, np.ndarray]]] = {}
+
+        def read_index_data(self, pos: int, indexes: dict[int, list[Any]]) -> None:
+            assert self.bio
+            header = Header.read(self.bio, None)
+            if header.get_uint8("op") != _OP_IDX:
+                raise ValueError("expected an index data record")
+            if header.get_uint32("ver") != 1:
+                raise ValueError("index data version is not 1")
+            conn = header.get_uint32("conn")
+            count = header.get_uint32("count")
+            size = read_uint32(self.bio)
+            if size != count * 12:
+                raise ValueError("index data size does not match its count")
+            raw = self.bio.read(size)
+            if len(raw) != size:
+                raise ValueError("index data cut")
+            self.np_index.setdefault(conn, []).append((pos, np.frombuffer(raw, _IDX_DTYPE)))
+
+    return _FastReader
+
+
+def _gather_u32(buf: np.ndarray, offs: np.ndarray) -> np.ndarray:
+    idx = offs[:, None] + np.arange(4, dtype=np.int64)
+    return buf[idx].view("<u4").reshape(-1).astype(np.int64)
+
+
+def _extract(raw: bytes, offs: np.ndarray, conn_id: int) -> list[bytes] | np.ndarray | None:
+    """Cut message payloads out of a decompressed chunk at indexed offsets, vectorised.
+
+    Returns:
+        An ``(n, size)`` uint8 array when all messages have one size, else a list of payloads;
+        None when the records at the offsets do not all look like message records of
+        ``conn_id`` with one header length.
+    """
+    buf = np.frombuffer(raw, dtype=np.uint8)
+    n = len(buf)
+    offs = offs.astype(np.int64)
+    if len(offs) == 0:
+        return []
+    if np.any(offs + 8 > n):
+        return None
+    hlen = _gather_u32(buf, offs)
+    if np.any(hlen != hlen[0]) or np.any(offs + 8 + hlen > n):
+        return None
+    try:
+        h = _fields(raw[int(offs[0]) + 4 : int(offs[0]) + 4 + int(hlen[0])])
+        if h.get("op") != bytes([_OP_MSG]) or _u32(h, "conn") != conn_id:
+            return None
+    except (ValueError, KeyError):
+        return None
+    # the op and conn fields sit at the same place in every header of one length: compare
+    first = int(offs[0]) + 4
+    hdr_bytes = buf[first : first + int(hlen[0])]
+    for key in ("op", "conn"):
+        token = f"{key}=".encode()
+        at = bytes(hdr_bytes).find(token)
+        width = len(token) + (1 if key == "op" else 4)
+        cols = offs[:, None] + 4 + at + np.arange(width, dtype=np.int64)
+        if not np.array_equal(buf[cols], np.broadcast_to(hdr_bytes[at : at + width], cols.shape)):
+            return None
+    dstart = offs + 8 + hlen
+    dlen = _gather_u32(buf, offs + 4 + hlen)
+    dend = dstart + dlen
+    if np.any(dend > n):
+        return None
+    if dlen[0] > 0 and np.all(dlen == dlen[0]):
+        size = int(dlen[0])
+        return np.lib.stride_tricks.sliding_window_view(buf, size)[dstart]
+    return [raw[a:b] for a, b in zip(dstart.tolist(), dend.tolist(), strict=True)]
+
+
+def _read_indexed(
+    path: Path, damage: Damage, progress: Progress | None
+) -> tuple[list[_Conn], dict[int, _Msgs]]:
+    """Read a healthy indexed bag. Raises on any problem (the caller then scans)."""
+    fast = _fast_reader_class()(path)
+    fast.open()
+    try:
+        conns = [
+            _Conn(
+                int(c.id),
+                str(c.topic),
+                str(c.msgtype),
+                str(c.msgdef.data),
+                str(c.ext.callerid or ""),
+            )
+            for c in fast.connections
+        ]
+        by_chunk: dict[int, list[tuple[int, np.ndarray]]] = {}
+        for cid, entries in fast.np_index.items():
+            for pos, arr in entries:
+                by_chunk.setdefault(pos, []).append((cid, arr))
+        msgs: dict[int, _Msgs] = {c.id: _Msgs() for c in conns}
+        total = len(by_chunk)
+        for k, (pos, entries) in enumerate(sorted(by_chunk.items())):
+            chunk = fast.chunks[pos]
+            assert fast.bio is not None
+            fast.bio.seek(chunk.datapos)
+            comp = fast.bio.read(chunk.datasize)
+            if len(comp) != chunk.datasize:
+                raise ValueError("chunk cut")
+            raw = chunk.decompressor(comp)
+            for cid, arr in entries:
+                if cid not in msgs:
+                    raise ValueError(f"index for unknown connection {cid}")
+                got = _extract(raw, arr["offset"], cid)
+                if got is None:
+                    raise ValueError("indexed offsets do not point at message records")
+                t = arr["sec"].astype(np.int64) * 1_000_000_000 + arr["nsec"].astype(np.int64)
+                msgs[cid].times.append(t)
+                msgs[cid].parts.append(got)
+            if progress:
+                progress(k + 1, total)
+    finally:
+        fast.close()
+    return conns, msgs
+
+
+# ---------------------------------------------------------------- recovery scan
+
+
+def _scan(data: bytes, damage: Damage) -> tuple[list[_Conn], dict[int, _Msgs]]:
+    """Walk the records of a (damaged) bag from the start, keeping all that can be read."""
+    conns: dict[int, _Conn] = {}
+    msgs: dict[int, _Msgs] = {}
+    times: dict[int, list[int]] = {}
+
+    def walk(buf: bytes, start: int, top: bool) -> int:
+        pos, n = start, len(buf)
+        while pos < n:
+            if pos + 4 > n:
+                if top:
+                    damage.truncated = True
+                return pos
+            (hlen,) = struct.unpack_from("<I", buf, pos)
+            if pos + 8 + hlen > n:
+                if top:
+                    damage.truncated = True
+                return pos
+            try:
+                h = _fields(buf[pos + 4 : pos + 4 + hlen])
+            except ValueError:
+                return pos
+            (dlen,) = struct.unpack_from("<I", buf, pos + 4 + hlen)
+            dstart = pos + 8 + hlen
+            if dstart + dlen > n:
+                if top:
+                    damage.truncated = True
+                # a cut chunk: try what can be decompressed
+                if h.get("op") == bytes([_OP_CHUNK]):
+                    _partial_chunk(h, buf[dstart:], walk, damage)
+                return pos
+            op = h.get("op", b"\x00")[:1]
+            try:
+                if op == bytes([_OP_CONN]):
+                    cid = _u32(h, "conn")
+                    ch = _fields(buf[dstart : dstart + dlen])
+                    if cid not in conns:
+                        conns[cid] = _Conn(
+                            cid,
+                            h["topic"].decode("utf-8", "replace"),
+                            _normalize_type(ch["type"].decode("utf-8", "replace")),
+                            ch.get("message_definition", b"").decode("utf-8", "replace"),
+                            ch.get("callerid", b"").decode("utf-8", "replace"),
+                        )
+                elif op == bytes([_OP_MSG]):
+                    cid = _u32(h, "conn")
+                    t = _time(h, "time")
+                    m = msgs.setdefault(cid, _Msgs())
+                    if not m.parts:
+                        m.parts.append([])
+                    part = m.parts[0]
+                    assert isinstance(part, list)
+                    part.append(buf[dstart : dstart + dlen])
+                    times.setdefault(cid, []).append(t)
+                elif op == bytes([_OP_CHUNK]) and top:
+                    comp = h.get("compression", b"none").decode("latin-1")
+                    try:
+                        inner = _decompressor(comp)(buf[dstart : dstart + dlen])
+                    except Exception as exc:  # bz2/lz4 raise several kinds on bad data
+                        damage.bad_frames += 1
+                        damage.warn(f"chunk at byte {pos} cannot be decompressed ({exc})")
+                        inner = b""
+                    end = walk(inner, 0, False)
+                    if end != len(inner):
+                        damage.bad_frames += 1
+                        damage.warn(f"chunk at byte {pos} is damaged after byte {end} of it")
+            except (ValueError, KeyError, UnicodeDecodeError) as exc:
+                damage.bad_frames += 1
+                damage.warn(f"record at byte {pos} is damaged ({exc}); skipped")
+            pos = dstart + dlen
+        return pos
+
+    end = walk(data, len(MAGIC), True)
+    if end < len(data) and not damage.truncated:
+        damage.bytes_skipped += len(data) - end
+        damage.warn(f"records unreadable from byte {end}; {len(data) - end} bytes skipped")
+    for cid, ts in times.items():
+        msgs[cid].times.append(np.array(ts, dtype=np.int64))
+    orphans = [cid for cid in msgs if cid not in conns]
+    for cid in orphans:
+        n = msgs.pop(cid).count()
+        damage.bad_frames += n
+        damage.warn(f"{n} message(s) of connection {cid} have no connection record; dropped")
+    return list(conns.values()), msgs
+
+
+def _partial_chunk(
+    h: dict[str, bytes], comp: bytes, walk: Callable[[bytes, int, bool], int], damage: Damage
+) -> None:
+    name = h.get("compression", b"none").decode("latin-1")
+    inner = b""
+    try:
+        if name == "none":
+            inner = comp
+        elif name == "bz2":
+            inner = bz2.BZ2Decompressor().decompress(comp)
+        elif name == "lz4":
+            import lz4.frame
+
+            d = lz4.frame.LZ4FrameDecompressor()
+            inner = d.decompress(comp)
+    except Exception:  # partial data: keep nothing from this chunk
+        inner = b""
+    if inner:
+        walk(inner, 0, False)
+        damage.warn("the last chunk is cut; kept the messages before the cut")
+
+
+# ---------------------------------------------------------------- reader
+
+
+class Reader:
+    """Reads a ROS 1 bag.
+
+    Args:
+        path: The ``.bag`` file.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+
+    def __enter__(self) -> Reader:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def open(self) -> None:
+        """Check the magic.
+
+        Raises:
+            LogFormatError: When the file cannot be read or is not a ROS 1 bag v2.0.
+        """
+        try:
+            with self.path.open("rb") as f:
+                head = f.read(len(MAGIC))
+        except OSError as exc:
+            raise LogFormatError(self.path, f"cannot read: {exc.strerror or exc}") from None
+        if head != MAGIC:
+            raise LogFormatError(self.path, "not a ROS 1 bag (expected '#ROSBAG V2.0')", 0)
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+    def read(
+        self, topics: Collection[str] | None = None, progress: Progress | None = None
+    ) -> ParsedLog:
+        """Read and decode the bag.
+
+        Args:
+            topics: Decode only these topics (others go to ``undecoded``).
+            progress: Called as ``progress(chunks done, chunks total)``.
+
+        Returns:
+            The parsed log.
+
+        Raises:
+            LogFormatError: When nothing can be read.
+        """
+        self.open()
+        try:
+            return self._read(topics, progress)
+        except LogFormatError:
+            raise
+        except MemoryError:
+            raise LogFormatError(self.path, "out of memory while reading the bag") from None
+        except Exception as exc:  # never let a library error escape on damaged input
+            raise LogFormatError(
+                self.path, f"cannot read bag: {type(exc).__name__}: {exc}"
+            ) from None
+
+    def _read(self, topics: Collection[str] | None, progress: Progress | None) -> ParsedLog:
+        damage = Damage()
+        try:
+            conns, msgs = _read_indexed(self.path, damage, progress)
+        except Exception as exc:  # rosbags ReaderError, struct/Value/Assertion errors ...
+            damage.warn(
+                f"the bag index cannot be used ({type(exc).__name__}: {exc}); "
+                "scanned the records instead"
+            )
+            data = self.path.read_bytes()
+            conns, msgs = _scan(data, damage)
+            if not conns and not any(m.count() for m in msgs.values()):
+                raise LogFormatError(
+                    self.path, f"no readable connection or message ({exc})", len(MAGIC)
+                ) from None
+        return self._decode(conns, msgs, topics, damage)
+
+    def _decode(
+        self,
+        conns: list[_Conn],
+        msgs: dict[int, _Msgs],
+        topics: Collection[str] | None,
+        damage: Damage,
+    ) -> ParsedLog:
+        want = set(topics) if topics is not None else None
+        defs: dict[str, tuple[str, str]] = {}
+        by_topic: dict[str, list[_Conn]] = {}
+        for c in conns:
+            if c.msgdef.strip():
+                defs.setdefault(c.msgtype, ("ros1msg", c.msgdef))
+            group = by_topic.setdefault(c.topic, [])
+            if group and group[0].msgtype != c.msgtype:
+                damage.warn(f"{c.topic}: connection {c.id} has type {c.msgtype}; skipped")
+                continue
+            group.append(c)
+        store, failed = typestore(defs, ros1=True)
+        meta = LogMeta()
+        meta.metadata["rosbag1"] = {"connections": str(len(conns))}
+        result = ParsedLog(str(self.path), FORMAT, {}, meta, damage)
+        first: list[int] = []
+        for name, group in by_topic.items():
+            msgtype = group[0].msgtype
+            times_l = [t for c in group for t in msgs.get(c.id, _Msgs()).times]
+            parts = [p for c in group for p in msgs.get(c.id, _Msgs()).parts]
+            payloads = _join_parts(parts)
+            times = np.concatenate(times_l) if times_l else np.zeros(0, np.int64)
+            if len(times):
+                first.append(int(times.min()))
+            if name == METADATA_TOPIC and msgtype == "std_msgs/msg/String":
+                self._metadata(store, _as_list(payloads), meta, damage)
+                continue
+            if want is not None and name not in want:
+                result.undecoded[name] = (msgtype, len(payloads))
+                continue
+            if msgtype not in store.fielddefs:
+                result.undecoded[name] = (msgtype, len(payloads))
+                why = failed.get(msgtype, "no definition in the bag or the ROS 1 Noetic types")
+                damage.warn(f"{name}: unknown message type {msgtype} ({why}); not decoded")
+                continue
+            if len(group) > 1 and len(times):
+                order = np.argsort(times, kind="stable")
+                times = times[order]
+                if isinstance(payloads, np.ndarray):
+                    payloads = payloads[order]
+                else:
+                    payloads = [payloads[i] for i in order.tolist()]
+            result.topics[name] = decode_topic(
+                store, name, msgtype, times, payloads, damage, ros1=True
+            )
+        meta.start_ns = min(first) if first else None
+        return result
+
+    @staticmethod
+    def _metadata(store: Any, payloads: Sequence[bytes], meta: LogMeta, damage: Damage) -> None:
+        for raw in payloads:
+            try:
+                text = store.deserialize_ros1(raw, "std_msgs/msg/String").data
+                doc = json.loads(text)
+                for rec, kv in dict(doc.get("metadata", {})).items():
+                    meta.metadata.setdefault(str(rec), {}).update(
+                        {str(k): str(v) for k, v in dict(kv).items()}
+                    )
+                meta.params.update({str(k): float(v) for k, v in doc.get("params", {}).items()})
+                meta.text.extend((int(t), str(s), str(x)) for t, s, x in doc.get("text", []))
+            except Exception as exc:  # bad JSON, bad message: keep going
+                damage.warn(f"{METADATA_TOPIC}: cannot read metadata ({type(exc).__name__})")
+
+
+def _join_parts(parts: list[list[bytes] | np.ndarray]) -> list[bytes] | np.ndarray:
+    """One array when every part is an array of one width, else one list of payloads."""
+    if parts and all(isinstance(p, np.ndarray) for p in parts):
+        widths = {p.shape[1] for p in parts if isinstance(p, np.ndarray)}
+        if len(widths) == 1:
+            arrays = [p for p in parts if isinstance(p, np.ndarray)]
+            return arrays[0] if len(arrays) == 1 else np.concatenate(arrays)
+    out: list[bytes] = []
+    for p in parts:
+        out.extend(cdr.as_payloads(p) if isinstance(p, np.ndarray) else p)
+    return out
+
+
+def _as_list(payloads: list[bytes] | np.ndarray) -> list[bytes]:
+    return cdr.as_payloads(payloads) if isinstance(payloads, np.ndarray) else payloads
+
+
+# ---------------------------------------------------------------- writer
+
+
+def write(path: str | Path, topics: Sequence[Topic], meta: LogMeta | None = None) -> None:
+    """Write topics as a ROS 1 bag (uncompressed chunks, ROS 1 Noetic types).
+
+    Args:
+        path: The ``.bag`` file to write; an existing file is replaced.
+        topics: Topics in the cubelog schema naming; ROS 2 type names (``sensor_msgs/msg/Imu``)
+            are looked up in the Noetic store.
+        meta: Metadata, parameters and text, written as JSON on ``/cubelog/metadata``.
+
+    Raises:
+        IsADirectoryError: When ``path`` is a folder.
+        ValueError: For a topic whose type is unknown or whose columns are not its fields.
+    """
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    meta = meta or LogMeta()
+    path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{path} is a folder")
+    store = get_typestore(Stores.ROS1_NOETIC)
+    encoded = [serialize_topic(store, t, ros1=True) for t in topics]
+    if path.exists():
+        path.unlink()  # like the other file writers: replace an existing file
+    doc = {
+        "metadata": {k: dict(v) for k, v in meta.metadata.items() if not k.startswith("rosbag")},
+        "params": {k: float(v) for k, v in meta.params.items()},
+        "text": [list(t) for t in meta.text],
+    }
+    String = store.types["std_msgs/msg/String"]
+    meta_raw = bytes(store.serialize_ros1(String(data=json.dumps(doc)), "std_msgs/msg/String"))
+    times = [np.asarray(t.time_ns, dtype=np.int64) for t in topics]
+    allt = np.concatenate(times) if times else np.zeros(0, np.int64)
+    t0 = int(allt.min()) if len(allt) else 0
+    with Writer(path) as writer:
+        mconn = writer.add_connection(METADATA_TOPIC, "std_msgs/msg/String", typestore=store)
+        writer.write(mconn, max(t0, 0), meta_raw)
+        conns = [writer.add_connection(t.name, t.type, typestore=store) for t in topics]
+        tid = np.concatenate([np.full(len(t), i) for i, t in enumerate(times)]) if times else allt
+        idx = np.concatenate([np.arange(len(t)) for t in times]) if times else allt
+        order = np.lexsort((tid, allt))
+        w = writer.write
+        for i, j, t in zip(
+            tid[order].tolist(), idx[order].tolist(), allt[order].tolist(), strict=True
+        ):
+            w(conns[i], t, encoded[i][j])

@@ -1,0 +1,292 @@
+"""PX4 ULog: the real sample logs, the writer (checked with pyulog itself) and fuzzing."""
+
+from __future__ import annotations
+
+import io
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from pyulog import ULog
+
+from cubelog import schema
+from cubelog.errors import LogFormatError
+from cubelog.parsers import detect_format, read_log, ulog
+from cubelog.parsers.base import LogMeta
+from cubelog.table import Topic
+
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+REAL = SHARED / "data" / "real"
+SOURCES = REAL / "SOURCES.md"
+
+
+def _inventory() -> dict[str, dict[str, int]]:
+    """ULog topic counts per file, from the appendix of SOURCES.md."""
+    out: dict[str, dict[str, int]] = {}
+    current: dict[str, int] | None = None
+    for line in SOURCES.read_text().splitlines():
+        m = re.match(r"^ULog (\S+):", line)
+        if m:
+            current = out.setdefault(m.group(1), {})
+            continue
+        m = re.match(r"^   (\S+\[\d+\]): (\d+)$", line)
+        if m and current is not None:
+            current[m.group(1)] = int(m.group(2))
+        elif not line.startswith("   "):
+            current = None
+    return out
+
+
+INVENTORY = _inventory()
+
+
+def test_inventory_parsed() -> None:
+    assert set(INVENTORY) == {"ulog/sample.ulg", "ulog/sample_log_small.ulg", "ulog/test_ulog.ulg"}
+    assert INVENTORY["ulog/sample.ulg"]["sensor_combined[0]"] == 17070
+
+
+@pytest.mark.parametrize("rel", sorted(INVENTORY))
+def test_real_files_topics_and_counts(rel: str) -> None:
+    path = REAL / rel
+    assert detect_format(path) == "ulog"
+    log = read_log(path)
+    assert log.format == "ulog"
+    counts = {name: len(t) for name, t in log.topics.items()}
+    assert counts == INVENTORY[rel]
+    for t in log.topics.values():
+        assert "timestamp" not in t.columns
+        assert t.time_ns.dtype == np.int64
+        assert t.type == t.name.rsplit("[", 1)[0]
+    assert log.meta.params
+    assert log.meta.metadata["ulog.info"]["sys_name"] == "PX4"
+    assert log.meta.start_ns is None  # boot-relative times
+
+
+def test_sample_details() -> None:
+    log = read_log(REAL / "ulog/sample.ulg")
+    assert len(log.meta.params) == 493
+    assert len(log.meta.text) == 4
+    assert log.meta.metadata["ulog.info"]["ver_hw"] == "AUAV_X21"
+    assert log.damage.zero_timestamps["ekf2_innovations[0]"] == 3271
+    assert log.damage.zero_timestamps["sensor_preflight[0]"] == 17072
+    assert any("4 logging dropout" in w for w in log.damage.warnings)
+    sc = log.topics["sensor_combined[0]"]
+    assert "gyro_rad[0]" in sc.columns and "accelerometer_m_s2[2]" in sc.columns
+    rate = (len(sc) - 1) / ((sc.time_ns[-1] - sc.time_ns[0]) * 1e-9)
+    assert 240 < rate < 256
+    raw = ULog(str(REAL / "ulog/sample.ulg")).get_dataset("sensor_combined")
+    np.testing.assert_array_equal(sc.time_ns, raw.data["timestamp"].astype(np.int64) * 1000)
+    np.testing.assert_array_equal(sc.columns["gyro_rad[1]"], raw.data["gyro_rad[1]"])
+
+
+def test_small_far_mission_message() -> None:
+    log = read_log(REAL / "ulog/sample_log_small.ulg")
+    mission = log.topics["mission[0]"]
+    assert len(mission) == 1 and abs(mission.time_ns[0] * 1e-9 - 1194.37) < 0.01
+    sc = log.topics["sensor_combined[0]"]
+    span = (sc.time_ns[-1] - sc.time_ns[0]) * 1e-9
+    assert 6.0 < span < 7.0
+    assert log.damage.zero_timestamps == {"test_motor[0]": 1}
+    assert {"actuator_outputs[0]", "actuator_outputs[1]"} <= set(log.topics)
+
+
+def test_topic_filter() -> None:
+    path = REAL / "ulog/test_ulog.ulg"
+    with ulog.Reader(path) as r:
+        log = r.read(topics=["sensor_combined", "actuator_outputs[1]"])
+    assert set(log.topics) == {"sensor_combined[0]", "actuator_outputs[1]"}
+    assert log.undecoded["vehicle_attitude[0]"] == ("vehicle_attitude", 131)
+
+
+def test_not_ulog(tmp_path: Path) -> None:
+    p = tmp_path / "x.ulg"
+    p.write_bytes(b"hello world, not a ulog at all")
+    with pytest.raises(LogFormatError):
+        ulog.Reader(p).read()
+    p.write_bytes(ulog.MAGIC)
+    with pytest.raises(LogFormatError):
+        ulog.Reader(p).read()
+
+
+# ---------------------------------------------------------------- writer
+
+
+def schema_topics(rng: np.random.Generator, n: int = 200) -> list[Topic]:
+    """Random topics in the cubelog schema, µs-aligned times."""
+    out = []
+    t0 = 1_700_000_000_000_000_000
+    for spec in schema.TOPICS:
+        m = int(rng.integers(1, n))
+        t = t0 + np.cumsum(rng.integers(1, 5000, m)) * 1000
+        cols = {f: rng.normal(size=m) * 10.0 ** rng.integers(-6, 6) for f in spec.fields}
+        static = (
+            {"name": list(schema.JOINT_NAMES[spec.name])} if spec.name in schema.JOINT_NAMES else {}
+        )
+        units = {f: u for f, (u, _) in spec.fields.items()}
+        out.append(
+            Topic(spec.name, spec.type, t.astype(np.int64), cols, spec.frame_id, units, static)
+        )
+    return out
+
+
+def test_topic_names() -> None:
+    assert ulog.ulog_topic_name("/imu") == "cubelog_imu"
+    assert ulog.ulog_topic_name("/actuators/thrust_command") == "cubelog_thrust_command"
+    names = {ulog.ulog_topic_name(s.name) for s in schema.TOPICS}
+    assert len(names) == len(schema.TOPICS)
+
+
+def test_writer_round_trip(tmp_path: Path) -> None:
+    rng = np.random.default_rng(1)
+    topics = schema_topics(rng)
+    meta = LogMeta(
+        metadata={
+            "cubelog.vehicle": {"toml": "[vehicle]\nmass = 2.5\n" + "# pad\n" * 20000},
+            "cubelog.scenario": {"toml": "[scenario]\nname = 'hover'\n"},
+        },
+        params={"MC_ROLL_P": 6.5, "SYS_AUTOSTART": 4001.0, "TINY": 1e-12},
+        text=[(int(topics[0].time_ns[3]), "WARNING", "hello ulog")],
+    )
+    path = tmp_path / "out.ulg"
+    ulog.write(path, topics, meta)
+    assert detect_format(path) == "ulog"
+
+    # pyulog itself parses the file without complaint
+    out = io.StringIO()
+    import contextlib
+
+    with contextlib.redirect_stdout(out):
+        raw = ULog(str(path))
+    assert out.getvalue() == ""
+    assert not raw.file_corruption
+    assert raw.msg_info_dict["sys_name"] == "cubelog"
+    assert raw.initial_parameters["SYS_AUTOSTART"] == 4001
+    assert raw.initial_parameters["MC_ROLL_P"] == 6.5
+    assert raw.logged_messages[0].message == "hello ulog"
+    imu = raw.get_dataset("cubelog_imu")
+    src = topics[0]
+    assert len(imu.data["timestamp"]) == len(src)
+    np.testing.assert_array_equal(imu.data["timestamp"].astype(np.int64) * 1000, src.time_ns)
+    np.testing.assert_array_equal(imu.data["angular_velocity_x"], src.columns["angular_velocity.x"])
+    thrust = raw.get_dataset("cubelog_thrust_command")
+    assert "effort[3]" in thrust.data
+
+    log = read_log(path)
+    assert log.damage.ok, log.damage.warnings
+    assert log.meta.params == pytest.approx(meta.params)
+    assert log.meta.metadata["cubelog.vehicle"] == meta.metadata["cubelog.vehicle"]
+    assert log.meta.metadata["cubelog.scenario"] == meta.metadata["cubelog.scenario"]
+    assert log.meta.text == [(meta.text[0][0], "WARNING", "hello ulog")]
+    assert log.meta.start_ns == min(int(t.time_ns[0]) for t in topics)
+    back = ulog.schema_topics(log)
+    assert set(back) == {t.name for t in topics}
+    for t in topics:
+        b = back[t.name]
+        assert b.type == t.type and b.frame_id == t.frame_id
+        assert dict(b.static) == dict(t.static) and dict(b.units) == dict(t.units)
+        np.testing.assert_array_equal(b.time_ns, t.time_ns)
+        assert set(b.columns) == set(t.columns)
+        for k, v in t.columns.items():
+            assert b.columns[k].dtype == np.float64
+            np.testing.assert_array_equal(b.columns[k], v)
+
+
+def test_writer_integer_columns_and_interleave(tmp_path: Path) -> None:
+    a = Topic(
+        "/a", "x", np.array([5_000, 1_000_000, 2_000_000]), {"v": np.array([1, -2, 3], np.int64)}
+    )
+    b = Topic(
+        "/b/c",
+        "y",
+        np.array([0, 1_500_000]),
+        {"flag": np.array([True, False]), "k[0]": np.array([1.5, 2.5])},
+    )
+    path = tmp_path / "i.ulg"
+    ulog.write(path, [a, b], LogMeta())
+    log = read_log(path)
+    ta, tb = log.topics["cubelog_a[0]"], log.topics["cubelog_c[0]"]
+    assert ta.columns["v"].dtype == np.int64
+    np.testing.assert_array_equal(ta.columns["v"], [1, -2, 3])
+    np.testing.assert_array_equal(tb.columns["k[0]"], [1.5, 2.5])
+    np.testing.assert_array_equal(tb.time_ns, [0, 1_500_000])
+    # records in time order in the file: pyulog's last timestamp is the max
+    raw = ULog(str(path))
+    assert raw.last_timestamp == 2000
+
+
+# ---------------------------------------------------------------- fuzz
+
+
+def _small_file() -> bytes:
+    rng = np.random.default_rng(7)
+    topics = [
+        Topic(
+            t.name,
+            t.type,
+            t.time_ns[:6],
+            {k: v[:6] for k, v in t.columns.items()},
+            t.frame_id,
+            t.units,
+            t.static,
+        )
+        for t in schema_topics(rng, 8)[:4]
+    ]
+    meta = LogMeta(
+        metadata={"cubelog.vehicle": {"toml": "mass = 1"}},
+        params={"A": 1.0},
+        text=[(1, "INFO", "x")],
+    )
+    buf = Path("/dev/null")
+    del buf
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "s.ulg"
+        ulog.write(p, topics, meta)
+        return p.read_bytes()
+
+
+SMALL = _small_file()
+REAL_HEAD = (REAL / "ulog/sample_log_small.ulg").read_bytes()[:6000]
+
+
+@st.composite
+def mutated(draw: st.DrawFn) -> bytes:
+    base = bytearray(draw(st.sampled_from([SMALL, REAL_HEAD])))
+    for _ in range(draw(st.integers(0, 4))):
+        op = draw(st.sampled_from(["flip", "cut", "splice", "zero"]))
+        if not base:
+            break
+        i = draw(st.integers(0, len(base) - 1))
+        if op == "flip":
+            base[i] ^= 1 << draw(st.integers(0, 7))
+        elif op == "cut":
+            base = base[:i]
+        elif op == "zero":
+            j = min(len(base), i + draw(st.integers(1, 64)))
+            base[i:j] = bytes(j - i)
+        else:
+            j = draw(st.integers(0, len(base) - 1))
+            k = min(len(base), j + draw(st.integers(1, 300)))
+            base[i:i] = base[j:k]
+    return bytes(base)
+
+
+@settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=mutated())
+def test_fuzz_only_logformaterror(tmp_path_factory: pytest.TempPathFactory, data: bytes) -> None:
+    path = tmp_path_factory.getbasetemp() / "fuzz.ulg"
+    path.write_bytes(data)
+    t = time.perf_counter()
+    try:
+        with ulog.Reader(path) as r:
+            log = r.read()
+    except LogFormatError:
+        return
+    assert time.perf_counter() - t < 10
+    for topic in log.topics.values():
+        assert len(topic.time_ns) == topic.count
