@@ -14,11 +14,15 @@ $(VENV)/.installed: pyproject.toml
 
 venv: $(VENV)/.installed
 
-## demo: simulate Experiment 1 (hover-com), then replay the ESC on its log, estimate beside truth
+## demo: simulate Experiment 1 (hover-com), replay the ESC on its log (estimate beside truth),
+## compare the estimators, and write report.html and report.pdf
 demo: venv
 	mkdir -p $(OUT)
 	$(BIN)/cubelog simulate --scenario hover-com --seed 1 --out $(OUT)/hover-com.mcap
 	$(BIN)/cubelog replay $(OUT)/hover-com.mcap --check --out $(OUT)/hover-com-esc.cubelog
+	$(BIN)/cubelog compare $(OUT)/hover-com.mcap --estimators esc,kf,ekf,batch --out $(OUT)/compare.cubelog
+	$(BIN)/cubelog report $(OUT)/hover-com.mcap $(OUT)/compare.cubelog -o $(OUT)/report.html
+	$(BIN)/cubelog report $(OUT)/hover-com.mcap $(OUT)/compare.cubelog -o $(OUT)/report.pdf
 
 ## test: the whole test suite
 test: venv
@@ -34,6 +38,8 @@ bench: venv
 	$(BIN)/python benchmarks/bench_sim.py
 	$(BIN)/python benchmarks/bench_replay.py
 	$(BIN)/python benchmarks/bench_parse.py
+	$(BIN)/python benchmarks/bench_estimators.py
+	$(BIN)/python benchmarks/bench_report.py
 
 ## clean: outputs, tool caches and numba's compile cache (numba does not notice edits in
 ## functions a cached kernel calls from another module: clean after changing cubelog/model)

@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from numba import njit
 
 from cubelog.table import LazyColumns, Topic
 
@@ -426,6 +427,20 @@ def as_payloads(encoded: npt.NDArray[np.uint8]) -> list[bytes]:
     return [raw[i : i + size] for i in range(0, len(raw), size)]
 
 
+@njit(cache=True, nogil=True)
+def _rows_match(
+    raw: npt.NDArray[np.uint8], idx: npt.NDArray[np.int64], expect: npt.NDArray[np.uint8]
+) -> npt.NDArray[np.bool_]:
+    """Per row: whether the bytes at ``idx`` equal ``expect`` (compiled; stops at a mismatch)."""
+    out = np.ones(raw.shape[0], dtype=np.bool_)
+    for i in range(raw.shape[0]):
+        for j in range(len(idx)):
+            if raw[i, idx[j]] != expect[j]:
+                out[i] = False
+                break
+    return out
+
+
 def decode_array(
     layout: Layout, raw: npt.NDArray[np.uint8], *, check: bool = True
 ) -> MutableMapping[str, np.ndarray] | None:
@@ -595,7 +610,8 @@ def decode_auto(
         ci = layout.const_index
         if len(ci):
             expect = np.frombuffer(layout.template, dtype=np.uint8)[ci]
-            match = (raw[:, ci] == expect).all(axis=1)
+            match = _rows_match(np.ascontiguousarray(raw), np.ascontiguousarray(ci, np.int64),
+                                np.ascontiguousarray(expect))
             if not match.all():
                 raw = raw[match]
                 cand = cand[match]

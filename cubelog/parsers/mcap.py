@@ -51,6 +51,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from numba import njit
 
 from cubelog import __version__
 from cubelog.errors import LogFormatError
@@ -490,11 +491,22 @@ def _parse_chunk(rec: bytes) -> tuple[int, int, bytes]:
     return t0, crc, data
 
 
+@njit(cache=True, nogil=True)
+def _gather_rows(arr: npt.NDArray[np.uint8], offs: npt.NDArray[np.int64], width: int) -> Any:
+    out = np.empty((len(offs), width), dtype=np.uint8)
+    for i in range(len(offs)):
+        o = offs[i]
+        for j in range(width):
+            out[i, j] = arr[o + j]
+    return out
+
+
 def _gather(arr: npt.NDArray[np.uint8], offs: npt.NDArray[np.int64], width: int) -> np.ndarray:
-    """Rows ``arr[o : o + width]`` for each offset, as one C-contiguous (n, width) array."""
-    if width == 0:
-        return np.zeros((len(offs), 0), dtype=np.uint8)
-    return np.lib.stride_tricks.sliding_window_view(arr, width)[offs]
+    """Rows ``arr[o : o + width]`` for each offset, as one C-contiguous (n, width) array
+    (a compiled copy loop: numpy's fancy indexing over a sliding window is 5x slower)."""
+    if width == 0 or len(offs) == 0:
+        return np.zeros((len(offs), width), dtype=np.uint8)
+    return _gather_rows(arr, np.ascontiguousarray(offs, dtype=np.int64), width)  # type: ignore[no-any-return]
 
 
 def _split_indexed(

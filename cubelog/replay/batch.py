@@ -23,7 +23,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
-from scipy.signal import savgol_filter
 
 from cubelog.model.esc import geometry_terms_all
 from cubelog.model.geometry import geo_array
@@ -64,6 +63,8 @@ def batch_measurements(inputs: ReplayInputs, params: Params) -> tuple[FloatArray
     Returns:
         (force (N, 3), y (N, 3), a description of the differentiator).
     """
+    from scipy.signal import savgol_filter  # imported here: scipy.signal takes ~1 s to import
+
     geo = geo_array(params.vehicle)
     tg, fo = geometry_terms_all(inputs.thrust, inputs.servo, geo)
     win = savgol_window(inputs.dt)

@@ -30,7 +30,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
-from scipy.signal import lfilter
 
 from cubelog.model.params import Params
 from cubelog.replay.inputs import ReplayInputs
@@ -65,6 +64,8 @@ def lowpass2(x: FloatArray, cutoff_hz: float, dt: float) -> FloatArray:
     Returns:
         The filtered signal (N, 3).
     """
+    from scipy.signal import lfilter  # imported here: scipy.signal takes ~1 s to import
+
     a = 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * dt)
     out = np.asarray(x, dtype=np.float64)
     for _ in range(2):
