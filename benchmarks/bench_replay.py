@@ -9,6 +9,7 @@ Prints a table, then one JSON line last with ``esc_samples_per_s``, ``speedup_vs
   i.e. the identical code interpreted) on a 20k-sample slice, in the same run.
 - end to end: ``cubelog replay LOG`` on that log (an MCAP of ~4 M messages) in a fresh process
   with a warm compile cache, as a user runs it.
+- sweep: ``cubelog replay LOG --sweep`` of 27 combinations against one replay, on hover-com.
 """
 
 from __future__ import annotations
@@ -106,11 +107,40 @@ def main() -> None:
         e2e = min(times)
         size_mb = os.path.getsize(log_path) / 1e6
 
+        # A 27-combination sweep against a single replay, both end to end, on the default log.
+        h = Path(tmp) / "hover.mcap"
+        subprocess.run(
+            [sys.executable, "-m", "cubelog.cli", "simulate", "--out", str(h), "--quiet"],
+            check=True,
+            capture_output=True,
+        )
+        single_cmd = [sys.executable, "-m", "cubelog.cli", "replay", str(h), "--quiet"]
+        sweep_cmd = [
+            *single_cmd,
+            "--sweep",
+            "g1=1,1.5,2",
+            "--sweep",
+            "g2=0.3,0.5,0.8",
+            "--sweep",
+            "q1=10,20,30",
+        ]
+        subprocess.run(sweep_cmd, check=True, capture_output=True)  # warm
+        t0 = time.perf_counter()
+        subprocess.run(single_cmd, check=True, capture_output=True)
+        single_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        subprocess.run(sweep_cmd, check=True, capture_output=True)
+        sweep_s = time.perf_counter() - t0
+
     print(f"{'path':<52}{'samples/s':>14}")
     print(f"{'ESC kernel (numba, 600k samples, best of 5)':<52}{rate:>14,.0f}")
     print(f"{'per-sample Python (same code, 20k samples)':<52}{py_rate:>14,.0f}")
     print(f"speedup: {rate / py_rate:,.0f}x")
     print(f"cubelog replay, 10-minute 1 kHz MCAP ({size_mb:.0f} MB), end to end: {e2e:.2f} s")
+    print(
+        f"hover-com: single replay {single_s:.2f} s, 27-combination sweep {sweep_s:.2f} s "
+        f"({sweep_s / single_s:.2f}x)"
+    )
     print(
         json.dumps(
             {

@@ -318,7 +318,7 @@ def info(
     else:
         c.print("replay: every input is present")
     for w in d["warnings"]:
-        c.print(f"[yellow]warning:[/yellow] {escape(w)}")
+        c.print(f"[yellow]warning:[/yellow] {escape(' '.join(w.split()))}")
 
 
 class ConvertTo(StrEnum):
@@ -354,7 +354,7 @@ def convert(
     except OSError as exc:
         fail(f"{out}: cannot write ({exc.strerror or exc})")
     for w in log.damage.warnings:
-        sys.stderr.write(f"cubelog: warning: {w}\n")
+        sys.stderr.write(f"cubelog: warning: {' '.join(w.split())}\n")
     out_console.print(f"wrote {out} ({len(topics)} topics, {to.value})", highlight=False)
 
 
@@ -480,7 +480,7 @@ def replay(
                 highlight=False,
             )
         for w in s["warnings"]:
-            sys.stderr.write(f"cubelog: warning: {w}\n")
+            sys.stderr.write(f"cubelog: warning: {' '.join(w.split())}\n")
         if out is not None:
             c.print(f"result          {out}", highlight=False)
     if check and not s["check_max_diff_m"] <= 1e-6:

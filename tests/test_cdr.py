@@ -75,8 +75,10 @@ def _messages(ts: Any, topic: Topic, ros1: bool) -> list[Any]:
     out = []
     for i in range(len(topic)):
         msg = cdr.default_message(
-            ts, topic.type, seq, {"name": list(topic.static.get("name", [])),
-                                  "header.frame_id": topic.frame_id}
+            ts,
+            topic.type,
+            seq,
+            {"name": list(topic.static.get("name", [])), "header.frame_id": topic.frame_id},
         )
         for name, col in topic.columns.items():
             _set_path(msg, name, col[i].item())

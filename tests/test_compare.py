@@ -127,3 +127,29 @@ def test_bench_small_run_same_seed_same_table(tmp_path: Path) -> None:
     assert len(ta) == 4 and set(ta["estimator"]) == {"esc", "kf"}
     summary = pd.read_csv(outs[0] / "summary.csv", index_col=0)
     assert {"error_norm_mm_median", "error_norm_mm_p90", "convergence_s_median"} <= set(summary)
+
+
+def test_estimation_while_moving(tmp_path: Path) -> None:
+    """No hover period: every estimator runs while the vehicle shuttles; the KF and batch LS
+    still find the CoM within 1 mm in 60 s."""
+    repo = Path(__file__).resolve().parents[1]
+    log = tmp_path / "moving.mcap"
+    r = run_cli(
+        "simulate",
+        "--scenario-file",
+        str(repo / "docs/scenarios/transport-moving.toml"),
+        "--duration",
+        "60",
+        "--out",
+        str(log),
+        "--quiet",
+        "--json",
+    )
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["crashed"] is False
+    d = json.loads(run_cli("compare", str(log), "-e", "esc,kf,ekf,batch", "--json").stdout)
+    assert set(d) == {"esc", "kf", "ekf", "batch"}
+    for name in ("kf", "batch"):
+        assert d[name]["error_norm_mm"] < 1.0, (name, d[name])
+        assert d[name]["convergence_s"] < 20.0
+    assert d["esc"]["error_norm_mm"] is not None

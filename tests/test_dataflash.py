@@ -28,21 +28,80 @@ TEST = REAL / "test.BIN"
 CUT = REAL / "backend_log_80k.bin"
 
 EXPECTED = {
-    "small.BIN": (7510, 39, {
-        "IMU": 594, "ATT": 237, "RATE": 237, "RCOU": 237, "MOTB": 237, "RCIN": 237, "RCI2": 237,
-        "CTRL": 237, "VIBE": 237, "BARO": 474, "MAG": 474, "XKF1": 237, "XKQ": 237, "PARM": 876,
-        "FMT": 152, "FMTU": 152, "UNIT": 34, "MULT": 14, "MODE": 1, "ARM": 1, "EV": 2, "MSG": 9,
-    }),
-    "test.BIN": (1731, 47, {
-        "IMU": 45, "IMU2": 45, "ATT": 24, "AHR2": 23, "RCOU": 23, "RCIN": 23, "AETR": 23,
-        "VIBE": 23, "PIDR": 24, "NKF1": 24, "NKF9": 24, "BARO": 8, "MAG3": 8, "GPS": 5,
-        "PARM": 809, "FMT": 132, "MSG": 6,
-    }),
-    "backend_log_80k.bin": (1817, 58, {
-        "IMU": 20, "ATT": 5, "RATE": 5, "RCOU": 4, "RCO2": 4, "MOTB": 4, "CTRL": 4, "VIBE": 8,
-        "ISBH": 1, "ISBD": 18, "PARM": 1077, "FMT": 184, "FMTU": 214, "UNIT": 37, "MULT": 15,
-        "VER": 1, "XKY0": 8,
-    }),
+    "small.BIN": (
+        7510,
+        39,
+        {
+            "IMU": 594,
+            "ATT": 237,
+            "RATE": 237,
+            "RCOU": 237,
+            "MOTB": 237,
+            "RCIN": 237,
+            "RCI2": 237,
+            "CTRL": 237,
+            "VIBE": 237,
+            "BARO": 474,
+            "MAG": 474,
+            "XKF1": 237,
+            "XKQ": 237,
+            "PARM": 876,
+            "FMT": 152,
+            "FMTU": 152,
+            "UNIT": 34,
+            "MULT": 14,
+            "MODE": 1,
+            "ARM": 1,
+            "EV": 2,
+            "MSG": 9,
+        },
+    ),
+    "test.BIN": (
+        1731,
+        47,
+        {
+            "IMU": 45,
+            "IMU2": 45,
+            "ATT": 24,
+            "AHR2": 23,
+            "RCOU": 23,
+            "RCIN": 23,
+            "AETR": 23,
+            "VIBE": 23,
+            "PIDR": 24,
+            "NKF1": 24,
+            "NKF9": 24,
+            "BARO": 8,
+            "MAG3": 8,
+            "GPS": 5,
+            "PARM": 809,
+            "FMT": 132,
+            "MSG": 6,
+        },
+    ),
+    "backend_log_80k.bin": (
+        1817,
+        58,
+        {
+            "IMU": 20,
+            "ATT": 5,
+            "RATE": 5,
+            "RCOU": 4,
+            "RCO2": 4,
+            "MOTB": 4,
+            "CTRL": 4,
+            "VIBE": 8,
+            "ISBH": 1,
+            "ISBD": 18,
+            "PARM": 1077,
+            "FMT": 184,
+            "FMTU": 214,
+            "UNIT": 37,
+            "MULT": 15,
+            "VER": 1,
+            "XKY0": 8,
+        },
+    ),
 }
 
 
@@ -106,8 +165,9 @@ def test_values_match_pymavlink() -> None:
             topic = log.topics[t]
             cols = r.formats[r.name_to_id[t]].columns
             mine = np.column_stack([topic.columns[c] for c in cols])
-            np.testing.assert_allclose(mine, np.array(rows[t], dtype=np.float64), rtol=1e-12,
-                                       err_msg=f"{path.name} {t}")
+            np.testing.assert_allclose(
+                mine, np.array(rows[t], dtype=np.float64), rtol=1e-12, err_msg=f"{path.name} {t}"
+            )
             np.testing.assert_array_equal(topic.time_ns, topic.columns["TimeUS"] * 1000)
 
 
@@ -163,8 +223,10 @@ def _schema_topics(n: int, seed: int = 0, t0: int = 1_760_000_000_123_456_789) -
 
 
 META = LogMeta(
-    metadata={"cubelog.vehicle": {"toml": "[vehicle]\nmass = 1.5\nname = 'cube ü'\n" * 20},
-              "cubelog.scenario": {"toml": "x = 1\n"}},
+    metadata={
+        "cubelog.vehicle": {"toml": "[vehicle]\nmass = 1.5\nname = 'cube ü'\n" * 20},
+        "cubelog.scenario": {"toml": "x = 1\n"},
+    },
     params={"MASS": 1.5, "A_VERY_LONG_PARAMETER_NAME": 2.25},
 )
 
@@ -206,8 +268,9 @@ def test_redefined_type(tmp_path: Path) -> None:
     topics = _schema_topics(50)
     p = tmp_path / "redef.bin"
     dataflash.write(p, topics, LogMeta())
-    extra = b"\xa3\x95\x80" + struct.pack("<BB4s16s64s", 200, 3 + 8 + 4, b"CIMU", b"Qf",
-                                            b"TimeUS,V")
+    extra = b"\xa3\x95\x80" + struct.pack(
+        "<BB4s16s64s", 200, 3 + 8 + 4, b"CIMU", b"Qf", b"TimeUS,V"
+    )
     last_us = int(max(int(t.time_ns[-1]) for t in topics) // 1000)
     for i in range(3):
         extra += b"\xa3\x95\xc8" + struct.pack("<Qf", last_us + i, 0.5 * i)
@@ -223,8 +286,9 @@ def test_many_tiny_records(tmp_path: Path) -> None:
     """More records than the first output buffer holds: the scan resumes where it stopped."""
     import struct
 
-    fmt = b"\xa3\x95\x80" + struct.pack("<BB4s16s64s", 128, 89, b"FMT", b"BBnNZ",
-                                          b"Type,Length,Name,Format,Columns")
+    fmt = b"\xa3\x95\x80" + struct.pack(
+        "<BB4s16s64s", 128, 89, b"FMT", b"BBnNZ", b"Type,Length,Name,Format,Columns"
+    )
     fmt += b"\xa3\x95\x80" + struct.pack("<BB4s16s64s", 7, 11, b"TINY", b"Q", b"TimeUS")
     n = 20_000
     rec = np.zeros(n, dtype=[("h", "u1", (3,)), ("TimeUS", "<u8")])
@@ -279,8 +343,10 @@ def test_write_crosscheck_pymavlink(tmp_path: Path) -> None:
 # ---------------------------------------------------------------------------------------------
 # fuzz
 
-_FUZZ_SRC = {"small": SMALL.read_bytes()[:8192] if SMALL.exists() else b"",
-             "old": TEST.read_bytes()[:8192] if TEST.exists() else b""}
+_FUZZ_SRC = {
+    "small": SMALL.read_bytes()[:8192] if SMALL.exists() else b"",
+    "old": TEST.read_bytes()[:8192] if TEST.exists() else b"",
+}
 _FUZZ_DIR = Path(tempfile.mkdtemp(prefix="cubelog-fuzz-df-"))
 
 _ops = st.lists(
@@ -313,8 +379,11 @@ def _mutate(data: bytes, ops: list[tuple[str, int, int]]) -> bytes:
     return bytes(b)
 
 
-@settings(max_examples=1000, deadline=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(
+    max_examples=1000,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 @given(src=st.sampled_from(["small", "old"]), ops=_ops)
 def test_fuzz(src: str, ops: list[tuple[str, int, int]]) -> None:
     data = _mutate(_FUZZ_SRC[src], ops)

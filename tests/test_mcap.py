@@ -148,8 +148,10 @@ def test_written_file_integrity(written: tuple[Path, list[Topic]]) -> None:
             index_of.setdefault(k, []).append(r)
     total = 0
     for k, chunk in enumerate(chunks):
-        data = chunk.data if chunk.compression == "" else __import__("zstandard").decompress(
-            chunk.data, chunk.uncompressed_size
+        data = (
+            chunk.data
+            if chunk.compression == ""
+            else __import__("zstandard").decompress(chunk.data, chunk.uncompressed_size)
         )
         for mi in index_of[k]:
             for log_time, offset in mi.records:
@@ -491,7 +493,6 @@ def test_fuzz_only_log_format_error(data: bytes) -> None:
     except LogFormatError:
         pass
     assert time.perf_counter() - t < 10
-
 
 
 def test_truncated_uncompressed_chunk_keeps_its_complete_messages(tmp_path: Path) -> None:

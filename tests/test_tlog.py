@@ -30,25 +30,74 @@ DAMAGED = REAL / "2023-04-18 11-03-34.tlog"
 
 # SOURCES.md, appendix: message type -> count (a selection per file) and totals
 EXPECTED = {
-    "vtol.tlog": (23894, 41, 0, {
-        "ATTITUDE": 888, "RAW_IMU": 795, "SCALED_IMU2": 796, "AHRS": 810, "AHRS2": 889,
-        "AHRS3": 888, "SERVO_OUTPUT_RAW": 797, "RC_CHANNELS": 798, "RC_CHANNELS_RAW": 798,
-        "VIBRATION": 812, "GPS_RAW_INT": 799, "GLOBAL_POSITION_INT": 807, "VFR_HUD": 878,
-        "EKF_STATUS_REPORT": 812, "PARAM_VALUE": 1147, "MISSION_ITEM": 260, "STATUSTEXT": 10,
-        "HEARTBEAT": 199, "SIMSTATE": 889,
-    }),
-    "small.tlog": (35912, 46, 4, {
-        "ATTITUDE": 5245, "AHRS2": 5245, "RAW_IMU": 528, "SCALED_IMU2": 528,
-        "SERVO_OUTPUT_RAW": 528, "RC_CHANNELS": 528, "MANUAL_CONTROL": 1450,
-        "NAMED_VALUE_FLOAT": 4224, "VFR_HUD": 3060, "GPS_INPUT": 1011, "BATTERY_STATUS": 792,
-        "VIBRATION": 792, "PARAM_VALUE": 888, "HEARTBEAT": 1056, "STATUSTEXT": 4,
-        "COMMAND_ACK": 9, "SYSTEM_TIME": 794,
-    }),
-    "2023-04-18 11-03-34.tlog": (50136, 44, 1967, {
-        "ATTITUDE": 6210, "AHRS2": 6210, "RAW_IMU": 627, "SCALED_IMU2": 627,
-        "SERVO_OUTPUT_RAW": 627, "MANUAL_CONTROL": 7463, "PARAM_VALUE": 4443,
-        "DISTANCE_SENSOR": 919, "HEARTBEAT": 1257, "NAMED_VALUE_FLOAT": 5016, "STATUSTEXT": 28,
-    }),
+    "vtol.tlog": (
+        23894,
+        41,
+        0,
+        {
+            "ATTITUDE": 888,
+            "RAW_IMU": 795,
+            "SCALED_IMU2": 796,
+            "AHRS": 810,
+            "AHRS2": 889,
+            "AHRS3": 888,
+            "SERVO_OUTPUT_RAW": 797,
+            "RC_CHANNELS": 798,
+            "RC_CHANNELS_RAW": 798,
+            "VIBRATION": 812,
+            "GPS_RAW_INT": 799,
+            "GLOBAL_POSITION_INT": 807,
+            "VFR_HUD": 878,
+            "EKF_STATUS_REPORT": 812,
+            "PARAM_VALUE": 1147,
+            "MISSION_ITEM": 260,
+            "STATUSTEXT": 10,
+            "HEARTBEAT": 199,
+            "SIMSTATE": 889,
+        },
+    ),
+    "small.tlog": (
+        35912,
+        46,
+        4,
+        {
+            "ATTITUDE": 5245,
+            "AHRS2": 5245,
+            "RAW_IMU": 528,
+            "SCALED_IMU2": 528,
+            "SERVO_OUTPUT_RAW": 528,
+            "RC_CHANNELS": 528,
+            "MANUAL_CONTROL": 1450,
+            "NAMED_VALUE_FLOAT": 4224,
+            "VFR_HUD": 3060,
+            "GPS_INPUT": 1011,
+            "BATTERY_STATUS": 792,
+            "VIBRATION": 792,
+            "PARAM_VALUE": 888,
+            "HEARTBEAT": 1056,
+            "STATUSTEXT": 4,
+            "COMMAND_ACK": 9,
+            "SYSTEM_TIME": 794,
+        },
+    ),
+    "2023-04-18 11-03-34.tlog": (
+        50136,
+        44,
+        1967,
+        {
+            "ATTITUDE": 6210,
+            "AHRS2": 6210,
+            "RAW_IMU": 627,
+            "SCALED_IMU2": 627,
+            "SERVO_OUTPUT_RAW": 627,
+            "MANUAL_CONTROL": 7463,
+            "PARAM_VALUE": 4443,
+            "DISTANCE_SENSOR": 919,
+            "HEARTBEAT": 1257,
+            "NAMED_VALUE_FLOAT": 5016,
+            "STATUSTEXT": 28,
+        },
+    ),
 }
 
 
@@ -197,8 +246,10 @@ def _schema_topics(n: int, seed: int = 0, t0: int = 1_760_000_000_123_456_789) -
 
 
 META = LogMeta(
-    metadata={"cubelog.vehicle": {"toml": "[vehicle]\nmass = 1.5\nname = 'cube ü'\n" * 20},
-              "cubelog.scenario": {"toml": "x = 1\n"}},
+    metadata={
+        "cubelog.vehicle": {"toml": "[vehicle]\nmass = 1.5\nname = 'cube ü'\n" * 20},
+        "cubelog.scenario": {"toml": "x = 1\n"},
+    },
     params={"MASS": 1.5, "A_VERY_LONG_PARAMETER_NAME": 2.0},
 )
 
@@ -231,8 +282,9 @@ def test_write_shared_stamps(tmp_path: Path) -> None:
     """Topics stamped at the same instants (one control step) demultiplex and are no damage."""
     t = 1_760_000_000_000_000_000 + np.arange(100, dtype=np.int64) * 1_000_000
     rng = np.random.default_rng(2)
-    topics = [Topic(s.name, s.type, t, {f: rng.normal(size=100) for f in s.fields})
-              for s in schema.TOPICS]
+    topics = [
+        Topic(s.name, s.type, t, {f: rng.normal(size=100) for f in s.fields}) for s in schema.TOPICS
+    ]
     p = tmp_path / "shared.tlog"
     tlog.write(p, topics)
     log = read_log(p)
@@ -275,8 +327,9 @@ def test_write_crosscheck_pymavlink(tmp_path: Path) -> None:
     assert counts["DEBUG_FLOAT_ARRAY"] == 360
     assert counts["PARAM_VALUE"] == 2
     imu = topics[0]
-    np.testing.assert_array_equal([g for g, _ in gyro],
-                                  imu.columns["angular_velocity.x"].astype(np.float32))
+    np.testing.assert_array_equal(
+        [g for g, _ in gyro], imu.columns["angular_velocity.x"].astype(np.float32)
+    )
     np.testing.assert_allclose([s for _, s in gyro], imu.time_ns / 1e9, rtol=0, atol=2e-6)
     np.testing.assert_array_equal(thrust, topics[4].columns["effort[2]"].astype(np.float32))
 
@@ -297,15 +350,18 @@ def test_write_skips_unknown_topic(tmp_path: Path) -> None:
     with pytest.warns(UserWarning):
         tlog.write(tmp_path / "o.tlog", [t, *_schema_topics(5)], LogMeta())
     with pytest.raises(ValueError):
-        tlog.write(tmp_path / "o.tlog",
-                   [Topic("/imu", "x", np.array([1], np.int64), {"a": np.zeros(1)})])
+        tlog.write(
+            tmp_path / "o.tlog", [Topic("/imu", "x", np.array([1], np.int64), {"a": np.zeros(1)})]
+        )
 
 
 # ---------------------------------------------------------------------------------------------
 # fuzz
 
-_FUZZ_SRC = {"v2": SMALL.read_bytes()[:8192] if SMALL.exists() else b"",
-             "v1": VTOL.read_bytes()[:8192] if VTOL.exists() else b""}
+_FUZZ_SRC = {
+    "v2": SMALL.read_bytes()[:8192] if SMALL.exists() else b"",
+    "v1": VTOL.read_bytes()[:8192] if VTOL.exists() else b"",
+}
 _FUZZ_DIR = Path(tempfile.mkdtemp(prefix="cubelog-fuzz-tlog-"))
 
 _ops = st.lists(
@@ -339,8 +395,11 @@ def _mutate(data: bytes, ops: list[tuple[str, int, int]]) -> bytes:
     return bytes(b)
 
 
-@settings(max_examples=1000, deadline=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(
+    max_examples=1000,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 @given(src=st.sampled_from(["v1", "v2"]), ops=_ops)
 def test_fuzz(src: str, ops: list[tuple[str, int, int]]) -> None:
     data = _mutate(_FUZZ_SRC[src], ops)
@@ -374,8 +433,21 @@ def test_mapping_snippet(tmp_path: Path) -> None:
     dataflash.write(tmp_path / "a.bin", topics, META)
     fa = FlightLog.from_parsed(read_log(tmp_path / "a.tlog"), mapping)
     fb = FlightLog.from_parsed(read_log(tmp_path / "a.bin"), mapping)
-    names = ["gyro", "accel", "attitude", "position", "position_sp", "attitude_sp", "thrust_cmd",
-             "servo_cmd", "servo_meas", "wrench_des", "dither", "com_est", "com_true"]
+    names = [
+        "gyro",
+        "accel",
+        "attitude",
+        "position",
+        "position_sp",
+        "attitude_sp",
+        "thrust_cmd",
+        "servo_cmd",
+        "servo_meas",
+        "wrench_des",
+        "dither",
+        "com_est",
+        "com_true",
+    ]
     for name in names:
         a, b = fa.signal(name), fb.signal(name)
         assert a is not None and b is not None, name

@@ -610,6 +610,8 @@ def decode_auto(
         ci = layout.const_index
         if len(ci):
             expect = np.frombuffer(layout.template, dtype=np.uint8)[ci]
+            if int(ci.max()) >= raw.shape[1]:  # cannot happen for a layout of this size
+                break
             match = _rows_match(np.ascontiguousarray(raw), np.ascontiguousarray(ci, np.int64),
                                 np.ascontiguousarray(expect))
             if not match.all():

@@ -506,7 +506,10 @@ def _gather(arr: npt.NDArray[np.uint8], offs: npt.NDArray[np.int64], width: int)
     (a compiled copy loop: numpy's fancy indexing over a sliding window is 5x slower)."""
     if width == 0 or len(offs) == 0:
         return np.zeros((len(offs), width), dtype=np.uint8)
-    return _gather_rows(arr, np.ascontiguousarray(offs, dtype=np.int64), width)  # type: ignore[no-any-return]
+    offs = np.ascontiguousarray(offs, dtype=np.int64)
+    if width < 0 or int(offs.min()) < 0 or int(offs.max()) + width > len(arr):
+        raise _Damaged("message index points outside its chunk")
+    return _gather_rows(arr, offs, width)  # type: ignore[no-any-return]
 
 
 def _split_indexed(
