@@ -1,139 +1,25 @@
 """Benchmark: cubelog's ROS 2 bag reader against rosbags' per-message path, on one file.
 
-Writes a synthetic rosbag2 (sqlite3) of ``n_messages`` messages in the cubelog schema (about 70 %
-``sensor_msgs/msg/Imu`` on ``/imu``, 30 % ``sensor_msgs/msg/JointState`` on
-``/actuators/thrust_command``), then times ``cubelog.parsers.ros2.Reader.read()`` and rosbags'
-``AnyReader`` iteration with ``typestore.deserialize_cdr`` on the same file, in the same run.
-
 Run: ``python benchmarks/parse_ros2.py [n_messages] [workdir]``; prints the result as JSON.
+See ``_rosbag_bench.py``.
 """
 
 from __future__ import annotations
 
 import json
-import shutil
 import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from cubelog import schema
-from cubelog.table import Topic
-
-LIBRARY_BUDGET_S = 60.0
-"""The library path stops after this long; its rate is then measured on the prefix read."""
-
-
-def synthetic_topics(n_messages: int, seed: int = 0) -> list[Topic]:
-    """Cubelog-schema topics with ``n_messages`` messages in total (70 % IMU, 30 % thrust).
-
-    Args:
-        n_messages: Total number of messages.
-        seed: Random seed.
-
-    Returns:
-        The IMU and the thrust-command topics.
-    """
-    rng = np.random.default_rng(seed)
-    n_imu = int(n_messages * 0.7)
-    n_cmd = n_messages - n_imu
-    t0 = 1_700_000_000_000_000_000
-    imu_t = t0 + np.arange(n_imu, dtype=np.int64) * 1_000_000
-    cmd_t = t0 + np.arange(n_cmd, dtype=np.int64) * 2_333_333
-    imu = Topic(
-        schema.IMU.name,
-        schema.IMU.type,
-        imu_t,
-        {f: rng.normal(size=n_imu) for f in schema.IMU.fields},
-        schema.IMU.frame_id,
-    )
-    cmd = Topic(
-        schema.THRUST_CMD.name,
-        schema.THRUST_CMD.type,
-        cmd_t,
-        {f: rng.normal(size=n_cmd) for f in schema.THRUST_CMD.fields},
-        schema.THRUST_CMD.frame_id,
-        static={"name": list(schema.THRUST_JOINTS)},
-    )
-    return [imu, cmd]
-
-
-def library_rate(path: Path, ros1: bool) -> tuple[int, float, bool]:
-    """Iterate the bag with rosbags' AnyReader and deserialise every message.
-
-    Returns:
-        (messages deserialised, seconds, whether it stopped early at the time budget).
-    """
-    from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
-
-    store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
-    count = 0
-    stopped = False
-    t = time.perf_counter()
-    with AnyReader([path], default_typestore=store) as reader:
-        deser = reader.deserialize
-        for conn, _ts, raw in reader.messages():
-            deser(raw, conn.msgtype)
-            count += 1
-            if count % 10000 == 0 and time.perf_counter() - t > LIBRARY_BUDGET_S:
-                stopped = True
-                break
-    return count, time.perf_counter() - t, stopped
+import _rosbag_bench
 
 
 def run(n_messages: int, workdir: Path) -> dict[str, Any]:
-    """Write a synthetic ROS 2 bag and time both readers on it.
-
-    Args:
-        n_messages: Messages to write (at least this many).
-        workdir: Folder for the bag (created; the bag is replaced).
-
-    Returns:
-        ``format``, ``messages``, ``cubelog_msgs_per_s``, ``library_msgs_per_s``, ``speedup``,
-        ``array_bytes`` (sum of ``nbytes`` of the decoded columns), plus the write time and,
-        when the library path hit its time budget, ``library_messages`` (the prefix timed).
-    """
-    from cubelog.parsers import ros2
-
-    workdir.mkdir(parents=True, exist_ok=True)
-    path = workdir / "bench_ros2"
-    if path.exists():
-        shutil.rmtree(path)
-    topics = synthetic_topics(n_messages)
-    t = time.perf_counter()
-    ros2.write(path, topics)
-    write_s = time.perf_counter() - t
-
-    t = time.perf_counter()
-    with ros2.Reader(path) as r:
-        log = r.read()
-    cub_s = time.perf_counter() - t
-    n = sum(len(x) for x in log.topics.values())
-    assert n == n_messages, (n, n_messages)
-    array_bytes = sum(c.nbytes for x in log.topics.values() for c in x.columns.values())
-    del log
-
-    lib_n, lib_s, stopped = library_rate(path, ros1=False)
-    out: dict[str, Any] = {
-        "format": "ros2",
-        "messages": n,
-        "cubelog_msgs_per_s": n / cub_s,
-        "library_msgs_per_s": lib_n / lib_s,
-        "speedup": (n / cub_s) / (lib_n / lib_s),
-        "array_bytes": int(array_bytes),
-        "cubelog_s": cub_s,
-        "library_s": lib_s,
-        "write_s": write_s,
-        "library_path": "rosbags AnyReader.messages() + deserialize (CDR)",
-    }
-    if stopped:
-        out["library_messages"] = lib_n
-        out["library_note"] = f"library path timed on the first {lib_n} messages (budget)"
-    return out
+    """Write a synthetic ROS 2 bag and time both readers on it (see ``_rosbag_bench.run``)."""
+    return _rosbag_bench.run(n_messages, workdir, ros1=False)
 
 
 if __name__ == "__main__":

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Self
 
 import numpy as np
 
@@ -134,3 +136,45 @@ def check_times(topic: Topic, damage: Damage) -> Topic:
             damage.duplicate_timestamps[topic.name] = dups
             damage.warn(f"{topic.name}: {dups} duplicate timestamp(s)")
     return topic
+
+
+class ReaderBase:
+    """What every format's ``Reader`` shares: the path and the context manager.
+
+    ``with Reader(path) as r: log = r.read()`` calls :meth:`open` and :meth:`close`; subclasses
+    implement them and ``read``.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+
+    def __enter__(self) -> Self:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def open(self) -> None:
+        """Open the input (subclasses check it here)."""
+
+    def close(self) -> None:
+        """Release the input."""
+
+
+def read_file_array(path: Path, expected: str) -> np.ndarray:
+    """A whole file as a uint8 array, for readers that frame it in memory.
+
+    Raises:
+        LogFormatError: When the file cannot be read, or is empty (``expected`` names the
+            format, e.g. "a MAVLink tlog").
+    """
+    from cubelog.errors import LogFormatError
+
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except (OSError, ValueError) as exc:
+        raise LogFormatError(path, f"cannot read: {exc}") from None
+    if data.size == 0:
+        raise LogFormatError(path, f"empty file, expected {expected}", 0)
+    return data

@@ -612,8 +612,11 @@ def decode_auto(
             expect = np.frombuffer(layout.template, dtype=np.uint8)[ci]
             if int(ci.max()) >= raw.shape[1]:  # cannot happen for a layout of this size
                 break
-            match = _rows_match(np.ascontiguousarray(raw), np.ascontiguousarray(ci, np.int64),
-                                np.ascontiguousarray(expect))
+            match = _rows_match(
+                np.ascontiguousarray(raw),
+                np.ascontiguousarray(ci, np.int64),
+                np.ascontiguousarray(expect),
+            )
             if not match.all():
                 raw = raw[match]
                 cand = cand[match]

@@ -56,7 +56,15 @@ import numpy.typing as npt
 from cubelog import schema
 from cubelog.errors import LogFormatError
 from cubelog.parsers import _mavframe as mf
-from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, check_times
+from cubelog.parsers.base import (
+    Damage,
+    LogMeta,
+    ParsedLog,
+    Progress,
+    ReaderBase,
+    check_times,
+    read_file_array,
+)
 from cubelog.table import Topic
 
 FORMAT = "dataflash"
@@ -157,9 +165,9 @@ def _plan(f: _Fmt) -> _Plan | str:
     return _Plan(dtype, time_field, scale)
 
 
-def _scan(data: npt.NDArray[np.uint8]) -> tuple[
-    npt.NDArray[np.int64], npt.NDArray[np.uint8], npt.NDArray[np.int32], int, bool, int
-]:
+def _scan(
+    data: npt.NDArray[np.uint8],
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.uint8], npt.NDArray[np.int32], int, bool, int]:
     """All record offsets, types and definition generations, plus skipped bytes and truncation."""
     n = int(data.shape[0])
     lengths = np.full(256, -1, np.int32)
@@ -185,8 +193,12 @@ def _scan(data: npt.NDArray[np.uint8]) -> tuple[
         start = int(stats[4])
         cap = max(cap, (n - start) // 8 + 16)
     return (
-        np.concatenate(offs), np.concatenate(types), np.concatenate(gen_l),
-        int(stats[1]), bool(stats[2]), int(stats[4]),
+        np.concatenate(offs),
+        np.concatenate(types),
+        np.concatenate(gen_l),
+        int(stats[1]),
+        bool(stats[2]),
+        int(stats[4]),
     )
 
 
@@ -208,7 +220,7 @@ def _leap_seconds(week: int) -> int:
     return 15
 
 
-class Reader:
+class Reader(ReaderBase):
     """Reads an ArduPilot DataFlash ``.bin`` log with compiled framing and bulk decoding.
 
     Args:
@@ -216,15 +228,8 @@ class Reader:
     """
 
     def __init__(self, path: Path | str) -> None:
-        self.path = Path(path)
+        super().__init__(path)
         self._data: npt.NDArray[np.uint8] | None = None
-
-    def __enter__(self) -> Reader:
-        self.open()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def open(self) -> None:
         """Read the file into memory.
@@ -232,12 +237,7 @@ class Reader:
         Raises:
             LogFormatError: When the file cannot be read or is empty.
         """
-        try:
-            self._data = np.fromfile(self.path, dtype=np.uint8)
-        except (OSError, ValueError) as exc:
-            raise LogFormatError(self.path, f"cannot read: {exc}") from None
-        if self._data.size == 0:
-            raise LogFormatError(self.path, "empty file, expected a DataFlash log", 0)
+        self._data = read_file_array(self.path, "a DataFlash log")
 
     def close(self) -> None:
         """Release the file contents."""
@@ -275,12 +275,21 @@ class Reader:
         if skipped:
             damage.warn(f"{skipped} byte(s) skipped while resynchronising on A3 95 headers")
         if truncated:
-            damage.warn(f"the file ends inside a record at byte {end} (truncated); "
-                        "the incomplete last record was dropped")
+            damage.warn(
+                f"the file ends inside a record at byte {end} (truncated); "
+                "the incomplete last record was dropped"
+            )
         try:
             return _decode(self.path, data, offs, types, gens, fmt_idx, topics, damage)
-        except (ValueError, KeyError, IndexError, TypeError, OverflowError, MemoryError,
-                struct.error) as exc:
+        except (
+            ValueError,
+            KeyError,
+            IndexError,
+            TypeError,
+            OverflowError,
+            MemoryError,
+            struct.error,
+        ) as exc:
             # a safety net: damaged input must never surface as a raw exception
             raise LogFormatError(self.path, f"cannot decode records: {exc!r}") from None
 
@@ -355,8 +364,9 @@ def _decode(
         if plan.time_field is not None:
             tv = rec[plan.time_field].astype(np.int64)
             # out-of-range stamps (damage) count as missing: they would overflow as ns
-            times_us[idx] = np.where((tv >= 0) & (tv < _MAX_TIME_US // plan.time_scale),
-                                     tv * plan.time_scale, -1)
+            times_us[idx] = np.where(
+                (tv >= 0) & (tv < _MAX_TIME_US // plan.time_scale), tv * plan.time_scale, -1
+            )
         else:
             untimed.add(name)
         n_same = used_names.get(name, 0)
@@ -410,12 +420,16 @@ def _decode(
     if shift:
         meta.start_ns = first
         meta.metadata["dataflash.clock"] = {
-            "boot_epoch_ns": str(shift), "source": "cubelog", "time_base": "unix"
+            "boot_epoch_ns": str(shift),
+            "source": "cubelog",
+            "time_base": "unix",
         }
     elif boot_epoch is not None:
         meta.start_ns = boot_epoch[0] + first
         meta.metadata["dataflash.clock"] = {
-            "boot_epoch_ns": str(boot_epoch[0]), "source": boot_epoch[1], "time_base": "boot"
+            "boot_epoch_ns": str(boot_epoch[0]),
+            "source": boot_epoch[1],
+            "time_base": "boot",
         }
     return ParsedLog(str(path), FORMAT, result, meta, damage, undecoded)
 
@@ -451,8 +465,9 @@ def _gps_epoch(rec: np.ndarray, t_ns: npt.NDArray[np.int64]) -> tuple[int, str] 
 
 def _metadata(rec: np.ndarray, meta: LogMeta) -> None:
     parts: dict[str, list[tuple[int, bytes]]] = {}
-    for k, s, txt in zip(rec["Key"].tolist(), rec["Seq"].tolist(), rec["Text"].tolist(),
-                         strict=True):
+    for k, s, txt in zip(
+        rec["Key"].tolist(), rec["Seq"].tolist(), rec["Text"].tolist(), strict=True
+    ):
         parts.setdefault(_zstr(k), []).append((int(s), bytes(txt)))
     for key, chunks in parts.items():
         chunks.sort(key=lambda x: x[0])
@@ -475,8 +490,7 @@ def _units(decoded: list[Any]) -> dict[int, dict[str, str]]:
                 mult_lookup[int(i) & 0xFF] = float(f"{m:.7g}")
         elif name == "FMTU" and {"FmtType", "UnitIds"} <= names:
             mids = rec["MultIds"].tolist() if "MultIds" in names else [b""] * rec.size
-            for t, u, m in zip(rec["FmtType"].tolist(), rec["UnitIds"].tolist(), mids,
-                               strict=True):
+            for t, u, m in zip(rec["FmtType"].tolist(), rec["UnitIds"].tolist(), mids, strict=True):
                 fmtu.append((int(t), _zstr(u), _zstr(m)))
     out: dict[int, dict[str, str]] = {}
     by_type = {f.type: f for _, _, _, _, _, f in decoded}
@@ -573,8 +587,9 @@ def _rec(t: int, body: bytes) -> bytes:
 
 
 def _fmt_record(t: int, name: str, fmt: str, cols: str) -> bytes:
-    return _rec(FMT_TYPE, FMT_STRUCT.pack(t, _fmt_len(fmt), name.encode(), fmt.encode(),
-                                          cols.encode()))
+    return _rec(
+        FMT_TYPE, FMT_STRUCT.pack(t, _fmt_len(fmt), name.encode(), fmt.encode(), cols.encode())
+    )
 
 
 def _fmtu_record(t: int, units: str, mults: str, time_us: int = BOOT_LEAD_US) -> bytes:
@@ -606,8 +621,10 @@ def write(path: str | Path, topics: Sequence[Topic], meta: LogMeta | None = None
         if t.name in MESSAGES:
             use.append(t)
         else:
-            warnings.warn(f"dataflash.write: topic {t.name} is not in the cubelog schema; "
-                          "skipped", stacklevel=2)
+            warnings.warn(
+                f"dataflash.write: topic {t.name} is not in the cubelog schema; skipped",
+                stacklevel=2,
+            )
     firsts = [int(t.time_ns[0]) for t in use if len(t)]
     if meta.start_ns is not None:
         firsts.append(int(meta.start_ns))
@@ -618,19 +635,29 @@ def write(path: str | Path, topics: Sequence[Topic], meta: LogMeta | None = None
     used_units = {u for t in use for u, _ in schema.BY_NAME[t.name].fields.values()}
     unit_names = list(dict.fromkeys(["s", *sorted(used_units)]))
     unit_id = {u: _UNIT_IDS[i] for i, u in enumerate(unit_names)}
-    head: list[bytes] = [
-        _fmt_record(t, n, f, c) for t, n, f, c in _HEAD_FORMATS
-    ]
+    head: list[bytes] = [_fmt_record(t, n, f, c) for t, n, f, c in _HEAD_FORMATS]
     for t in use:
         name, tid, cols = MESSAGES[t.name]
         head.append(_fmt_record(tid, name, "Q" + "d" * len(cols), ",".join(("TimeUS", *cols))))
-    head += [_rec(_T_UNIT, struct.pack("<Qb64s", hdr_t, ord(unit_id[u]), u.encode()))
-             for u in unit_names]
-    head += [_rec(_T_MULT, struct.pack("<Qbd", hdr_t, ord(c), m))
-             for c, m in (("-", 0.0), ("0", 1.0), ("F", 1e-6))]
-    head += [_fmtu_record(t, "-" * n, "-" * n) for t, n in
-             ((_T_UNIT, 3), (_T_MULT, 3), (_T_FMTU, 4), (_T_PARM, 3), (_T_MSG, 2),
-              (_T_CTIM, 2), (_T_CMTA, 4))]
+    head += [
+        _rec(_T_UNIT, struct.pack("<Qb64s", hdr_t, ord(unit_id[u]), u.encode())) for u in unit_names
+    ]
+    head += [
+        _rec(_T_MULT, struct.pack("<Qbd", hdr_t, ord(c), m))
+        for c, m in (("-", 0.0), ("0", 1.0), ("F", 1e-6))
+    ]
+    head += [
+        _fmtu_record(t, "-" * n, "-" * n)
+        for t, n in (
+            (_T_UNIT, 3),
+            (_T_MULT, 3),
+            (_T_FMTU, 4),
+            (_T_PARM, 3),
+            (_T_MSG, 2),
+            (_T_CTIM, 2),
+            (_T_CMTA, 4),
+        )
+    ]
     for t in use:
         spec = schema.BY_NAME[t.name]
         name, tid, cols = MESSAGES[t.name]
@@ -638,16 +665,24 @@ def write(path: str | Path, topics: Sequence[Topic], meta: LogMeta | None = None
         head.append(_fmtu_record(tid, uids, "F" + "0" * len(cols)))
     head.append(_rec(_T_CTIM, struct.pack("<QQ", hdr_t, t0_us)))
     for pname in sorted(meta.params):
-        head.append(_rec(_T_PARM, struct.pack("<Q16sf", hdr_t, pname.encode()[:16],
-                                              float(meta.params[pname]))))
+        head.append(
+            _rec(
+                _T_PARM,
+                struct.pack("<Q16sf", hdr_t, pname.encode()[:16], float(meta.params[pname])),
+            )
+        )
     for key, recd in sorted(meta.metadata.items()):
         body = recd.get("toml")
         if body is None:
             continue
         raw = body.encode()
         for seq, i in enumerate(range(0, max(len(raw), 1), 64)):
-            head.append(_rec(_T_CMTA, struct.pack("<Q64sH64s", hdr_t, key.encode()[:64], seq,
-                                                  raw[i : i + 64])))
+            head.append(
+                _rec(
+                    _T_CMTA,
+                    struct.pack("<Q64sH64s", hdr_t, key.encode()[:64], seq, raw[i : i + 64]),
+                )
+            )
     head_bytes = b"".join(head)
     # data records, one structured array per topic, interleaved by time
     blocks: list[tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64]]] = []
@@ -667,8 +702,11 @@ def write(path: str | Path, topics: Sequence[Topic], meta: LogMeta | None = None
         blocks.append((arr.view(np.uint8).reshape(len(t), dtype.itemsize), t_us))
     n_all = sum(b[1].size for b in blocks)
     all_t = np.concatenate([b[1] for b in blocks]) if blocks else np.empty(0, np.int64)
-    lens = np.concatenate([np.full(b[1].size, b[0].shape[1], np.int64) for b in blocks]) \
-        if blocks else np.empty(0, np.int64)
+    lens = (
+        np.concatenate([np.full(b[1].size, b[0].shape[1], np.int64) for b in blocks])
+        if blocks
+        else np.empty(0, np.int64)
+    )
     order = np.argsort(all_t, kind="stable")
     dest_sorted = np.empty(n_all, np.int64)
     if n_all:
@@ -680,8 +718,9 @@ def write(path: str | Path, topics: Sequence[Topic], meta: LogMeta | None = None
     out[: len(head_bytes)] = np.frombuffer(head_bytes, np.uint8)
     pos = 0
     for rows, tt in blocks:
-        mf.scatter_rows(rows, np.full(tt.size, rows.shape[1], np.int64), dest[pos : pos + tt.size],
-                        out)
+        mf.scatter_rows(
+            rows, np.full(tt.size, rows.shape[1], np.int64), dest[pos : pos + tt.size], out
+        )
         pos += tt.size
     out.tofile(str(path))
 
@@ -705,10 +744,15 @@ def schema_topics(log: ParsedLog) -> dict[str, Topic]:
         if m is None or not all(c in m.columns for c in cols):
             continue
         out[spec.name] = Topic(
-            spec.name, spec.type, m.time_ns + epoch,
-            {f: np.asarray(m.columns[c], np.float64) for f, c in zip(spec.fields, cols,
-                                                                   strict=True)},
-            spec.frame_id, {k: v[0] for k, v in spec.fields.items()},
+            spec.name,
+            spec.type,
+            m.time_ns + epoch,
+            {
+                f: np.asarray(m.columns[c], np.float64)
+                for f, c in zip(spec.fields, cols, strict=True)
+            },
+            spec.frame_id,
+            {k: v[0] for k, v in spec.fields.items()},
         )
     return out
 

@@ -16,13 +16,12 @@ from __future__ import annotations
 import json
 from collections.abc import Collection, Sequence
 from pathlib import Path
-from types import TracebackType
 from typing import Any
 
 import numpy as np
 
 from cubelog.errors import LogFormatError
-from cubelog.parsers.base import LogMeta, ParsedLog, Progress, check_times
+from cubelog.parsers.base import LogMeta, ParsedLog, Progress, ReaderBase, check_times
 from cubelog.table import Topic
 
 FORMAT = "parquet"
@@ -106,11 +105,11 @@ def write_csv(path: Path, topics: Sequence[Topic], meta: LogMeta, source_format:
     write(path, topics, meta, kind="csv", source_format=source_format)
 
 
-class Reader:
+class Reader(ReaderBase):
     """Reader of a cubelog export folder (Parquet or CSV)."""
 
     def __init__(self, path: Path) -> None:
-        self.path = Path(path)
+        super().__init__(path)
         if self.path.name == MANIFEST:
             self.path = self.path.parent
         self._manifest: dict[str, Any] | None = None
@@ -135,15 +134,6 @@ class Reader:
     def close(self) -> None:
         """Nothing to release."""
         self._manifest = None
-
-    def __enter__(self) -> Reader:
-        self.open()
-        return self
-
-    def __exit__(
-        self, et: type[BaseException] | None, ev: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.close()
 
     def read(
         self, topics: Collection[str] | None = None, progress: Progress | None = None

@@ -56,7 +56,7 @@ from numba import njit
 from cubelog import __version__
 from cubelog.errors import LogFormatError
 from cubelog.parsers import cdr
-from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, check_times
+from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, ReaderBase, check_times
 from cubelog.parsers.rostypes import normalise_msgtype
 from cubelog.table import Topic
 
@@ -665,7 +665,7 @@ def _decode_json(
     return cols, static
 
 
-class Reader:
+class Reader(ReaderBase):
     """Reads an MCAP file into topics (see the module docstring for the decoding rules).
 
     Args:
@@ -673,16 +673,9 @@ class Reader:
     """
 
     def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
+        super().__init__(path)
         self._f: io.BufferedReader | None = None
         self._size = 0
-
-    def __enter__(self) -> Reader:
-        self.open()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def open(self) -> None:
         """Open the file and check its magic.

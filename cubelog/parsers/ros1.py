@@ -42,7 +42,7 @@ import numpy as np
 
 from cubelog.errors import LogFormatError
 from cubelog.parsers import cdr
-from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress
+from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, ReaderBase
 from cubelog.parsers.ros2 import decode_topic, serialize_topic, typestore
 from cubelog.table import Topic
 
@@ -403,22 +403,12 @@ def _partial_chunk(
 # ---------------------------------------------------------------- reader
 
 
-class Reader:
+class Reader(ReaderBase):
     """Reads a ROS 1 bag.
 
     Args:
         path: The ``.bag`` file.
     """
-
-    def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
-
-    def __enter__(self) -> Reader:
-        self.open()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def open(self) -> None:
         """Check the magic.

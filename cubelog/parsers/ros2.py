@@ -47,7 +47,7 @@ import numpy as np
 
 from cubelog.errors import LogFormatError
 from cubelog.parsers import cdr, rostypes
-from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, check_times
+from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, ReaderBase, check_times
 from cubelog.table import Topic
 
 FORMAT = "ros2"
@@ -322,22 +322,12 @@ class _TopicRows:
         return out
 
 
-class Reader:
+class Reader(ReaderBase):
     """Reads a ROS 2 bag (folder, or lone ``.db3``).
 
     Args:
         path: The bag folder, a ``.db3`` file, or an ``.mcap`` file of a bag folder.
     """
-
-    def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
-
-    def __enter__(self) -> Reader:
-        self.open()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def open(self) -> None:
         """Check that the path exists.

@@ -48,7 +48,15 @@ import numpy.typing as npt
 from cubelog import schema
 from cubelog.errors import LogFormatError
 from cubelog.parsers import _mavframe as mf
-from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, check_times
+from cubelog.parsers.base import (
+    Damage,
+    LogMeta,
+    ParsedLog,
+    Progress,
+    ReaderBase,
+    check_times,
+    read_file_array,
+)
 from cubelog.table import Topic
 
 FORMAT = "tlog"
@@ -58,11 +66,20 @@ _MAX_US = 4_102_444_800_000_000  # 2100-01-01 in µs
 _SEVERITY = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
 META_PREFIX = "cubelog-meta "
 # messages that carry several keyed streams (or come in bursts): repeated stamps are no damage
-MULTIPLEXED = frozenset({
-    "PARAM_VALUE", "PARAM_EXT_VALUE", "STATUSTEXT", "NAMED_VALUE_FLOAT", "NAMED_VALUE_INT",
-    "DEBUG_VECT", "DEBUG_FLOAT_ARRAY", "ACTUATOR_OUTPUT_STATUS", "MISSION_ITEM",
-    "MISSION_ITEM_INT",
-})
+MULTIPLEXED = frozenset(
+    {
+        "PARAM_VALUE",
+        "PARAM_EXT_VALUE",
+        "STATUSTEXT",
+        "NAMED_VALUE_FLOAT",
+        "NAMED_VALUE_INT",
+        "DEBUG_VECT",
+        "DEBUG_FLOAT_ARRAY",
+        "ACTUATOR_OUTPUT_STATUS",
+        "MISSION_ITEM",
+        "MISSION_ITEM_INT",
+    }
+)
 # payload offset of a good frame in the second record at the latest: 2 x (8 + 10 + 13) + 255 + 2
 _SECOND_RECORD_MAX = 2 * (8 + 10 + 13) + 255 + 2
 
@@ -202,8 +219,15 @@ def scan(data: npt.NDArray[np.uint8]) -> _Frames:
     stats[5] = 1
     k = mf.scan_tlog(data, 0, d.crc_extra, d.max_len, pos, plen, mid, src, ts, stats)
     return _Frames(
-        pos[:k], plen[:k], mid[:k], src[:k], ts[:k],
-        int(stats[0]), int(stats[1]), bool(stats[2]), int(stats[4]),
+        pos[:k],
+        plen[:k],
+        mid[:k],
+        src[:k],
+        ts[:k],
+        int(stats[0]),
+        int(stats[1]),
+        bool(stats[2]),
+        int(stats[4]),
     )
 
 
@@ -256,7 +280,7 @@ def _decode_str(raw: bytes) -> str:
     return raw.split(b"\0", 1)[0].decode("utf-8", "replace")
 
 
-class Reader:
+class Reader(ReaderBase):
     """Reads a MAVLink tlog with compiled framing and bulk per-message decoding.
 
     Args:
@@ -264,15 +288,8 @@ class Reader:
     """
 
     def __init__(self, path: Path | str) -> None:
-        self.path = Path(path)
+        super().__init__(path)
         self._data: npt.NDArray[np.uint8] | None = None
-
-    def __enter__(self) -> Reader:
-        self.open()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def open(self) -> None:
         """Read the file into memory.
@@ -280,12 +297,7 @@ class Reader:
         Raises:
             LogFormatError: When the file cannot be read or is empty.
         """
-        try:
-            self._data = np.fromfile(self.path, dtype=np.uint8)
-        except (OSError, ValueError) as exc:
-            raise LogFormatError(self.path, f"cannot read: {exc}") from None
-        if self._data.size == 0:
-            raise LogFormatError(self.path, "empty file, expected a MAVLink tlog", 0)
+        self._data = read_file_array(self.path, "a MAVLink tlog")
 
     def close(self) -> None:
         """Release the file contents."""
@@ -331,8 +343,10 @@ class Reader:
         odd = (fr.ts < _MIN_US) | (fr.ts >= _MAX_US)
         if np.any(odd):
             n_odd = int(np.count_nonzero(odd))
-            damage.warn(f"{n_odd} record(s) with a timestamp outside 1970-2100; "
-                        "given the previous record's time")
+            damage.warn(
+                f"{n_odd} record(s) with a timestamp outside 1970-2100; "
+                "given the previous record's time"
+            )
             fr.ts = _fill_times(np.where(odd, -1, fr.ts))
         meta = LogMeta(start_ns=int(fr.ts[0]) * 1000)
         try:
@@ -383,12 +397,20 @@ def _decode(
         rec = rows.view(mdef.dtype).reshape(idx.size)
         time_ns = fr.ts[idx] * 1000
         if mdef.name == "PARAM_VALUE":
-            params.extend(zip(idx.tolist(), rec["param_id"].tolist(),
-                              rec["param_value"].tolist(), strict=True))
+            params.extend(
+                zip(
+                    idx.tolist(), rec["param_id"].tolist(), rec["param_value"].tolist(), strict=True
+                )
+            )
         elif mdef.name == "STATUSTEXT":
             for t, sev, txt, tid, seq, i in zip(
-                time_ns.tolist(), rec["severity"].tolist(), rec["text"].tolist(),
-                rec["id"].tolist(), rec["chunk_seq"].tolist(), idx.tolist(), strict=True,
+                time_ns.tolist(),
+                rec["severity"].tolist(),
+                rec["text"].tolist(),
+                rec["id"].tolist(),
+                rec["chunk_seq"].tolist(),
+                idx.tolist(),
+                strict=True,
             ):
                 texts.append((i, t, sev, tid, seq, txt))
         if not keep:
@@ -644,8 +666,9 @@ def write(
         if t.name in schema.BY_NAME:
             use.append(t)
         else:
-            warnings.warn(f"tlog.write: topic {t.name} is not in the cubelog schema; skipped",
-                          stacklevel=2)
+            warnings.warn(
+                f"tlog.write: topic {t.name} is not in the cubelog schema; skipped", stacklevel=2
+            )
     firsts = [int(t.time_ns[0]) for t in use if len(t)]
     if meta.start_ns is not None:
         firsts.append(int(meta.start_ns))
@@ -684,8 +707,18 @@ def write(
     pos = 0
     for (msgid, rows, plen), tt in zip(blocks, times, strict=True):
         sl = slice(pos, pos + tt.size)
-        mf.pack_tlog_v2(rows, plen, tt, rank[sl] + len(head), SYSID, COMPID, msgid,
-                        int(d.crc_extra[msgid]), dest[sl], out)
+        mf.pack_tlog_v2(
+            rows,
+            plen,
+            tt,
+            rank[sl] + len(head),
+            SYSID,
+            COMPID,
+            msgid,
+            int(d.crc_extra[msgid]),
+            dest[sl],
+            out,
+        )
         pos += tt.size
     out.tofile(str(path))
 
@@ -703,13 +736,17 @@ def _write_pymavlink(
 ) -> None:
     """The pymavlink engine of :func:`write`: every data message packed by pymavlink."""
     plans = [_builders(t, t0_us) for t in use]
-    which = np.concatenate([np.full(n, k, np.int64) for k, n in enumerate(sizes)]) \
-        if sizes else np.empty(0, np.int64)
+    which = (
+        np.concatenate([np.full(n, k, np.int64) for k, n in enumerate(sizes)])
+        if sizes
+        else np.empty(0, np.int64)
+    )
     row = np.concatenate([np.arange(n) for n in sizes]) if sizes else np.empty(0, np.int64)
     out = bytearray(head_bytes)
     seq = n_head
-    for k, r, t in zip(which[order].tolist(), row[order].tolist(), all_t[order].tolist(),
-                       strict=True):
+    for k, r, t in zip(
+        which[order].tolist(), row[order].tolist(), all_t[order].tolist(), strict=True
+    ):
         cls, args = plans[k]
         mav.seq = seq & 0xFF
         seq += 1
@@ -736,43 +773,65 @@ def schema_topics(log: ParsedLog) -> dict[str, Topic]:
     def put(spec: schema.TopicSpec, t: npt.NDArray[np.int64], cols: dict[str, Any]) -> None:
         units = {k: v[0] for k, v in spec.fields.items()}
         out[spec.name] = Topic(
-            spec.name, spec.type, t,
+            spec.name,
+            spec.type,
+            t,
             {k: np.asarray(v, dtype=np.float64) for k, v in cols.items()},
-            spec.frame_id, units,
+            spec.frame_id,
+            units,
         )
 
     top = log.topics
     if "HIGHRES_IMU" in top:
         m = top["HIGHRES_IMU"]
         c = m.columns
-        put(schema.IMU, m.time_ns, {
-            "angular_velocity.x": c["xgyro"], "angular_velocity.y": c["ygyro"],
-            "angular_velocity.z": c["zgyro"], "linear_acceleration.x": c["xacc"],
-            "linear_acceleration.y": c["yacc"], "linear_acceleration.z": c["zacc"],
-        })
+        put(
+            schema.IMU,
+            m.time_ns,
+            {
+                "angular_velocity.x": c["xgyro"],
+                "angular_velocity.y": c["ygyro"],
+                "angular_velocity.z": c["zgyro"],
+                "linear_acceleration.x": c["xacc"],
+                "linear_acceleration.y": c["yacc"],
+                "linear_acceleration.z": c["zacc"],
+            },
+        )
     if "ATTITUDE_QUATERNION" in top:
         m = top["ATTITUDE_QUATERNION"]
         c = m.columns
-        put(schema.ATTITUDE, m.time_ns, {
-            "quaternion.x": c["q2"], "quaternion.y": c["q3"], "quaternion.z": c["q4"],
-            "quaternion.w": c["q1"],
-        })
+        put(
+            schema.ATTITUDE,
+            m.time_ns,
+            {
+                "quaternion.x": c["q2"],
+                "quaternion.y": c["q3"],
+                "quaternion.z": c["q4"],
+                "quaternion.w": c["q1"],
+            },
+        )
     if "ATT_POS_MOCAP" in top:
         m = top["ATT_POS_MOCAP"]
         c = m.columns
-        put(schema.MOCAP_POSE, m.time_ns, {
-            "pose.position.x": c["x"], "pose.position.y": c["y"], "pose.position.z": c["z"],
-            "pose.orientation.x": c["q[1]"], "pose.orientation.y": c["q[2]"],
-            "pose.orientation.z": c["q[3]"], "pose.orientation.w": c["q[0]"],
-        })
+        put(
+            schema.MOCAP_POSE,
+            m.time_ns,
+            {
+                "pose.position.x": c["x"],
+                "pose.position.y": c["y"],
+                "pose.position.z": c["z"],
+                "pose.orientation.x": c["q[1]"],
+                "pose.orientation.y": c["q[2]"],
+                "pose.orientation.z": c["q[3]"],
+                "pose.orientation.w": c["q[0]"],
+            },
+        )
     if "ACTUATOR_OUTPUT_STATUS" in top:
         m = top["ACTUATOR_OUTPUT_STATUS"]
         for name, (active, first) in ACTUATOR_BLOCKS.items():
             sel = m.columns["active"] == active
             spec = schema.BY_NAME[name]
-            cols = {
-                f: m.columns[f"actuator[{first + i}]"][sel] for i, f in enumerate(spec.fields)
-            }
+            cols = {f: m.columns[f"actuator[{first + i}]"][sel] for i, f in enumerate(spec.fields)}
             if np.any(sel):
                 put(spec, m.time_ns[sel], cols)
     if "DEBUG_FLOAT_ARRAY" in top:

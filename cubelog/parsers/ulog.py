@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from cubelog.errors import LogFormatError
-from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, check_times
+from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, ReaderBase, check_times
 from cubelog.table import Topic
 
 FORMAT = "ulog"
@@ -134,7 +134,7 @@ def _walk_records(data: bytes) -> tuple[bool, int]:
     return pos != n, min(pos, n)
 
 
-class Reader:
+class Reader(ReaderBase):
     """Reads a ULog file with pyulog.
 
     Args:
@@ -142,15 +142,8 @@ class Reader:
     """
 
     def __init__(self, path: Path | str) -> None:
-        self.path = Path(path)
+        super().__init__(path)
         self._data: bytes | None = None
-
-    def __enter__(self) -> Reader:
-        self.open()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def open(self) -> None:
         """Read the file into memory and check its magic.
