@@ -162,6 +162,29 @@ class ReaderBase:
         """Release the input."""
 
 
+class BytesReader(ReaderBase):
+    """A reader that frames the whole file in memory: :meth:`open` loads it as a uint8 array
+    (``self._data``). Subclasses set ``EXPECTED`` (e.g. "a MAVLink tlog") for the errors."""
+
+    EXPECTED = "a flight log"
+
+    def __init__(self, path: str | Path) -> None:
+        super().__init__(path)
+        self._data: np.ndarray | None = None
+
+    def open(self) -> None:
+        """Read the file into memory.
+
+        Raises:
+            LogFormatError: When the file cannot be read or is empty.
+        """
+        self._data = read_file_array(self.path, self.EXPECTED)
+
+    def close(self) -> None:
+        """Release the file contents."""
+        self._data = None
+
+
 def read_file_array(path: Path, expected: str) -> np.ndarray:
     """A whole file as a uint8 array, for readers that frame it in memory.
 

@@ -57,13 +57,12 @@ from cubelog import schema
 from cubelog.errors import LogFormatError
 from cubelog.parsers import _mavframe as mf
 from cubelog.parsers.base import (
+    BytesReader,
     Damage,
     LogMeta,
     ParsedLog,
     Progress,
-    ReaderBase,
     check_times,
-    read_file_array,
 )
 from cubelog.table import Topic
 
@@ -220,28 +219,14 @@ def _leap_seconds(week: int) -> int:
     return 15
 
 
-class Reader(ReaderBase):
+class Reader(BytesReader):
     """Reads an ArduPilot DataFlash ``.bin`` log with compiled framing and bulk decoding.
 
     Args:
         path: The ``.bin`` file.
     """
 
-    def __init__(self, path: Path | str) -> None:
-        super().__init__(path)
-        self._data: npt.NDArray[np.uint8] | None = None
-
-    def open(self) -> None:
-        """Read the file into memory.
-
-        Raises:
-            LogFormatError: When the file cannot be read or is empty.
-        """
-        self._data = read_file_array(self.path, "a DataFlash log")
-
-    def close(self) -> None:
-        """Release the file contents."""
-        self._data = None
+    EXPECTED = "a DataFlash log"
 
     def read(
         self, topics: Collection[str] | None = None, progress: Progress | None = None

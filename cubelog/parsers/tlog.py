@@ -49,13 +49,12 @@ from cubelog import schema
 from cubelog.errors import LogFormatError
 from cubelog.parsers import _mavframe as mf
 from cubelog.parsers.base import (
+    BytesReader,
     Damage,
     LogMeta,
     ParsedLog,
     Progress,
-    ReaderBase,
     check_times,
-    read_file_array,
 )
 from cubelog.table import Topic
 
@@ -280,28 +279,14 @@ def _decode_str(raw: bytes) -> str:
     return raw.split(b"\0", 1)[0].decode("utf-8", "replace")
 
 
-class Reader(ReaderBase):
+class Reader(BytesReader):
     """Reads a MAVLink tlog with compiled framing and bulk per-message decoding.
 
     Args:
         path: The ``.tlog`` file.
     """
 
-    def __init__(self, path: Path | str) -> None:
-        super().__init__(path)
-        self._data: npt.NDArray[np.uint8] | None = None
-
-    def open(self) -> None:
-        """Read the file into memory.
-
-        Raises:
-            LogFormatError: When the file cannot be read or is empty.
-        """
-        self._data = read_file_array(self.path, "a MAVLink tlog")
-
-    def close(self) -> None:
-        """Release the file contents."""
-        self._data = None
+    EXPECTED = "a MAVLink tlog"
 
     def read(
         self, topics: Collection[str] | None = None, progress: Progress | None = None
