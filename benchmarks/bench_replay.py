@@ -148,6 +148,7 @@ def main() -> None:
                 "python_samples_per_s": round(py_rate),
                 "speedup_vs_python": round(rate / py_rate, 1),
                 "replay_10min_s": round(e2e, 2),
+                "sweep27_over_single": round(sweep_s / single_s, 2),
             }
         )
     )
