@@ -114,7 +114,6 @@ def run(n_messages: int, workdir: Path, library_budget_s: float = 30.0) -> dict[
     lib_s = time.perf_counter() - t
     cube_rate = total / best
     lib_rate = count / lib_s
-    path.unlink()
     return {
         "format": "mcap",
         "messages": total,

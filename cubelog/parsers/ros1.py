@@ -144,6 +144,35 @@ class _Msgs:
 
     times: list[np.ndarray] = field(default_factory=list)
     parts: list[list[bytes] | np.ndarray] = field(default_factory=list)
+    total: int = 0
+    """Messages the index announces (0: unknown)."""
+    buf: np.ndarray | None = None
+    """Same-size messages copied straight into one preallocated ``(total, size)`` array."""
+    filled: int = 0
+
+    def add(self, got: list[bytes] | np.ndarray) -> None:
+        """Append one chunk's messages; same-size arrays go into the preallocated buffer, so
+        that the topic is never held twice (parts and their concatenation)."""
+        if isinstance(got, np.ndarray) and self.total:
+            if self.buf is None and not self.parts:
+                self.buf = np.empty((self.total, got.shape[1]), dtype=np.uint8)
+            if (
+                self.buf is not None
+                and got.shape[1] == self.buf.shape[1]
+                and self.filled + len(got) <= len(self.buf)
+            ):
+                self.buf[self.filled : self.filled + len(got)] = got
+                self.filled += len(got)
+                return
+        self.flush()
+        self.parts.append(got)
+
+    def flush(self) -> None:
+        """Move the buffer's rows into ``parts``."""
+        if self.buf is not None:
+            self.parts.append(self.buf[: self.filled])
+            self.buf = None
+            self.filled = 0
 
     @property
     def payloads(self) -> list[bytes]:
@@ -264,6 +293,9 @@ def _read_indexed(
             for pos, arr in entries:
                 by_chunk.setdefault(pos, []).append((cid, arr))
         msgs: dict[int, _Msgs] = {c.id: _Msgs() for c in conns}
+        for cid, entries in fast.np_index.items():
+            if cid in msgs:
+                msgs[cid].total = sum(len(arr) for _pos, arr in entries)
         total = len(by_chunk)
         for k, (pos, entries) in enumerate(sorted(by_chunk.items())):
             chunk = fast.chunks[pos]
@@ -281,11 +313,13 @@ def _read_indexed(
                     raise ValueError("indexed offsets do not point at message records")
                 t = arr["sec"].astype(np.int64) * 1_000_000_000 + arr["nsec"].astype(np.int64)
                 msgs[cid].times.append(t)
-                msgs[cid].parts.append(got)
+                msgs[cid].add(got)
             if progress:
                 progress(k + 1, total)
     finally:
         fast.close()
+    for m in msgs.values():
+        m.flush()
     return conns, msgs
 
 
@@ -496,9 +530,13 @@ class Reader(ReaderBase):
         first: list[int] = []
         for name, group in by_topic.items():
             msgtype = group[0].msgtype
-            times_l = [t for c in group for t in msgs.get(c.id, _Msgs()).times]
-            parts = [p for c in group for p in msgs.get(c.id, _Msgs()).parts]
+            # Take the topic's parts out of ``msgs`` so that they are freed once joined.
+            got = [msgs.pop(c.id, _Msgs()) for c in group]
+            times_l = [t for m in got for t in m.times]
+            parts = [p for m in got for p in m.parts]
+            del got
             payloads = _join_parts(parts)
+            del parts
             times = np.concatenate(times_l) if times_l else np.zeros(0, np.int64)
             if len(times):
                 first.append(int(times.min()))

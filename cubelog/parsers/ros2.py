@@ -210,7 +210,7 @@ def _finish_topic(
     bad: list[int],
     damage: Damage,
 ) -> Topic:
-    columns = dict(cols)
+    columns = cols  # keep a lazy mapping lazy: columns are copied out when first used
     if bad:
         damage.bad_frames += len(bad)
         damage.warn(f"{name}: {len(bad)} message(s) cannot be deserialised; dropped")
@@ -303,14 +303,17 @@ class _TopicRows:
     lazy: list[tuple[np.ndarray, np.ndarray, int]] = field(default_factory=list)
     """Fixed-size messages not cut out yet: (file bytes, positions, size); see ``arrays``."""
 
+    def cut(self) -> None:
+        """Copy the fixed-size parts found by the page reader out of the file."""
+        self.arrays.extend(_gather_rows(raw, pos, size) for raw, pos, size in self.lazy)
+        self.lazy = []
+
     def messages(self) -> Sequence[bytes] | np.ndarray:
         """All messages: one array when every part is one array width, else bytes.
 
-        Parts found by the page reader are cut out of the file only now, so that one topic's
-        copy at a time is in memory.
+        Parts found by the page reader that :meth:`cut` has not copied yet are copied now.
         """
-        self.arrays.extend(_gather_rows(raw, pos, size) for raw, pos, size in self.lazy)
-        self.lazy = []
+        self.cut()
         if self.arrays and not self.payloads:
             widths = {a.shape[1] for a in self.arrays}
             if len(widths) == 1:
@@ -539,6 +542,11 @@ class Reader(ReaderBase):
                 fast = _fast_rows(f, con)
                 if fast is not None:
                     _split_fast(fast, read_ids)
+                    del fast
+                    # Cut every topic's rows out now and let the file mapping go: holding the
+                    # mapped file while decoding costs more memory than the rows themselves.
+                    for tr in read_ids.values():
+                        tr.cut()
                 else:
                     self._messages(con, read_ids, f, damage, want is None)
         finally:
