@@ -744,7 +744,7 @@ def bench(
     for name, row in summary.iterrows():
         t.add_row(
             str(name),
-            f"{row['converged']}/{row['runs']}",
+            f"{int(row['converged'])}/{int(row['runs'])}",
             _num(row["error_norm_mm_median"]),
             _num(row["error_norm_mm_p90"]),
             _num(row["convergence_s_median"], ".1f"),
