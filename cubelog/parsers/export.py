@@ -150,36 +150,59 @@ class Reader(ReaderBase):
             self.open()
         m = self._manifest
         assert m is not None
-        meta = LogMeta(
-            metadata={k: dict(v) for k, v in m.get("metadata", {}).items()},
-            params={k: float(v) for k, v in m.get("params", {}).items()},
-            text=[(int(a), str(b), str(c)) for a, b, c in m.get("text", [])],
-            start_ns=m.get("start_ns"),
-        )
-        result = ParsedLog(str(self.path), m.get("table_format", "parquet"), {}, meta)
-        entries = m.get("topics", [])
+        mpath = self.path / MANIFEST
+        try:
+            meta = LogMeta(
+                metadata={
+                    str(k): {str(a): str(b) for a, b in dict(v).items()}
+                    for k, v in dict(m.get("metadata") or {}).items()
+                },
+                params={str(k): float(v) for k, v in dict(m.get("params") or {}).items()},
+                text=[(int(a), str(b), str(c)) for a, b, c in list(m.get("text") or [])],
+                start_ns=None if m.get("start_ns") is None else int(m["start_ns"]),
+            )
+            entries = list(m.get("topics") or [])
+        except (TypeError, ValueError, AttributeError) as exc:
+            raise LogFormatError(
+                mpath, f"malformed manifest ({type(exc).__name__}: {exc})"
+            ) from None
+        result = ParsedLog(str(self.path), str(m.get("table_format", "parquet")), {}, meta)
+        root = self.path.resolve()
         for i, e in enumerate(entries):
-            if topics is not None and e["name"] not in topics:
+            try:
+                name, file = str(e["name"]), str(e["file"])
+                typ = str(e.get("type", ""))
+            except (KeyError, TypeError, AttributeError):
+                result.damage.warn(f"{mpath.name}: topic entry {i} is malformed; skipped")
                 continue
-            f = self.path / e["file"]
+            if topics is not None and name not in topics:
+                continue
+            f = (self.path / file).resolve()
+            if root not in f.parents:
+                result.damage.warn(f"{name}: table {file!r} is outside the export; skipped")
+                continue
             try:
                 table = pq.read_table(f) if f.suffix == ".parquet" else pacsv.read_csv(f)
             except Exception as exc:  # pyarrow raises many types
-                result.damage.warn(f"{e['name']}: table {f.name} unreadable ({exc}); skipped")
+                result.damage.warn(f"{name}: table {f.name} unreadable ({exc}); skipped")
                 continue
             if "time_ns" not in table.column_names:
-                result.damage.warn(f"{e['name']}: table {f.name} has no time_ns column; skipped")
+                result.damage.warn(f"{name}: table {f.name} has no time_ns column; skipped")
                 continue
-            cols = {c: table.column(c).to_numpy() for c in table.column_names if c != "time_ns"}
-            topic = Topic(
-                e["name"],
-                e["type"],
-                table.column("time_ns").to_numpy().astype(np.int64),
-                cols,
-                e.get("frame_id", ""),
-                e.get("units", {}),
-                e.get("static", {}),
-            )
+            try:
+                cols = {c: table.column(c).to_numpy() for c in table.column_names if c != "time_ns"}
+                topic = Topic(
+                    name,
+                    typ,
+                    table.column("time_ns").to_numpy().astype(np.int64),
+                    cols,
+                    str(e.get("frame_id", "")),
+                    dict(e.get("units") or {}),
+                    dict(e.get("static") or {}),
+                )
+            except (TypeError, ValueError, AttributeError) as exc:
+                result.damage.warn(f"{name}: table {f.name} is not a topic table ({exc}); skipped")
+                continue
             result.topics[topic.name] = check_times(topic, result.damage)
             if progress is not None:
                 progress(i + 1, len(entries))

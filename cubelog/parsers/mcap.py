@@ -443,6 +443,19 @@ class _Channel:
     schema_id: int
     blocks: list[_Block] = field(default_factory=list)
     count: int = 0
+    expected: int = 0  # message count from the summary statistics (0: unknown)
+    buf: npt.NDArray[np.uint8] | None = None  # same-size messages, preallocated
+    buf_times: list[npt.NDArray[np.int64]] = field(default_factory=list)
+    filled: int = 0
+
+    def flush(self) -> None:
+        """Move the preallocated buffer's rows into ``blocks`` (as one block)."""
+        if self.buf is not None:
+            log = np.concatenate(self.buf_times) if self.buf_times else np.zeros(0, np.int64)
+            self.blocks.append(_Block(log, fixed=self.buf[: self.filled]))
+            self.buf = None
+            self.buf_times = []
+            self.filled = 0
 
 
 def _decompress(compression: str, data: bytes, size: int) -> bytes:
@@ -798,6 +811,10 @@ class Reader(ReaderBase):
             st.schemas[schema.id] = schema
         for ch in summary.channels.values():
             st.add_channel(ch)
+        if summary.statistics is not None:
+            for cid, n in summary.statistics.channel_message_counts.items():
+                if cid in st.channels and 0 < n <= self._size:
+                    st.channels[cid].expected = int(n)
         for mi in summary.metadata_indexes:
             try:
                 blob = self._read_at(mi.offset, mi.length)
@@ -1040,6 +1057,7 @@ class Reader(ReaderBase):
         result = ParsedLog(str(self.path), FORMAT, {}, meta, damage)
         starts: list[int] = []
         for ch in st.ordered_channels():
+            ch.flush()
             schema = st.schemas.get(ch.schema_id)
             mtype = normalise_msgtype(schema.name) if schema is not None else ""
             if ch.count == 0 or not ch.blocks:
@@ -1051,11 +1069,13 @@ class Reader(ReaderBase):
             try:
                 cols, static = self._decode_channel(ch, schema, stores, bad)
             except _Undecodable as exc:
+                ch.blocks = []
                 result.undecoded[ch.topic] = (mtype, ch.count)
                 damage.warn(
                     f"{ch.topic}: {ch.count} message(s) of {mtype or '?'} not decoded: {exc}"
                 )
                 continue
+            ch.blocks = []  # the decoded columns hold what they need: free the raw messages
             if bad:
                 damage.bad_frames += len(bad)
                 damage.warn(f"{ch.topic}: {len(bad)} message(s) cannot be deserialised; dropped")
@@ -1183,6 +1203,22 @@ class _State:
             ch.count += len(block.log_time)
             if self.want is not None and ch.topic not in self.want:
                 continue
+            rows = block.fixed
+            if rows is not None and ch.expected:
+                # Copy same-size messages straight into one array per channel, so that a
+                # topic is never held twice (per-chunk blocks and their concatenation).
+                if ch.buf is None and not ch.blocks:
+                    ch.buf = np.empty((ch.expected, rows.shape[1]), dtype=np.uint8)
+                if (
+                    ch.buf is not None
+                    and rows.shape[1] == ch.buf.shape[1]
+                    and ch.filled + len(rows) <= len(ch.buf)
+                ):
+                    ch.buf[ch.filled : ch.filled + len(rows)] = rows
+                    ch.filled += len(rows)
+                    ch.buf_times.append(block.log_time)
+                    continue
+            ch.flush()
             ch.blocks.append(block)
 
     def ordered_channels(self) -> list[_Channel]:

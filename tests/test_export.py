@@ -1,0 +1,86 @@
+"""cubelog's Parquet/CSV export: round trip, and damaged exports never escape as tracebacks."""
+
+from __future__ import annotations
+
+import contextlib
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from cubelog.errors import LogFormatError
+from cubelog.parsers import export, read_log
+from cubelog.parsers.base import LogMeta
+from cubelog.table import Topic
+
+
+def _topics() -> list[Topic]:
+    t = 1_700_000_000_000_000_000 + np.arange(50, dtype=np.int64) * 1_000_000
+    return [
+        Topic(
+            "/imu",
+            "sensor_msgs/msg/Imu",
+            t,
+            {"angular_velocity.x": np.sin(t * 1e-9)},
+            "base_link_frd",
+            {"angular_velocity.x": "rad/s"},
+        ),
+        Topic("RAW", "RAW", t[:10], {"v": np.arange(10)}),
+    ]
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("export") / "pq"
+    export.write(out, _topics(), LogMeta(metadata={"m": {"k": "v"}}, params={"P": 1.0}, start_ns=5))
+    return out
+
+
+@pytest.mark.parametrize("kind", ["parquet", "csv"])
+def test_round_trip(tmp_path: Path, kind: str) -> None:
+    out = tmp_path / kind
+    export.write(out, _topics(), LogMeta(params={"P": 2.0}), kind=kind)
+    log = read_log(out)
+    assert log.meta.params == {"P": 2.0}
+    for t in _topics():
+        b = log.topics[t.name]
+        np.testing.assert_array_equal(b.time_ns, t.time_ns)
+        for k, v in t.columns.items():
+            np.testing.assert_array_equal(b.columns[k], v)
+    assert log.topics["/imu"].frame_id == "base_link_frd"
+
+
+@settings(max_examples=1000, deadline=None, suppress_health_check=list(HealthCheck))
+@given(data=st.data())
+def test_fuzz_export(
+    exported: Path, tmp_path_factory: pytest.TempPathFactory, data: st.DataObject
+) -> None:
+    """Truncation, bit flips and spliced bytes in the manifest or a table: a LogFormatError or a
+    log with warnings, never another exception, never a hang."""
+    work = tmp_path_factory.mktemp("fz")
+    target_dir = work / "pq"
+    shutil.copytree(exported, target_dir)
+    files = sorted(p for p in target_dir.rglob("*") if p.is_file())
+    victim = data.draw(st.sampled_from(files))
+    blob = bytearray(victim.read_bytes())
+    op = data.draw(st.sampled_from(["truncate", "flip", "splice"]))
+    if op == "truncate":
+        blob = blob[: data.draw(st.integers(0, len(blob)))]
+    elif op == "flip" and blob:
+        for _ in range(data.draw(st.integers(1, 8))):
+            i = data.draw(st.integers(0, len(blob) - 1))
+            blob[i] ^= 1 << data.draw(st.integers(0, 7))
+    elif blob:
+        a = data.draw(st.integers(0, len(blob) - 1))
+        b = data.draw(st.integers(a, len(blob)))
+        blob[a:a] = blob[a:b]
+    victim.write_bytes(bytes(blob))
+    t0 = time.perf_counter()
+    with contextlib.suppress(LogFormatError):
+        read_log(target_dir)
+    assert time.perf_counter() - t0 < 10
+    shutil.rmtree(work)
