@@ -1020,6 +1020,7 @@ def _fast_rows(
         ptr_at = hdr[page_of] + 8 + 2 * k
         ptrs = (raw[ptr_at].astype(np.int64) << 8) | raw[ptr_at + 1]
         cell = base[page_of] + ptrs
+        del k, ptr_at, ptrs  # 1 M rows: every int64 temporary is 8 MB
         plen, l1 = _varints(raw, cell)
         _rowid, l2 = _varints(raw, cell + l1)
         if np.any(plen > usable - 35) or np.any(plen < 0):
@@ -1028,6 +1029,7 @@ def _fast_rows(
         end = rec + plen
         if np.any(end > base[page_of] + page_size):
             return None
+        del cell, l1, l2, _rowid, page_of
         hlen, h1 = _varints(raw, rec)
         s_id, a1 = _varints(raw, rec + h1)
         s_tid, a2 = _varints(raw, rec + h1 + a1)
@@ -1046,6 +1048,7 @@ def _fast_rows(
         if np.any(w_tid < 0) or np.any(w_ts < 0):
             return None
         body = rec + hlen
+        del rec, h1, a1, a2, a3, a4
         tids = _be_ints(raw, body, s_tid)
         times = _be_ints(raw, body + w_tid, s_ts)
         dpos = body + w_tid + w_ts
