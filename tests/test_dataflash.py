@@ -15,11 +15,12 @@ from hypothesis import strategies as st
 
 os.environ["MAVLINK20"] = "1"
 
+from helpers import schema_topics
+
 from cubelog import schema
 from cubelog.errors import LogFormatError
 from cubelog.parsers import dataflash, detect_format, read_log
 from cubelog.parsers.base import LogMeta
-from cubelog.table import Topic
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 REAL = SHARED / "data" / "real" / "dataflash"
@@ -211,17 +212,6 @@ def test_not_dataflash(tmp_path: Path) -> None:
 # writer
 
 
-def _schema_topics(n: int, seed: int = 0, t0: int = 1_760_000_000_123_456_789) -> list[Topic]:
-    rng = np.random.default_rng(seed)
-    out = []
-    for k, spec in enumerate(schema.TOPICS):
-        m = n if spec.name == "/imu" else max(1, n // 5)
-        t = t0 + np.cumsum(rng.integers(1_000, 3_000_000, m)) + k
-        cols = {f: rng.normal(scale=3.0, size=m) for f in spec.fields}
-        out.append(Topic(spec.name, spec.type, t.astype(np.int64), cols, spec.frame_id))
-    return out
-
-
 META = LogMeta(
     metadata={
         "cubelog.vehicle": {"toml": "[vehicle]\nmass = 1.5\nname = 'cube ü'\n" * 20},
@@ -232,7 +222,7 @@ META = LogMeta(
 
 
 def test_write_roundtrip(tmp_path: Path) -> None:
-    topics = _schema_topics(3000)
+    topics = schema_topics(3000)
     p = tmp_path / "out.bin"
     dataflash.write(p, topics, META)
     assert detect_format(p) == "dataflash"
@@ -265,7 +255,7 @@ def test_redefined_type(tmp_path: Path) -> None:
     """A type redefined by a later FMT is decoded with the new definition."""
     import struct
 
-    topics = _schema_topics(50)
+    topics = schema_topics(50)
     p = tmp_path / "redef.bin"
     dataflash.write(p, topics, LogMeta())
     extra = b"\xa3\x95\x80" + struct.pack(
@@ -309,7 +299,7 @@ def test_write_crosscheck_pymavlink(tmp_path: Path) -> None:
     """pymavlink's DFReader reads the written file: same counts, values, units."""
     from pymavlink import DFReader
 
-    topics = _schema_topics(500, seed=5)
+    topics = schema_topics(500, seed=5)
     p = tmp_path / "out.bin"
     dataflash.write(p, topics, META)
     r = DFReader.DFReader_binary(str(p))

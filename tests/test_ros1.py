@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import mutations
 from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 from test_ros2 import assert_same, inventory, schema_topics
 
 from cubelog.errors import LogFormatError
@@ -165,30 +165,11 @@ SMALL = _small_bag()
 LZ4 = (REAL / "ros1/tf_example.bag").read_bytes()
 
 
-@st.composite
-def mutated(draw: st.DrawFn) -> bytes:
-    base = bytearray(draw(st.sampled_from([SMALL, LZ4])))
-    for _ in range(draw(st.integers(1, 4))):
-        op = draw(st.sampled_from(["flip", "flip", "cut", "splice", "zero"]))
-        if not base:
-            break
-        i = draw(st.integers(0, len(base) - 1))
-        if op == "flip":
-            base[i] ^= 1 << draw(st.integers(0, 7))
-        elif op == "cut":
-            base = base[:i]
-        elif op == "zero":
-            j = min(len(base), i + draw(st.integers(1, 64)))
-            base[i:j] = bytes(j - i)
-        else:
-            j = draw(st.integers(0, len(base) - 1))
-            k = min(len(base), j + draw(st.integers(1, 2000)))
-            base[i:i] = base[j:k]
-    return bytes(base)
+MUTATED = mutations([SMALL, LZ4], 2000)
 
 
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(data=mutated())
+@given(data=MUTATED)
 def test_fuzz_only_logformaterror(tmp_path_factory: pytest.TempPathFactory, data: bytes) -> None:
     path = tmp_path_factory.getbasetemp() / "fuzz.bag"
     path.write_bytes(data)

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import mutations
 from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 
 from cubelog import schema
 from cubelog.errors import LogFormatError
@@ -286,30 +286,11 @@ SMALL = _small_db3()
 TALKER = (REAL / "ros2/talker/talker.db3").read_bytes()
 
 
-@st.composite
-def mutated(draw: st.DrawFn) -> bytes:
-    base = bytearray(draw(st.sampled_from([SMALL, TALKER])))
-    for _ in range(draw(st.integers(1, 4))):
-        op = draw(st.sampled_from(["flip", "flip", "cut", "splice", "zero"]))
-        if not base:
-            break
-        i = draw(st.integers(0, len(base) - 1))
-        if op == "flip":
-            base[i] ^= 1 << draw(st.integers(0, 7))
-        elif op == "cut":
-            base = base[: max(i, 100)]
-        elif op == "zero":
-            j = min(len(base), i + draw(st.integers(1, 512)))
-            base[i:j] = bytes(j - i)
-        else:
-            j = draw(st.integers(0, len(base) - 1))
-            k = min(len(base), j + draw(st.integers(1, 4096)))
-            base[i : i + (k - j)] = base[j:k]
-    return bytes(base)
+MUTATED = mutations([SMALL, TALKER], 4096)
 
 
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(data=mutated())
+@given(data=MUTATED)
 def test_fuzz_db3_only_logformaterror(
     tmp_path_factory: pytest.TempPathFactory, data: bytes
 ) -> None:

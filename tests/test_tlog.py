@@ -16,6 +16,8 @@ from hypothesis import strategies as st
 
 os.environ["MAVLINK20"] = "1"
 
+from helpers import schema_topics
+
 from cubelog import schema
 from cubelog.errors import LogFormatError
 from cubelog.parsers import detect_format, read_log, tlog
@@ -234,17 +236,6 @@ def test_not_a_tlog(tmp_path: Path) -> None:
 # writer
 
 
-def _schema_topics(n: int, seed: int = 0, t0: int = 1_760_000_000_123_456_789) -> list[Topic]:
-    rng = np.random.default_rng(seed)
-    out = []
-    for k, spec in enumerate(schema.TOPICS):
-        m = n if spec.name == "/imu" else max(1, n // 5)
-        t = t0 + np.cumsum(rng.integers(1_000, 3_000_000, m)) + k
-        cols = {f: rng.normal(scale=3.0, size=m) for f in spec.fields}
-        out.append(Topic(spec.name, spec.type, t.astype(np.int64), cols, spec.frame_id))
-    return out
-
-
 META = LogMeta(
     metadata={
         "cubelog.vehicle": {"toml": "[vehicle]\nmass = 1.5\nname = 'cube ü'\n" * 20},
@@ -255,7 +246,7 @@ META = LogMeta(
 
 
 def test_write_roundtrip(tmp_path: Path) -> None:
-    topics = _schema_topics(2000)
+    topics = schema_topics(2000)
     p = tmp_path / "out.tlog"
     tlog.write(p, topics, META)
     assert detect_format(p) == "tlog"
@@ -300,7 +291,7 @@ def test_write_crosscheck_pymavlink(tmp_path: Path) -> None:
     """pymavlink's own tlog reader sees the same messages, values and timestamps."""
     from pymavlink import mavutil
 
-    topics = _schema_topics(300, seed=3)
+    topics = schema_topics(300, seed=3)
     p = tmp_path / "out.tlog"
     tlog.write(p, topics, META)
     conn = mavutil.mavlink_connection(str(p))
@@ -336,7 +327,7 @@ def test_write_crosscheck_pymavlink(tmp_path: Path) -> None:
 
 def test_write_engines_identical(tmp_path: Path) -> None:
     """The compiled packer writes exactly the bytes pymavlink's pack() writes."""
-    topics = _schema_topics(400, seed=7)
+    topics = schema_topics(400, seed=7)
     a, b = tmp_path / "a.tlog", tmp_path / "b.tlog"
     tlog.write(a, topics, META, engine="numpy")
     tlog.write(b, topics, META, engine="pymavlink")
@@ -348,7 +339,7 @@ def test_write_engines_identical(tmp_path: Path) -> None:
 def test_write_skips_unknown_topic(tmp_path: Path) -> None:
     t = Topic("/other", "x", np.array([1, 2], np.int64), {"a": np.zeros(2)})
     with pytest.warns(UserWarning):
-        tlog.write(tmp_path / "o.tlog", [t, *_schema_topics(5)], LogMeta())
+        tlog.write(tmp_path / "o.tlog", [t, *schema_topics(5)], LogMeta())
     with pytest.raises(ValueError):
         tlog.write(
             tmp_path / "o.tlog", [Topic("/imu", "x", np.array([1], np.int64), {"a": np.zeros(1)})]
@@ -428,7 +419,7 @@ def test_mapping_snippet(tmp_path: Path) -> None:
     block = doc.split("```toml\n", 1)[1].split("```", 1)[0]
     (tmp_path / "m.toml").write_text(block)
     mapping = load_mapping(tmp_path / "m.toml")
-    topics = _schema_topics(200, seed=11)
+    topics = schema_topics(200, seed=11)
     tlog.write(tmp_path / "a.tlog", topics, META)
     dataflash.write(tmp_path / "a.bin", topics, META)
     fa = FlightLog.from_parsed(read_log(tmp_path / "a.tlog"), mapping)

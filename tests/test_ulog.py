@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import mutations
 from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 from pyulog import ULog
 
 from cubelog import schema
@@ -254,30 +254,11 @@ SMALL = _small_file()
 REAL_HEAD = (REAL / "ulog/sample_log_small.ulg").read_bytes()[:6000]
 
 
-@st.composite
-def mutated(draw: st.DrawFn) -> bytes:
-    base = bytearray(draw(st.sampled_from([SMALL, REAL_HEAD])))
-    for _ in range(draw(st.integers(0, 4))):
-        op = draw(st.sampled_from(["flip", "cut", "splice", "zero"]))
-        if not base:
-            break
-        i = draw(st.integers(0, len(base) - 1))
-        if op == "flip":
-            base[i] ^= 1 << draw(st.integers(0, 7))
-        elif op == "cut":
-            base = base[:i]
-        elif op == "zero":
-            j = min(len(base), i + draw(st.integers(1, 64)))
-            base[i:j] = bytes(j - i)
-        else:
-            j = draw(st.integers(0, len(base) - 1))
-            k = min(len(base), j + draw(st.integers(1, 300)))
-            base[i:i] = base[j:k]
-    return bytes(base)
+MUTATED = mutations([SMALL, REAL_HEAD], 300, ("flip", "cut", "splice", "zero"))
 
 
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(data=mutated())
+@given(data=MUTATED)
 def test_fuzz_only_logformaterror(tmp_path_factory: pytest.TempPathFactory, data: bytes) -> None:
     path = tmp_path_factory.getbasetemp() / "fuzz.ulg"
     path.write_bytes(data)

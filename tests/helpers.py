@@ -1,0 +1,55 @@
+"""Shared by the format tests: mutated inputs for fuzzing, and random cubelog-schema topics."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from hypothesis import strategies as st
+
+from cubelog import schema
+from cubelog.table import Topic
+
+OPS = ("flip", "flip", "cut", "splice", "zero")
+
+
+def mutations(
+    bases: Sequence[bytes], splice_max: int = 2000, ops: Sequence[str] = OPS
+) -> st.SearchStrategy[bytes]:
+    """A strategy of damaged copies of ``bases``: 1 to 4 of bit flips, cuts (truncation),
+    zeroed runs and spliced-in copies of other parts (up to ``splice_max`` bytes)."""
+
+    @st.composite
+    def mutated(draw: st.DrawFn) -> bytes:
+        base = bytearray(draw(st.sampled_from(list(bases))))
+        for _ in range(draw(st.integers(1, 4))):
+            op = draw(st.sampled_from(list(ops)))
+            if not base:
+                break
+            i = draw(st.integers(0, len(base) - 1))
+            if op == "flip":
+                base[i] ^= 1 << draw(st.integers(0, 7))
+            elif op == "cut":
+                base = base[:i]
+            elif op == "zero":
+                j = min(len(base), i + draw(st.integers(1, 64)))
+                base[i:j] = bytes(j - i)
+            else:
+                j = draw(st.integers(0, len(base) - 1))
+                k = min(len(base), j + draw(st.integers(1, splice_max)))
+                base[i:i] = base[j:k]
+        return bytes(base)
+
+    return mutated()
+
+
+def schema_topics(n: int, seed: int = 0, t0: int = 1_760_000_000_123_456_789) -> list[Topic]:
+    """Every cubelog-schema topic with random values: ``n`` IMU messages, n/5 of the others."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for k, spec in enumerate(schema.TOPICS):
+        m = n if spec.name == "/imu" else max(1, n // 5)
+        t = t0 + np.cumsum(rng.integers(1_000, 3_000_000, m)) + k
+        cols = {f: rng.normal(scale=3.0, size=m) for f in spec.fields}
+        out.append(Topic(spec.name, spec.type, t.astype(np.int64), cols, spec.frame_id))
+    return out
