@@ -6,12 +6,19 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 REAL = SHARED / "data" / "real"
 
 os.environ.setdefault("CUBELOG_NO_PROGRESS", "1")
+
+# CI runs the property and fuzz tests on a fixed set of examples (the same 1000 mutations per
+# format every run), so that a result is reproducible; locally every run draws new ones.
+settings.register_profile("ci", derandomize=True)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
 
 
 @pytest.fixture(scope="session")

@@ -181,16 +181,13 @@ class Reader(ReaderBase):
             if root not in f.parents:
                 result.damage.warn(f"{name}: table {file!r} is outside the export; skipped")
                 continue
-            try:
+            try:  # pyarrow raises many types, also lazily (a damaged column name on access)
                 table = pq.read_table(f) if f.suffix == ".parquet" else pacsv.read_csv(f)
-            except Exception as exc:  # pyarrow raises many types
-                result.damage.warn(f"{name}: table {f.name} unreadable ({exc}); skipped")
-                continue
-            if "time_ns" not in table.column_names:
-                result.damage.warn(f"{name}: table {f.name} has no time_ns column; skipped")
-                continue
-            try:
-                cols = {c: table.column(c).to_numpy() for c in table.column_names if c != "time_ns"}
+                names = list(table.column_names)
+                if "time_ns" not in names:
+                    result.damage.warn(f"{name}: table {f.name} has no time_ns column; skipped")
+                    continue
+                cols = {c: table.column(c).to_numpy() for c in names if c != "time_ns"}
                 topic = Topic(
                     name,
                     typ,
@@ -200,8 +197,10 @@ class Reader(ReaderBase):
                     dict(e.get("units") or {}),
                     dict(e.get("static") or {}),
                 )
-            except (TypeError, ValueError, AttributeError) as exc:
-                result.damage.warn(f"{name}: table {f.name} is not a topic table ({exc}); skipped")
+            except Exception as exc:
+                result.damage.warn(
+                    f"{name}: table {f.name} unreadable ({type(exc).__name__}: {exc}); skipped"
+                )
                 continue
             result.topics[topic.name] = check_times(topic, result.damage)
             if progress is not None:
