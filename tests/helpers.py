@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 from hypothesis import strategies as st
 
 from cubelog import schema
+from cubelog.errors import LogFormatError
+from cubelog.parsers.base import ParsedLog
 from cubelog.table import Topic
 
 OPS = ("flip", "flip", "cut", "splice", "zero")
@@ -53,3 +58,23 @@ def schema_topics(n: int, seed: int = 0, t0: int = 1_760_000_000_123_456_789) ->
         cols = {f: rng.normal(scale=3.0, size=m) for f in spec.fields}
         out.append(Topic(spec.name, spec.type, t.astype(np.int64), cols, spec.frame_id))
     return out
+
+
+def read_survives(reader: Any, path: Path, data: bytes) -> ParsedLog | None:
+    """Write ``data`` to ``path`` and read it with ``reader`` (a format's ``Reader`` class): only
+    :class:`LogFormatError` may escape, the read finishes within 10 s, and every topic's columns
+    are as long as its timestamps. Returns the log, or None when the reader refused the input."""
+    path.write_bytes(data)
+    t0 = time.perf_counter()
+    try:
+        with reader(path) as r:
+            log: ParsedLog = r.read()
+    except LogFormatError:
+        return None
+    finally:
+        assert time.perf_counter() - t0 < 10
+    for topic in log.topics.values():
+        assert len(topic.time_ns) == topic.count
+        for col in topic.columns.values():
+            assert len(col) == topic.count
+    return log

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import tempfile
-import time
 from collections import Counter
 from pathlib import Path
 
@@ -15,7 +14,7 @@ from hypothesis import strategies as st
 
 os.environ["MAVLINK20"] = "1"
 
-from helpers import schema_topics
+from helpers import read_survives, schema_topics
 
 from cubelog import schema
 from cubelog.errors import LogFormatError
@@ -377,16 +376,8 @@ def _mutate(data: bytes, ops: list[tuple[str, int, int]]) -> bytes:
 @given(src=st.sampled_from(["small", "old"]), ops=_ops)
 def test_fuzz(src: str, ops: list[tuple[str, int, int]]) -> None:
     data = _mutate(_FUZZ_SRC[src], ops)
-    p = _FUZZ_DIR / "f.bin"
-    p.write_bytes(data)
-    t0 = time.perf_counter()
-    try:
-        with dataflash.Reader(p) as r:
-            log = r.read()
-    except LogFormatError:
+    log = read_survives(dataflash.Reader, _FUZZ_DIR / "f.bin", data)
+    if log is None:
         return
-    finally:
-        assert time.perf_counter() - t0 < 10
     for t in log.topics.values():
-        assert len(t.time_ns) == len(t)
         assert np.all(t.time_ns[1:] >= t.time_ns[:-1])

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import mutations
+from helpers import mutations, read_survives
 from hypothesis import HealthCheck, given, settings
 from test_ros2 import assert_same, inventory, schema_topics
 
@@ -171,14 +170,4 @@ MUTATED = mutations([SMALL, LZ4], 2000)
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=MUTATED)
 def test_fuzz_only_logformaterror(tmp_path_factory: pytest.TempPathFactory, data: bytes) -> None:
-    path = tmp_path_factory.getbasetemp() / "fuzz.bag"
-    path.write_bytes(data)
-    t = time.perf_counter()
-    try:
-        with ros1.Reader(path) as r:
-            log = r.read()
-    except LogFormatError:
-        return
-    assert time.perf_counter() - t < 10
-    for topic in log.topics.values():
-        assert len(topic.time_ns) == topic.count
+    read_survives(ros1.Reader, tmp_path_factory.getbasetemp() / "fuzz.bag", data)

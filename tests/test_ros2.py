@@ -6,16 +6,14 @@ import re
 import shutil
 import sqlite3
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import mutations
+from helpers import mutations, read_survives
 from hypothesis import HealthCheck, given, settings
 
 from cubelog import schema
-from cubelog.errors import LogFormatError
 from cubelog.parsers import detect_format, read_log, ros2
 from cubelog.parsers.base import LogMeta
 from cubelog.table import Topic
@@ -294,14 +292,4 @@ MUTATED = mutations([SMALL, TALKER], 4096)
 def test_fuzz_db3_only_logformaterror(
     tmp_path_factory: pytest.TempPathFactory, data: bytes
 ) -> None:
-    path = tmp_path_factory.getbasetemp() / "fuzz.db3"
-    path.write_bytes(data)
-    t = time.perf_counter()
-    try:
-        with ros2.Reader(path) as r:
-            log = r.read()
-    except LogFormatError:
-        return
-    assert time.perf_counter() - t < 10
-    for topic in log.topics.values():
-        assert len(topic.time_ns) == topic.count
+    read_survives(ros2.Reader, tmp_path_factory.getbasetemp() / "fuzz.db3", data)

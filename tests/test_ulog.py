@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import io
 import re
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import mutations
+from helpers import mutations, read_survives
 from hypothesis import HealthCheck, given, settings
 from pyulog import ULog
 
@@ -260,14 +259,4 @@ MUTATED = mutations([SMALL, REAL_HEAD], 300, ("flip", "cut", "splice", "zero"))
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=MUTATED)
 def test_fuzz_only_logformaterror(tmp_path_factory: pytest.TempPathFactory, data: bytes) -> None:
-    path = tmp_path_factory.getbasetemp() / "fuzz.ulg"
-    path.write_bytes(data)
-    t = time.perf_counter()
-    try:
-        with ulog.Reader(path) as r:
-            log = r.read()
-    except LogFormatError:
-        return
-    assert time.perf_counter() - t < 10
-    for topic in log.topics.values():
-        assert len(topic.time_ns) == topic.count
+    read_survives(ulog.Reader, tmp_path_factory.getbasetemp() / "fuzz.ulg", data)

@@ -16,7 +16,7 @@ from cubelog.log.flightlog import FlightLog
 from cubelog.model.params import Params
 from cubelog.replay.estimators import ESTIMATORS
 from cubelog.replay.inputs import build_inputs
-from cubelog.replay.run import ReplayResult, _truth, params_for_log, replay
+from cubelog.replay.run import ReplayResult, params_for_log, replay, truth_of
 
 
 def parse_estimators(text: str) -> list[str]:
@@ -130,7 +130,7 @@ def compare(
     if params is None:
         params, origin = params_for_log(log)
     inputs = build_inputs(log, params, differentiator=differentiator)
-    ref = _truth(log, truth)
+    ref = truth_of(log, truth)
     notes: list[str] = []
     if ref is None:
         notes.append(

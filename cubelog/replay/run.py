@@ -165,7 +165,8 @@ class ReplayResult:
         return cls(summary, Trace(t, com, internals), details)
 
 
-def _truth(log: FlightLog, truth: tuple[float, float, float] | None) -> FloatArray | None:
+def truth_of(log: FlightLog, truth: tuple[float, float, float] | None) -> FloatArray | None:
+    """The true CoM: ``truth`` when given, else the log's last ``com_true`` sample, else None."""
     if truth is not None:
         return np.asarray(truth, dtype=np.float64)
     sig = log.signal("com_true")
@@ -220,7 +221,7 @@ def replay(
     t_s = (out.trace.time_ns - inputs.time_ns[0]) * 1e-9
     final = out.trace.com[-1]
     com: list[float | None] = [float(final[i]) if obs[i] else None for i in range(3)]
-    ref = _truth(log, truth)
+    ref = truth_of(log, truth)
     err = None
     if ref is not None:
         err = [
@@ -270,10 +271,8 @@ def check_against_onboard(log: FlightLog, trace: Trace) -> float:
             f"{log.path}: --check needs the onboard CoM estimate (com_est), "
             "which the log does not have"
         )
-    idx = np.searchsorted(trace.time_ns, est.time_ns)
-    ok = (idx < len(trace.time_ns)) & (
-        trace.time_ns[np.clip(idx, 0, len(idx) and len(trace.time_ns) - 1)] == est.time_ns
-    )
+    idx = np.clip(np.searchsorted(trace.time_ns, est.time_ns), 0, len(trace.time_ns) - 1)
+    ok = trace.time_ns[idx] == est.time_ns  # estimates stamped on the trace's own samples
     if not ok.any():
         vals, _ = hold(trace.time_ns, trace.com, est.time_ns)
         return float(np.max(np.abs(vals - est.values)))
