@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -78,3 +78,38 @@ def read_survives(reader: Any, path: Path, data: bytes) -> ParsedLog | None:
         for col in topic.columns.values():
             assert len(col) == topic.count
     return log
+
+
+BYTE_OPS = st.lists(
+    st.one_of(
+        st.tuples(st.just("flip"), st.integers(0, 8191), st.integers(0, 7)),
+        st.tuples(st.just("cut"), st.integers(0, 8191), st.just(0)),
+        st.tuples(st.just("splice"), st.integers(0, 8191), st.integers(0, 8191)),
+        st.tuples(st.just("junk"), st.integers(0, 8191), st.integers(1, 64)),
+    ),
+    min_size=1,
+    max_size=6,
+)
+"""Edit lists for :func:`apply_ops`: (op, position, argument), 1 to 6 of them."""
+
+
+def apply_ops(
+    data: bytes, ops: list[tuple[str, int, int]], junk: Callable[[int, int], bytes]
+) -> bytes:
+    """Apply :data:`BYTE_OPS` edits: bit flips, a cut, a spliced copy of 300 bytes from
+    elsewhere, and format-shaped junk ``junk(position, argument)`` inserted."""
+    b = bytearray(data)
+    for op, a, c in ops:
+        if not b:
+            break
+        a %= len(b)
+        if op == "flip":
+            b[a] ^= 1 << c
+        elif op == "cut":
+            b = b[:a]
+        elif op == "splice":
+            c %= len(b)
+            b[a:a] = b[c : c + 300]
+        else:
+            b[a:a] = junk(a, c)
+    return bytes(b)

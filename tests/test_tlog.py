@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 os.environ["MAVLINK20"] = "1"
 
-from helpers import read_survives, schema_topics
+from helpers import BYTE_OPS, apply_ops, read_survives, schema_topics
 
 from cubelog import schema
 from cubelog.errors import LogFormatError
@@ -354,35 +354,15 @@ _FUZZ_SRC = {
 }
 _FUZZ_DIR = Path(tempfile.mkdtemp(prefix="cubelog-fuzz-tlog-"))
 
-_ops = st.lists(
-    st.one_of(
-        st.tuples(st.just("flip"), st.integers(0, 8191), st.integers(0, 7)),
-        st.tuples(st.just("cut"), st.integers(0, 8191), st.just(0)),
-        st.tuples(st.just("splice"), st.integers(0, 8191), st.integers(0, 8191)),
-        st.tuples(st.just("junk"), st.integers(0, 8191), st.integers(1, 64)),
-    ),
-    min_size=1,
-    max_size=6,
-)
+_ops = BYTE_OPS
 
 
 def _mutate(data: bytes, ops: list[tuple[str, int, int]]) -> bytes:
-    b = bytearray(data)
-    for op, a, c in ops:
-        if not b:
-            break
-        a %= len(b)
-        if op == "flip":
-            b[a] ^= 1 << c
-        elif op == "cut":
-            b = b[:a]
-        elif op == "splice":
-            c %= len(b)
-            chunk = b[c : c + 300]
-            b[a:a] = chunk
-        else:
-            b[a:a] = struct.pack("<Q", a * 2654435761 % 2**64)[: c % 8 + 1] * (c // 8 + 1)
-    return bytes(b)
+    return apply_ops(
+        data,
+        ops,
+        lambda a, c: struct.pack("<Q", a * 2654435761 % 2**64)[: c % 8 + 1] * (c // 8 + 1),
+    )
 
 
 @settings(
