@@ -16,7 +16,7 @@ from cubelog.log.flightlog import FlightLog
 from cubelog.model.params import Params
 from cubelog.replay.estimators import ESTIMATORS
 from cubelog.replay.inputs import build_inputs
-from cubelog.replay.run import ReplayResult, params_for_log, replay, truth_of
+from cubelog.replay.run import ReplayResult, TruthArg, params_for_log, replay, truth_of
 
 
 def parse_estimators(text: str) -> list[str]:
@@ -114,7 +114,7 @@ def compare(
     log: FlightLog,
     estimators: list[str],
     params: Params | None = None,
-    truth: tuple[float, float, float] | None = None,
+    truth: TruthArg = None,
     differentiator: str = "causal",
 ) -> Comparison:
     """Run each estimator on the same inputs and compute the metrics.

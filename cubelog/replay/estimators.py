@@ -144,6 +144,10 @@ ESTIMATORS: dict[str, Any] = {
 }
 
 
+RECOMMENDED = "batch"
+"""The estimator that ``compare``, ``batch`` and the reports recommend (see docs/estimators.md)."""
+
+
 def get_estimator(name: str) -> Estimator:
     """An estimator by name.
 

@@ -165,8 +165,25 @@ class ReplayResult:
         return cls(summary, Trace(t, com, internals), details)
 
 
-def truth_of(log: FlightLog, truth: tuple[float, float, float] | None) -> FloatArray | None:
-    """The true CoM: ``truth`` when given, else the log's last ``com_true`` sample, else None."""
+NO_TRUTH = "none"
+"""Pass as ``truth`` to ignore any truth the log carries (what the tool says on a real flight)."""
+
+TruthArg = tuple[float, float, float] | str | None
+"""A true CoM (m), :data:`NO_TRUTH`, or None (the log's own ``com_true`` when it has one)."""
+
+
+def truth_of(log: FlightLog, truth: TruthArg) -> FloatArray | None:
+    """The true CoM: ``truth`` when given, else the log's last ``com_true`` sample, else None.
+
+    ``truth == NO_TRUTH`` ignores the log's ``com_true`` and returns None.
+
+    Raises:
+        ReplayError: For a string other than :data:`NO_TRUTH`.
+    """
+    if isinstance(truth, str):
+        if truth != NO_TRUTH:
+            raise ReplayError(f"truth: expected x,y,z in metres or {NO_TRUTH!r}, got {truth!r}")
+        return None
     if truth is not None:
         return np.asarray(truth, dtype=np.float64)
     sig = log.signal("com_true")
@@ -182,7 +199,7 @@ def replay(
     servo: str = "measured",
     differentiator: str = "causal",
     check: bool = False,
-    truth: tuple[float, float, float] | None = None,
+    truth: TruthArg = None,
     inputs: ReplayInputs | None = None,
     params_origin: str = "",
 ) -> ReplayResult:
@@ -195,7 +212,8 @@ def replay(
         servo: ``measured`` or ``model`` servo angles.
         differentiator: ``causal`` (onboard) or ``smooth`` (offline).
         check: Compare with the logged onboard estimate (``check_max_diff_m``).
-        truth: The true CoM, when the log does not carry it.
+        truth: The true CoM, when the log does not carry it; :data:`NO_TRUTH` ignores the
+            log's own truth.
         inputs: Prepared inputs (to share between estimators).
 
     Raises:
