@@ -65,7 +65,7 @@ def test_kf_accurate_and_faster_than_esc(hover: dict[str, Any]) -> None:
     assert kf_conv is not None and esc_conv is not None
     assert kf_conv < esc_conv, (kf_conv, esc_conv)  # measured 11.7 s vs ESC 81 s
     assert kf_conv < 30.0
-    assert set(kf.trace.internals) == {"sigma", "innovation"}
+    assert set(kf.trace.internals) == {"ci95", "sigma", "innovation"}
     assert kf.trace.com.shape == (len(inputs), 3)
 
 
@@ -95,17 +95,42 @@ def test_kf_fast_path_equals_filterpy(hover: dict[str, Any]) -> None:
     assert o1.observable == o2.observable
 
 
+def _no_dither_hover(seconds: float) -> tuple[Any, Any]:
+    """A hover flown with the ESC off (no dither), as replay inputs and parameters."""
+    import dataclasses
+
+    from cubelog.log.flightlog import FlightLog
+    from cubelog.parsers.base import ParsedLog
+    from cubelog.replay.inputs import build_inputs
+    from cubelog.replay.run import params_for_log
+    from cubelog.sim.logs import sim_meta, sim_topics
+    from cubelog.sim.scenario import builtin
+    from cubelog.sim.simulate import simulate
+
+    res = simulate(dataclasses.replace(builtin("hover-com", esc="off"), duration=seconds, seed=4))
+    topics = {t.name: t for t in sim_topics(res)}
+    log = FlightLog.from_parsed(ParsedLog("no-dither", "memory", topics, sim_meta(res)))
+    params, _ = params_for_log(log)
+    return build_inputs(log, params), params
+
+
 def test_kf_hover_without_dither_z_unobservable(hover: dict[str, Any]) -> None:
-    inputs, params = hover["inputs"], hover["params"]
-    first = int(np.flatnonzero(inputs.active)[0])
-    out = KfEstimator().run(inputs.slice(0, first), params)
+    inputs, params = _no_dither_hover(25.0)
+    out = KfEstimator().run(inputs, params)
     assert out.observable == (True, True, False)
     assert any("z of the CoM is not observable" in n for n in out.warnings)
     err = np.abs(out.trace.com[-1] - TRUTH)
     assert err[0] <= 1e-4 and err[1] <= 1e-4  # x, y from the hover torque balance alone
-    assert BatchEstimator().run(inputs.slice(0, first), params).observable == (True, True, False)
+    # the interval holds the unknown torque bias: wider than that error, but honest
+    ci = out.trace.internals["ci95"][-1]
+    assert 0.0005 < ci[0] < 0.005 and 0.0005 < ci[1] < 0.005, ci
+    assert BatchEstimator().run(inputs, params).observable == (True, True, False)
     # with a free torque bias, x and y need vertical force variation (the z dither) as well
-    assert EkfEstimator().run(inputs.slice(0, first), params).observable == (False,) * 3
+    assert EkfEstimator().run(inputs, params).observable == (False,) * 3
+    # 3 s of hover (the 5 s before the dither, less the filter edges) pins nothing to 5 mm
+    first = int(np.flatnonzero(hover["inputs"].active)[0])
+    short = KfEstimator().run(hover["inputs"].slice(0, first), hover["params"])
+    assert short.observable == (False, False, False)
 
 
 @settings(max_examples=25, deadline=None)

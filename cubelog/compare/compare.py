@@ -14,7 +14,7 @@ from cubelog.compare.metrics import agreement, estimator_metrics
 from cubelog.errors import ReplayError
 from cubelog.log.flightlog import FlightLog
 from cubelog.model.params import Params
-from cubelog.replay.estimators import ESTIMATORS
+from cubelog.replay.estimators import ESTIMATORS, RECOMMENDED
 from cubelog.replay.inputs import build_inputs
 from cubelog.replay.run import ReplayResult, TruthArg, params_for_log, replay, truth_of
 
@@ -46,6 +46,8 @@ class Comparison:
         metrics: Estimator name to its metrics (see :mod:`cubelog.compare.metrics`).
         results: Estimator name to its replay result (traces).
         notes: What the comparison could not do (no truth, unobservable axes ...).
+        recommended: The estimator to trust on this log (see :func:`recommend`), or None.
+        recommended_reason: Why, in one sentence.
     """
 
     log: str
@@ -53,6 +55,8 @@ class Comparison:
     metrics: dict[str, dict[str, Any]]
     results: dict[str, ReplayResult] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    recommended: str | None = None
+    recommended_reason: str = ""
 
     def to_frame(self) -> Any:
         """One row per estimator: com_x..z, error_mm_x..z, the scalar metrics."""
@@ -61,7 +65,7 @@ class Comparison:
         rows = []
         for name, m in self.metrics.items():
             row: dict[str, Any] = {"estimator": name}
-            for key in ("com", "error_mm", "spread_mm"):
+            for key in ("com", "ci95_mm", "error_mm", "spread_mm"):
                 vals = m.get(key) or [None, None, None]
                 for i, a in enumerate("xyz"):
                     row[f"{key}_{a}"] = np.nan if vals[i] is None else vals[i]
@@ -79,8 +83,15 @@ class Comparison:
         return pd.DataFrame(rows).set_index("estimator")
 
     def as_json(self) -> dict[str, Any]:
-        """The ``cubelog compare --json`` object: estimator name to metrics."""
-        return {name: dict(m) for name, m in self.metrics.items()}
+        """The ``cubelog compare --json`` object: estimator name to metrics (``recommended``
+        true on the recommended one, with its ``recommended_reason``)."""
+        out: dict[str, Any] = {}
+        for name, m in self.metrics.items():
+            out[name] = dict(m)
+            out[name]["recommended"] = name == self.recommended
+            if name == self.recommended:
+                out[name]["recommended_reason"] = self.recommended_reason
+        return out
 
     def save(self, path: str | Path) -> None:
         """One archive: the comparison (``comparison.json``, ``comparison.parquet``) and each
@@ -97,6 +108,8 @@ class Comparison:
                         "truth": self.truth,
                         "metrics": self.metrics,
                         "notes": self.notes,
+                        "recommended": self.recommended,
+                        "recommended_reason": self.recommended_reason,
                     },
                     indent=1,
                 ),
@@ -155,6 +168,42 @@ def compare(
         metrics[name]["warnings"] = list(res.summary["warnings"])
     for name, value in agreement(list(results.values())).items():
         metrics[name]["agreement_mm"] = value
+    rec, why = recommend(results)
     return Comparison(
-        log.path, None if ref is None else [float(x) for x in ref], metrics, results, notes
+        log.path,
+        None if ref is None else [float(x) for x in ref],
+        metrics,
+        results,
+        notes,
+        rec,
+        why,
     )
+
+
+def recommend(results: dict[str, ReplayResult]) -> tuple[str | None, str]:
+    """The estimator to trust, and why.
+
+    :data:`RECOMMENDED` (the identification estimator) when it ran and has an estimate; else the
+    estimator with the narrowest widest-axis 95 % interval; else None. The truth is never used:
+    the recommendation must be the same on a real flight.
+    """
+    with_ci = {}
+    for name, r in results.items():
+        ci = [c for c, o in zip(r.summary["ci95_mm"], r.summary["observable"], strict=True) if o]
+        if ci and all(c is not None for c in ci):
+            with_ci[name] = max(ci)
+    if RECOMMENDED in with_ci:
+        return RECOMMENDED, (
+            f"{RECOMMENDED} identifies the thrust gains, inertia, torque bias and rotor lag "
+            "jointly with the CoM, so it stays right when the model is wrong, and its 95 % "
+            f"interval (widest axis ±{with_ci[RECOMMENDED]:.2f} mm here) accounts for coloured "
+            "residuals (docs/estimators.md)"
+        )
+    if with_ci:
+        best = min(with_ci, key=with_ci.__getitem__)
+        return best, (
+            f"{best} has the narrowest 95 % interval here (widest axis ±{with_ci[best]:.2f} mm); "
+            f"{RECOMMENDED}, the usual recommendation, "
+            + ("gave no estimate" if RECOMMENDED in results else "was not run")
+        )
+    return None, "no estimator gives an estimate with an interval on this log"

@@ -7,8 +7,13 @@ With truth (per estimator):
 - ``convergence_s``: the first time after which the error norm stays <= 2 mm *and* <= 10 % of
   the initial error (None when it never does);
 - ``rms_after_convergence_mm``: RMS of the error norm after convergence;
-- ``peak_error_mm``: largest error norm once the estimator runs (the transient);
+- ``peak_error_mm``: largest error norm from when the estimator declares its axes observable
+  (``observable_since_s``; estimates from before that are not estimates yet);
 - ``us_per_sample``: compute time per input sample.
+
+Always: ``ci95_mm`` (the final 95 % half-width per axis, None without an interval) and
+``observable_since_s``. Without truth, ``convergence_s`` is the estimator's own
+(:func:`cubelog.replay.intervals.convergence_without_truth`): null means not converged.
 
 Without truth: ``spread_mm`` (per axis, max - min of the estimate over the last ``window_s``
 seconds) and ``agreement_mm`` (distance of each estimator's final estimate from the median of
@@ -32,6 +37,7 @@ CONVERGED_MM = 2.0
 CONVERGED_FRACTION = 0.1
 METRIC_KEYS = (
     "com",
+    "ci95_mm",
     "error_mm",
     "error_norm_mm",
     "rms_after_convergence_mm",
@@ -64,6 +70,8 @@ def estimator_metrics(
         "peak_error_mm": None,
         "us_per_sample": _none_if_nan(compute / samples * 1e6),
         "observable": [bool(x) for x in obs],
+        "ci95_mm": s.get("ci95_mm", [None, None, None]),
+        "observable_since_s": s.get("observable_since_s", [None, None, None]),
     }
     last = t >= (t[-1] - window_s) if len(t) else np.zeros(0, bool)
     if len(t) and obs.any():
@@ -72,6 +80,7 @@ def estimator_metrics(
     else:
         out["spread_mm"] = [None, None, None]
     if truth is None or not obs.any() or len(t) == 0:
+        out["convergence_s"] = s.get("convergence_s")
         return out
     err = (tr.com - truth) * 1000.0
     norm = np.sqrt(np.sum(err[:, obs] ** 2, axis=1))
@@ -90,9 +99,15 @@ def estimator_metrics(
     if conv_idx is not None:
         out["convergence_s"] = float(t[conv_idx])
         out["rms_after_convergence_mm"] = float(np.sqrt(np.mean(norm[conv_idx:] ** 2)))
-    moved = np.flatnonzero(np.any(np.abs(np.diff(tr.com, axis=0)) > 0, axis=1))
-    start = int(moved[0]) if len(moved) else 0
-    out["peak_error_mm"] = float(np.max(norm[start:]))
+    since = [v for v, o in zip(out["observable_since_s"], obs, strict=True) if o and v is not None]
+    if since:
+        # observable_since_s counts from the replay inputs' first sample, t from the trace's
+        offset = float(s.get("duration_s", t[-1])) - float(t[-1])
+        start = int(np.searchsorted(t, max(since) - offset))
+    else:
+        moved = np.flatnonzero(np.any(np.abs(np.diff(tr.com, axis=0)) > 0, axis=1))
+        start = int(moved[0]) if len(moved) else 0
+    out["peak_error_mm"] = float(np.max(norm[min(start, len(norm) - 1) :]))
     return out
 
 

@@ -264,6 +264,7 @@ def hold(
 
 REPLAY_SIGNALS = (
     "gyro",
+    "accel",
     "thrust_cmd",
     "servo_meas",
     "servo_cmd",

@@ -32,13 +32,13 @@ from cubelog.replay.kf import (
     DEFAULT_MAX_SIGMA_M,
     DEFAULT_MIN_EXCITATION_N,
     DEFAULT_SIGMA0,
-    axis_flags,
     cross_matrices,
     excitation,
     mean_information,
     robust_std,
     solve_symmetric,
 )
+from cubelog.replay.model_interval import interval_gate
 
 if TYPE_CHECKING:
     from cubelog.replay.estimators import EstimatorOutput
@@ -187,7 +187,9 @@ class BatchEstimator:
         ev = np.linalg.eigvalsh(a_w)
         exc = excitation(mean_information(fo))
         sigma = np.sqrt(np.diag(cov))
-        obs, obs_notes = axis_flags(exc, sigma, self.min_excitation, self.max_sigma)
+        ci, obs, obs_notes, ci_note = interval_gate(
+            inputs, params, inputs.time_ns[idx], exc, self.min_excitation
+        )
         cond = float(ev[-1] / ev[0]) if ev[0] > 0 else math.inf
         notes = [
             f"batch: {len(inputs)} samples, dw from {how}; R = diag("
@@ -197,10 +199,13 @@ class BatchEstimator:
             + ", ".join(f"{v:.3g}" for v in ev)
             + f"] 1/m^2, condition {cond:.3g}; prior weight {1 / self.sigma0**2:.3g} 1/m^2; "
             "sigma [" + ", ".join(f"{1000 * v:.3g}" for v in sigma) + "] mm (white-noise "
-            "assumption); excitation [" + ", ".join(f"{v:.3g}" for v in exc) + "] N; "
+            "assumption, not the interval); excitation ["
+            + ", ".join(f"{v:.3g}" for v in exc)
+            + "] N; "
             "trace = growing-window solution, last row = batch solution"
         ]
-        trace = Trace(inputs.time_ns[idx], com, {"sigma": sig, "residual": resid})
+        notes.append(ci_note)
+        trace = Trace(inputs.time_ns[idx], com, {"ci95": ci, "sigma": sig, "residual": resid})
         return EstimatorOutput(
             self.name, trace, obs, time.perf_counter() - t0, notes, warnings=obs_notes
         )

@@ -38,12 +38,12 @@ from cubelog.replay.kf import (
     DEFAULT_MIN_EXCITATION_N,
     DEFAULT_Q_DENSITY,
     DEFAULT_SIGMA0,
-    axis_flags,
     excitation,
     kf_measurements,
     residual_noise,
 )
 from cubelog.replay.kf_kernel import augmented_h, lkf_run
+from cubelog.replay.model_interval import interval_gate
 
 if TYPE_CHECKING:
     from cubelog.replay.estimators import EstimatorOutput
@@ -287,14 +287,16 @@ class EkfEstimator:
         dens = np.repeat([self.q_density, self.q_inertia, self.q_bias], 3)
         q = dens**2 * dt_step
         run = ekf_numba if self.backend == "numba" else ekf_filterpy
-        xs, sig, inn, x_fin, p_fin = run(x0, p0, q, r, dw, fo, tg, stride)
+        xs, sig, inn, x_fin, _p_fin = run(x0, p0, q, r, dw, fo, tg, stride)
         h = augmented_regressors(dw, fo)
         a_mean = np.einsum("kli,klj->ij", h, h, optimize=True) / max(len(idx), 1)
         exc = excitation(a_mean, axes=3)
-        obs, obs_notes = axis_flags(
-            exc, np.sqrt(np.diag(p_fin))[:3], self.min_excitation, self.max_sigma
+        t_trace = inputs.time_ns[idx][::stride]
+        ci, obs, obs_notes, ci_note = interval_gate(
+            inputs, params, t_trace, exc, self.min_excitation, ("torque_bias", "inertia")
         )
         notes = [
+            ci_note,
             f"ekf ({self.backend}): state [p_c, diag(J), b]; all samples low-passed twice at "
             f"{self.cutoff_hz:g} Hz and decimated by {self.decimate} ({len(idx)} steps); R = diag("
             + ", ".join(f"{math.sqrt(v):.3g}" for v in r)
@@ -304,12 +306,13 @@ class EkfEstimator:
             + ", ".join(f"{v:.3g}" for v in x_fin[6:9])
             + "] N m; CoM excitation ["
             + ", ".join(f"{v:.3g}" for v in exc)
-            + "] N (with J and b free)"
+            + "] N (with J and b free)",
         ]
         trace = Trace(
-            inputs.time_ns[idx][::stride],
+            t_trace,
             np.ascontiguousarray(xs[:, :3]),
             {
+                "ci95": ci,
                 "inertia": np.ascontiguousarray(xs[:, 3:6]),
                 "bias": np.ascontiguousarray(xs[:, 6:9]),
                 "sigma": np.ascontiguousarray(sig[:, :3]),

@@ -19,6 +19,7 @@ from cubelog.model.geometry import geo_array
 from cubelog.model.params import EscParams, Params
 from cubelog.replay.batch import BatchEstimator
 from cubelog.replay.ekf import EkfEstimator
+from cubelog.replay.ident import IdentEstimator
 from cubelog.replay.inputs import ReplayInputs
 from cubelog.replay.kf import KfEstimator
 
@@ -46,6 +47,9 @@ class EstimatorOutput:
 
     ``warnings`` are what a user must see (an axis that is not observable); ``notes`` are
     diagnostics (noise levels used, excitation), kept in the result but not printed as warnings.
+    The trace's ``ci95`` internal, when present, is the 95 % half-width per axis over time (m);
+    an estimator without one says why in ``interval_note``. ``details`` holds named estimates
+    of nuisance parameters (JSON-friendly).
     """
 
     name: str
@@ -54,6 +58,8 @@ class EstimatorOutput:
     seconds: float
     notes: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    details: dict[str, Any] = field(default_factory=dict)
+    interval_note: str = ""
 
 
 class Estimator(Protocol):
@@ -100,6 +106,13 @@ def _warm(geo: FloatArray) -> None:
     )
 
 
+ESC_NO_INTERVAL = (
+    "the ESC gives no interval: replayed open loop, it settles where the recorded motion puts "
+    "it, and under model error that is biased by more than its own drift and gradient noise "
+    "show (docs/estimators.md)"
+)
+
+
 class EscEstimator:
     """The ESC estimator of Sec. III-B (compiled kernel, see :mod:`cubelog.model.esc`)."""
 
@@ -133,7 +146,14 @@ class EscEstimator:
         )
         obs, notes = observability(inputs)
         trace = Trace(inputs.time_ns[::stride], phat, {"gamma": gamma, "v": v, "delta_t": dtq})
-        return EstimatorOutput(self.name, trace, obs, time.perf_counter() - t0, warnings=notes)
+        return EstimatorOutput(
+            self.name,
+            trace,
+            obs,
+            time.perf_counter() - t0,
+            warnings=notes,
+            interval_note=ESC_NO_INTERVAL,
+        )
 
 
 ESTIMATORS: dict[str, Any] = {
@@ -141,10 +161,11 @@ ESTIMATORS: dict[str, Any] = {
     "kf": KfEstimator,
     "ekf": EkfEstimator,
     "batch": BatchEstimator,
+    "ident": IdentEstimator,
 }
 
 
-RECOMMENDED = "batch"
+RECOMMENDED = "ident"
 """The estimator that ``compare``, ``batch`` and the reports recommend (see docs/estimators.md)."""
 
 

@@ -41,6 +41,7 @@ class ReplayInputs:
         align_error_ns: Signal name to the largest hold age, ns.
         warnings: What could not be done as asked.
         dw_ext: Angular acceleration from the offline differentiator, or None (causal).
+        accel: (N, 3) specific force (accelerometer), m/s^2, body FRD, or None.
     """
 
     time_ns: npt.NDArray[np.int64]
@@ -54,6 +55,7 @@ class ReplayInputs:
     align_error_ns: dict[str, int] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     dw_ext: FloatArray | None = None
+    accel: FloatArray | None = None
 
     def __len__(self) -> int:
         return len(self.time_ns)
@@ -78,6 +80,7 @@ class ReplayInputs:
             dict(self.align_error_ns),
             list(self.warnings),
             None if self.dw_ext is None else self.dw_ext[sl],
+            None if self.accel is None else self.accel[sl],
         )
 
 
@@ -186,6 +189,7 @@ def build_inputs(
         inputs_sources["dither"] = "reconstructed from wrench_des force"
         if note:
             warnings.append(note)
+    accel = aligned("accel") if log.signal("accel") is not None else None
     nz = np.flatnonzero(np.any(dither != 0.0, axis=1))
     active = np.zeros(len(t), dtype=np.bool_)
     if len(nz):
@@ -212,4 +216,5 @@ def build_inputs(
         align,
         warnings,
         dw_ext,
+        accel,
     )

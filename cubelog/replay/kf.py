@@ -31,6 +31,7 @@ from cubelog.model.geometry import geo_array
 from cubelog.model.params import Params
 from cubelog.replay.inputs import ReplayInputs
 from cubelog.replay.kf_kernel import kf_run, lowpass_measurements
+from cubelog.replay.model_interval import interval_gate
 
 if TYPE_CHECKING:
     from cubelog.replay.estimators import EstimatorOutput
@@ -370,18 +371,20 @@ class KfEstimator:
         x0 = np.asarray(params.esc.p0, dtype=np.float64)
         p0 = np.eye(3) * self.sigma0**2
         run = kf_numba if self.backend == "numba" else kf_filterpy
-        com, sig, inn, _, p_fin = run(x0, p0, q, r, meas.force, meas.y, stride)
+        com, sig, inn, _, _p_fin = run(x0, p0, q, r, meas.force, meas.y, stride)
         exc = excitation(mean_information(meas.force))
-        obs, obs_notes = axis_flags(
-            exc, np.sqrt(np.diag(p_fin)), self.min_excitation, self.max_sigma
+        t_trace = inputs.time_ns[::stride]
+        ci, obs, obs_notes, ci_note = interval_gate(
+            inputs, params, t_trace, exc, self.min_excitation
         )
+        notes.append(ci_note)
         notes.append(
             f"kf ({self.backend}): all {len(inputs)} samples; R = diag("
             + ", ".join(f"{math.sqrt(v):.3g}" for v in r)
             + f")^2 (N m)^2 {src}; q = {self.q_density:g} m/sqrt(s); sigma0 = {self.sigma0:g} m; "
             "excitation [" + ", ".join(f"{v:.3g}" for v in exc) + "] N"
         )
-        trace = Trace(inputs.time_ns[::stride], com, {"sigma": sig, "innovation": inn})
+        trace = Trace(t_trace, com, {"ci95": ci, "sigma": sig, "innovation": inn})
         return EstimatorOutput(
             self.name, trace, obs, time.perf_counter() - t0, notes, warnings=obs_notes
         )

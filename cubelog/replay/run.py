@@ -24,12 +24,14 @@ from cubelog.model.params import (
 )
 from cubelog.replay.estimators import ESTIMATORS, EstimatorOutput, Trace, get_estimator
 from cubelog.replay.inputs import ReplayInputs, build_inputs
+from cubelog.replay.intervals import convergence_without_truth, observable_since
 
 FloatArray = npt.NDArray[np.float64]
 
 CONVERGENCE_TOL_M = 0.002
 MIN_DITHER_S = 20.0
-"""Shorter dithering than this leaves every axis unobservable (the estimate has not converged)."""
+"""For an estimator without an interval (the ESC), shorter dithering than this leaves every axis
+unobservable; estimators with an interval are gated on it instead."""
 
 
 def params_for_log(
@@ -230,7 +232,8 @@ def replay(
     warnings = list(inputs.warnings) + list(out.warnings)
     obs = np.array(out.observable, dtype=bool)
     dither_s = float(np.count_nonzero(inputs.active) * inputs.dt)
-    if dither_s < MIN_DITHER_S and obs.any():
+    has_interval = "ci95" in out.trace.internals
+    if not has_interval and dither_s < MIN_DITHER_S and obs.any():
         warnings.append(
             f"the estimator ran (dithered) for only {dither_s:.1f} s, less than "
             f"{MIN_DITHER_S:g} s: no axis is observable yet, no estimate is reported"
@@ -239,20 +242,46 @@ def replay(
     t_s = (out.trace.time_ns - inputs.time_ns[0]) * 1e-9
     final = out.trace.com[-1]
     com: list[float | None] = [float(final[i]) if obs[i] else None for i in range(3)]
+    ci_trace = out.trace.internals.get("ci95")
+    ci95_mm: list[float | None] = [None, None, None]
+    since: list[float | None] = [None, None, None]
+    if ci_trace is not None:
+        ci95_mm = [round(float(ci_trace[-1, i]) * 1000.0, 6) if obs[i] else None for i in range(3)]
+        since = [s_ if obs[i] else None for i, s_ in enumerate(observable_since(t_s, ci_trace))]
+    else:
+        d_start = _dither_start_s(inputs)
+        since = [d_start if obs[i] else None for i in range(3)]
     ref = truth_of(log, truth)
     err = None
     if ref is not None:
         err = [
             None if c is None else round((c - r) * 1000.0, 6) for c, r in zip(com, ref, strict=True)
         ]
-    conv = convergence_time(t_s, out.trace.com, ref if ref is not None else final, obs)
+        conv = convergence_time(t_s, out.trace.com, ref, obs)
+        conv_ref = "truth"
+    else:
+        conv = convergence_without_truth(t_s, out.trace.com, ci_trace, obs)
+        conv_ref = "own interval" if ci_trace is not None else "none (no interval)"
+    if conv is None:
+        warnings.append(
+            "not converged"
+            + (
+                ""
+                if ref is not None or ci_trace is not None
+                else f": {estimator} gives no interval ({out.interval_note})"
+            )
+        )
     summary: dict[str, Any] = {
         "estimator": estimator,
         "com": com,
+        "ci95_mm": ci95_mm,
+        "interval": "95 % half-width per axis, mm" if ci_trace is not None else out.interval_note,
         "com_true": None if ref is None else [float(x) for x in ref],
         "error_mm": err,
         "convergence_s": conv,
-        "convergence_reference": "truth" if ref is not None else "final estimate",
+        "convergence_reference": conv_ref,
+        "observable_since_s": since,
+        "dither_start_s": _dither_start_s(inputs),
         "samples": len(inputs),
         "duration_s": float(t_s[-1]) if len(t_s) else 0.0,
         "dither_s": dither_s,
@@ -260,6 +289,8 @@ def replay(
         "warnings": warnings,
         "notes": list(out.notes),
     }
+    if out.details:
+        summary["nuisance"] = out.details
     if check:
         summary["check_max_diff_m"] = check_against_onboard(log, out.trace)
     details = {
@@ -275,6 +306,12 @@ def replay(
     }
     summary["align_error_ns"] = inputs.align_error_ns
     return ReplayResult(summary, out.trace, details)
+
+
+def _dither_start_s(inputs: ReplayInputs) -> float | None:
+    """When the estimator starts (the first dithered sample), s since the first input sample."""
+    on = np.flatnonzero(inputs.active)
+    return float(on[0] * inputs.dt) if len(on) else None
 
 
 def check_against_onboard(log: FlightLog, trace: Trace) -> float:

@@ -1,0 +1,567 @@
+"""Identification estimator (``ident``): the CoM jointly with the nuisance parameters.
+
+A real vehicle never matches its model: its inertia differs from J_hat, its thrusters from
+their commands, a canted rotor adds a torque, the rotors and the IMU lag the commands. Each of
+these biases an estimator that takes the model as exact by about a millimetre. This estimator
+identifies what the data can separate, in two linear least-squares steps over the whole flight
+(an offline smoother; the trace is its growing-window solution):
+
+1. **Thrust gains** from the accelerometer. The total force ties the per-thruster gains s_i to
+   the known mass: m f = sum_i s_i u_i(theta) F_i + m b_a, with f the specific force, F_i the
+   thrust command through the rotor lag and b_a the accelerometer bias. Thrusters 1/3 and 2/4
+   share a direction; their differential commands (the attitude loop's torque) separate them.
+   A uniform gain error (or a wrong mass) scales every term of step 2 alike and leaves the CoM
+   unchanged.
+2. **CoM, inertia and torque bias** from the torque balance about the body origin, which is
+   linear in all of them: sum_i s_i M_i(theta) F_i - w x (J_hat w) = p x F + J dw - b, with
+   F = sum_i s_i u_i F_i, J = diag(J) plus its products (an off-centre payload adds them) and b
+   a constant unmodelled torque.
+
+Every regressor is averaged to about 100 Hz and passes the same zero-phase low-pass
+(2nd-order Butterworth at 8 Hz, forward-backward) before the gyro is differentiated, so every
+term sees the same filter. The rotor lag (which also absorbs an IMU-to-actuator delay) is
+found by a grid search on the residual with a parabolic refinement.
+
+Intervals (:mod:`cubelog.replay.intervals`): HAC sandwich covariances from block scores, plus
+the propagated uncertainty of the gains (step 1's covariance, or the documented gain spread
+when the log has no accelerometer) and of the lag (from the residual's curvature). Priors: the
+torque bias N(0, (10 mN m)^2) per axis (the documented size of the unmodelled torque), J around
+J_hat within 30 %, products within 10 g m^2, the CoM within 0.1 m of ``esc.p0``: all weak against
+a dithered flight, and what keeps x and y honest in a flight with no excitation.
+
+The data are closed-loop. Least squares ignores that; on the bundled simulator and on an
+independent one (``shared/notes/identification.md``) nothing unmodelled correlates with the
+inputs, and the bench's coverage figure measures the effect (``cubelog bench --disturbances
+realistic``). An instrumental-variable variant is not implemented.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import numpy.typing as npt
+
+from cubelog.model.geometry import geo_array
+from cubelog.model.params import Params
+from cubelog.replay.ident_kernel import thruster_regressors
+from cubelog.replay.inputs import ReplayInputs
+from cubelog.replay.intervals import (
+    OBSERVABLE_CI95_M,
+    UNMODELLED,
+    cumulative_hac_meat,
+    hac_meat,
+    half_width,
+    sandwich,
+    t_quantile95,
+)
+
+if TYPE_CHECKING:
+    from cubelog.replay.estimators import EstimatorOutput
+
+FloatArray = npt.NDArray[np.float64]
+
+IDENT_RATE_HZ = 100.0
+"""Rate the regressors are averaged to."""
+LOWPASS_HZ = 8.0
+"""Corner of the zero-phase Butterworth low-pass."""
+LAG_GRID_S = (0.0, 0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.08)
+"""Rotor-lag (plus IMU delay) candidates, s."""
+EDGE_S = 1.0
+"""Trimmed at each end of the airborne part (the filters' edge transients), s."""
+MIN_FLIGHT_S = 5.0
+
+# Parameter layout of step 2.
+P_COM, P_J, P_JP, P_B = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
+N2 = 12
+N1 = 7  # step 1: four gains, three accelerometer biases
+
+
+@dataclass
+class Regressors:
+    """The identification data at the identification rate over the usable rows.
+
+    Attributes:
+        time_ns: (n,) time of each row (the end of its averaging block).
+        force: (n, 4, 3) filtered u_i F_i, N.
+        moment: (n, 4, 3) filtered M_i F_i, N m.
+        gyro: (n, 3) filtered gyro, rad/s.
+        dgyro: (n, 3) its derivative, rad/s^2.
+        accel: (n, 3) filtered specific force, m/s^2, or None.
+        block: Rows per score block (one second).
+    """
+
+    time_ns: npt.NDArray[np.int64]
+    force: FloatArray
+    moment: FloatArray
+    gyro: FloatArray
+    dgyro: FloatArray
+    accel: FloatArray | None
+    block: int
+
+
+@dataclass
+class Fit:
+    """A weighted least-squares fit with its per-block normal equations."""
+
+    theta: FloatArray
+    a_blocks: FloatArray  # (B, p, p) data information per block
+    b_blocks: FloatArray  # (B, p) right-hand side per block
+    prior_prec: FloatArray  # (p, p)
+    prior_rhs: FloatArray  # (p,)
+    cost: float  # weighted SSR
+    resid_sd: FloatArray  # (3,) robust residual std
+
+
+def _lowpass(x: FloatArray, fs: float) -> FloatArray:
+    from scipy.signal import butter, sosfiltfilt
+
+    fc = min(LOWPASS_HZ, 0.3 * fs)
+    sos = butter(2, fc, fs=fs, output="sos")
+    padlen = min(3 * 6, x.shape[0] - 1)
+    return np.asarray(sosfiltfilt(sos, x, axis=0, padlen=padlen), dtype=np.float64)
+
+
+class Preparer:
+    """Averages and filters the inputs once; builds the lag-dependent regressors on demand."""
+
+    def __init__(self, inputs: ReplayInputs, params: Params) -> None:
+        self.inputs = inputs
+        self.params = params
+        self.geo = geo_array(params.vehicle)
+        self.dec = max(1, round(1.0 / (IDENT_RATE_HZ * inputs.dt)))
+        self.fs = 1.0 / (self.dec * inputs.dt)
+        n = len(inputs) // self.dec
+        self.n = n
+        cut = n * self.dec
+        self.time_ns = np.ascontiguousarray(inputs.time_ns[self.dec - 1 : cut : self.dec])
+
+        def mean(x: FloatArray) -> FloatArray:
+            return np.asarray(x[:cut].reshape(n, self.dec, -1).mean(axis=1), dtype=np.float64)
+
+        self.gyro = _lowpass(mean(inputs.gyro), self.fs) if n > 8 else mean(inputs.gyro)
+        self.dgyro = np.gradient(self.gyro, self.dec * inputs.dt, axis=0) if n > 2 else self.gyro
+        acc = inputs.accel
+        self.accel = None if acc is None or n <= 8 else _lowpass(mean(acc), self.fs)
+        self.rows = self._usable_rows()
+
+    def _usable_rows(self) -> slice:
+        """The airborne rows (total thrust at least half the weight), less the filter edges."""
+        if self.n < 16:
+            return slice(0, 0)
+        total = (
+            self.inputs.thrust[: self.n * self.dec].reshape(self.n, self.dec, 4).sum(axis=(1, 2))
+        )
+        total = total / self.dec
+        weight = self.params.vehicle.mass * self.params.vehicle.g
+        up = np.flatnonzero(total >= 0.5 * weight)
+        if len(up) == 0:
+            return slice(0, 0)
+        edge = round(EDGE_S * self.fs)
+        lo, hi = int(up[0]) + edge, int(up[-1]) + 1 - edge
+        return slice(lo, max(lo, hi))
+
+    def regressors(self, lag_s: float) -> Regressors:
+        """The regressors for a rotor lag of ``lag_s`` seconds."""
+        alpha = 1.0 if lag_s <= 0.0 else 1.0 - math.exp(-self.inputs.dt / lag_s)
+        fo = np.empty((self.n, 4, 3))
+        mo = np.empty((self.n, 4, 3))
+        thruster_regressors(
+            np.ascontiguousarray(self.inputs.thrust),
+            np.ascontiguousarray(self.inputs.servo),
+            self.geo,
+            alpha,
+            self.dec,
+            fo,
+            mo,
+        )
+        fo = _lowpass(fo.reshape(self.n, 12), self.fs).reshape(self.n, 4, 3)
+        mo = _lowpass(mo.reshape(self.n, 12), self.fs).reshape(self.n, 4, 3)
+        r = self.rows
+        return Regressors(
+            self.time_ns[r],
+            fo[r],
+            mo[r],
+            self.gyro[r],
+            self.dgyro[r],
+            None if self.accel is None else self.accel[r],
+            max(1, round(self.fs)),
+        )
+
+
+def _blocked(
+    phi: FloatArray, y: FloatArray, w: FloatArray, block: int
+) -> tuple[FloatArray, FloatArray]:
+    """Per-block A = sum Phi' W Phi and b = sum Phi' W y for (n, 3, p) Phi, (n, 3) y, (3,) w."""
+    n, _, p = phi.shape
+    nb = (n + block - 1) // block
+    pad = nb * block - n
+    if pad:
+        phi = np.concatenate([phi, np.zeros((pad, 3, p))])
+        y = np.concatenate([y, np.zeros((pad, 3))])
+    ph = phi.reshape(nb, block, 3, p)
+    yy = y.reshape(nb, block, 3)
+    a = np.einsum("bkli,l,bklj->bij", ph, w, ph, optimize=True)
+    b = np.einsum("bkli,l,bkl->bi", ph, w, yy, optimize=True)
+    return np.asarray(a), np.asarray(b)
+
+
+def _fit(
+    phi: FloatArray,
+    y: FloatArray,
+    w: FloatArray,
+    block: int,
+    prior_mean: FloatArray,
+    prior_sd: FloatArray,
+) -> Fit:
+    a_b, b_b = _blocked(phi, y, w, block)
+    prec = np.diag(1.0 / prior_sd**2)
+    rhs0 = prec @ prior_mean
+    theta = np.linalg.solve(a_b.sum(axis=0) + prec, b_b.sum(axis=0) + rhs0)
+    res = y - np.einsum("kli,i->kl", phi, theta)
+    cost = float(np.sum(res**2 * w))
+    med = np.median(res, axis=0)
+    sd = 1.482602218505602 * np.median(np.abs(res - med), axis=0)
+    return Fit(np.asarray(theta), a_b, b_b, prec, rhs0, cost, np.maximum(sd, 1e-12))
+
+
+def _cross(v: FloatArray) -> FloatArray:
+    """[v]x for every row: (n, 3) -> (n, 3, 3)."""
+    h = np.zeros((v.shape[0], 3, 3))
+    h[:, 0, 1], h[:, 0, 2] = -v[:, 2], v[:, 1]
+    h[:, 1, 0], h[:, 1, 2] = v[:, 2], -v[:, 0]
+    h[:, 2, 0], h[:, 2, 1] = -v[:, 1], v[:, 0]
+    return h
+
+
+def gains_design(reg: Regressors, mass: float, lever: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Step 1: Phi (n, 3, 7) and y (n, 3) of m (f - a_lever) = sum s_i u_i F_i + m b_a.
+
+    The accelerometer sits at ``lever`` from the CoM (body, m): it measures the extra
+    acceleration dw x r + w x (w x r) = ([dw]x + [w]x [w]x) r, removed from f.
+    """
+    assert reg.accel is not None
+    n = reg.force.shape[0]
+    phi = np.zeros((n, 3, N1))
+    phi[:, :, :4] = np.transpose(reg.force, (0, 2, 1))
+    for j in range(3):
+        phi[:, j, 4 + j] = mass
+    w = _cross(reg.gyro)
+    a_lever = np.einsum("kij,j->ki", _cross(reg.dgyro) + w @ w, lever)
+    return phi, mass * (reg.accel - a_lever)
+
+
+def torque_design(
+    reg: Regressors, gains: FloatArray, j_hat: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Step 2: Phi (n, 3, 12) and y (n, 3) of the torque balance (module docstring)."""
+    f = np.einsum("kij,i->kj", reg.force, gains)
+    n = f.shape[0]
+    phi = np.zeros((n, 3, N2))
+    # p x F = -[F]x p
+    phi[:, 0, 1], phi[:, 0, 2] = f[:, 2], -f[:, 1]
+    phi[:, 1, 0], phi[:, 1, 2] = -f[:, 2], f[:, 0]
+    phi[:, 2, 0], phi[:, 2, 1] = f[:, 1], -f[:, 0]
+    dw = reg.dgyro
+    for j in range(3):
+        phi[:, j, 3 + j] = dw[:, j]
+    # products of inertia (Jxy, Jxz, Jyz)
+    phi[:, 0, 6], phi[:, 0, 7] = dw[:, 1], dw[:, 2]
+    phi[:, 1, 6], phi[:, 1, 8] = dw[:, 0], dw[:, 2]
+    phi[:, 2, 7], phi[:, 2, 8] = dw[:, 0], dw[:, 1]
+    for j in range(3):
+        phi[:, j, 9 + j] = -1.0
+    w = reg.gyro
+    gyro_term = np.cross(w, w * j_hat)
+    y = np.einsum("kij,i->kj", reg.moment, gains) - gyro_term
+    return phi, y
+
+
+@dataclass
+class IdentResult:
+    """Everything one evaluation of both steps gives."""
+
+    reg: Regressors
+    step1: Fit | None
+    step2: Fit
+    gains: FloatArray
+    cov_gains: FloatArray
+
+
+IMU_POSITION = (0.0, 0.0, 0.0)
+"""Where the accelerometer sits in the body frame, m (the body origin, as cubelog's logs)."""
+
+
+def params_imu(params: Params) -> tuple[float, float, float]:
+    """The accelerometer's position in the body frame (m)."""
+    return IMU_POSITION
+
+
+class IdentEstimator:
+    """The identification estimator (module docstring).
+
+    Args:
+        lag_grid: Rotor-lag candidates, s (a single value fixes the lag).
+    """
+
+    name = "ident"
+
+    def __init__(self, lag_grid: tuple[float, ...] = LAG_GRID_S) -> None:
+        self.lag_grid = lag_grid
+
+    def _priors(self, params: Params) -> tuple[FloatArray, FloatArray]:
+        j_hat = np.asarray(params.esc.j_hat, dtype=np.float64)
+        mean = np.concatenate([np.asarray(params.esc.p0, float), j_hat, np.zeros(3), np.zeros(3)])
+        sd = np.concatenate(
+            [np.full(3, 0.1), 0.3 * j_hat, np.full(3, 0.01), np.full(3, UNMODELLED.torque_bias)]
+        )
+        return mean, sd
+
+    def _evaluate(
+        self,
+        prep: Preparer,
+        lag: float,
+        w1: FloatArray | None,
+        w2: FloatArray | None,
+        com: FloatArray,
+    ) -> IdentResult:
+        params = prep.params
+        reg = prep.regressors(lag)
+        j_hat = np.asarray(params.esc.j_hat, dtype=np.float64)
+        step1 = None
+        gains = np.ones(4)
+        cov_g = np.eye(4) * UNMODELLED.thrust_gain_rel**2
+        if reg.accel is not None:
+            lever = np.asarray(params_imu(params), dtype=np.float64) - com
+            phi1, y1 = gains_design(reg, params.vehicle.mass, lever)
+            m1 = np.concatenate([np.ones(4), np.zeros(3)])
+            sd1 = np.concatenate([np.full(4, UNMODELLED.thrust_gain_rel), np.full(3, 0.5)])
+            step1 = _fit(phi1, y1, np.ones(3) if w1 is None else w1, reg.block, m1, sd1)
+            gains = step1.theta[:4]
+            cov_g = _hac_cov(step1)[:4, :4]
+        phi2, y2 = torque_design(reg, gains, j_hat)
+        mean, sd = self._priors(params)
+        step2 = _fit(phi2, y2, np.ones(3) if w2 is None else w2, reg.block, mean, sd)
+        return IdentResult(reg, step1, step2, gains, cov_g)
+
+    def run(self, inputs: ReplayInputs, params: Params, stride: int = 1) -> EstimatorOutput:
+        """Identify the CoM and the nuisance parameters over the log.
+
+        Args:
+            inputs: Replay inputs (``accel`` used when present).
+            params: Parameters (geometry, mass, J_hat, ``esc.p0``).
+            stride: Unused: the trace has one row per second of flight.
+
+        Returns:
+            The growing-window trace (internals ``ci95``, m, and ``torque_bias``, N m), the
+            observability from the final interval, and the nuisance estimates in ``details``.
+        """
+        from cubelog.replay.estimators import EstimatorOutput, Trace
+
+        t0 = time.perf_counter()
+        prep = Preparer(inputs, params)
+        n_rows = prep.rows.stop - prep.rows.start
+        if n_rows < MIN_FLIGHT_S * prep.fs:
+            why = (
+                f"ident: only {n_rows / prep.fs:.1f} s of airborne data (needs "
+                f"{MIN_FLIGHT_S:g} s): no axis is observable"
+            )
+            empty = Trace(
+                inputs.time_ns[-1:], np.full((1, 3), np.nan), {"ci95": np.full((1, 3), np.nan)}
+            )
+            return EstimatorOutput(
+                self.name, empty, (False, False, False), time.perf_counter() - t0, warnings=[why]
+            )
+        warnings: list[str] = []
+        if prep.accel is None:
+            warnings.append(
+                "ident: no accelerometer: the thrust gains are not identified; the interval "
+                f"includes a {100 * UNMODELLED.thrust_gain_rel:g} % (1 sigma) gain spread"
+            )
+        # weights from a first pass at the middle of the grid
+        # 1. the lag on unit weights (each step's cost relative to its best), 2. weights from
+        # the residuals there, 3. the weighted costs around it for the parabola and lag_var
+        grid = np.asarray(self.lag_grid, dtype=np.float64)
+        p0 = np.asarray(params.esc.p0, dtype=np.float64)
+        evals0 = [self._evaluate(prep, float(lag), None, None, p0) for lag in grid]
+        c2 = np.array([e.step2.cost for e in evals0])
+        cost0 = c2 / max(float(c2.min()), 1e-300)
+        if evals0[0].step1 is not None:
+            c1 = np.array([e.step1.cost for e in evals0 if e.step1 is not None])
+            cost0 = cost0 + c1 / max(float(c1.min()), 1e-300)
+        k0 = int(np.argmin(cost0))
+        s1 = evals0[k0].step1
+        w1 = None if s1 is None else 1.0 / s1.resid_sd**2
+        w2 = 1.0 / evals0[k0].step2.resid_sd ** 2
+        if len(grid) >= 3:
+            lo = min(max(k0 - 1, 0), len(grid) - 3)
+            near = grid[lo : lo + 3]
+        else:
+            near = grid
+        # the lever arm depends on the CoM: two fixed-point rounds at the chosen lag
+        com = evals0[k0].step2.theta[P_COM]
+        for _ in range(2):
+            it = self._evaluate(prep, float(grid[k0]), w1, w2, com)
+            com = it.step2.theta[P_COM]
+            if it.step1 is not None:
+                w1 = 1.0 / it.step1.resid_sd**2
+            w2 = 1.0 / it.step2.resid_sd**2
+        evals = [self._evaluate(prep, float(lag), w1, w2, com) for lag in near]
+        costs = np.array([_total_cost(e) for e in evals])
+        lag, best, lag_var, dp_dlag = self._refine_lag(prep, near, evals, costs, w1, w2, com)
+        cov_stat = _hac_cov(best.step2)
+        inflation = _inflation(best.step2)
+        # propagate the gains' and the lag's uncertainty to the CoM
+        j_hat = np.asarray(params.esc.j_hat, dtype=np.float64)
+        jac = np.zeros((N2, 4))
+        for i in range(4):
+            g = best.gains.copy()
+            g[i] += 0.01
+            phi2, y2 = torque_design(best.reg, g, j_hat)
+            th = _solve(best.step2, phi2, y2, w2, best.reg.block)
+            jac[:, i] = (th - best.step2.theta) / 0.01
+        cov_gain_term = jac @ best.cov_gains @ jac.T
+        lag_term = np.outer(dp_dlag, dp_dlag) * lag_var * inflation
+        cov = cov_stat + cov_gain_term + lag_term
+        nb = best.step2.a_blocks.shape[0]
+        ci_final = half_width(cov[P_COM, P_COM], nb - 1)
+        # growing-window trace, one row per block
+        com, ci = _trace(best, cov_gain_term, lag_term)
+        t_rows = best.reg.time_ns[
+            np.minimum(np.arange(1, nb + 1) * best.reg.block, len(best.reg.time_ns)) - 1
+        ]
+        com[-1] = best.step2.theta[P_COM]
+        ci[-1] = ci_final
+        obs = tuple(bool(np.isfinite(c) and c <= OBSERVABLE_CI95_M) for c in ci_final)
+        for i, a in enumerate("xyz"):
+            if not obs[i]:
+                warnings.append(
+                    f"{a} of the CoM is not observable: its 95 % interval is "
+                    f"±{1000 * ci_final[i]:.3g} mm (needs <= {1000 * OBSERVABLE_CI95_M:g} mm); "
+                    + (
+                        "z needs lateral force variation (x/y dither or motion)"
+                        if i == 2
+                        else "x and y need vertical force variation (z dither or motion)"
+                    )
+                )
+        th = best.step2.theta
+        tb_trace = np.repeat(th[P_B][None, :], len(t_rows), axis=0)
+        details: dict[str, Any] = {
+            "thrust_gains": [float(v) for v in best.gains],
+            "thrust_gains_sd": [float(math.sqrt(max(best.cov_gains[i, i], 0.0))) for i in range(4)],
+            "inertia_diag": [float(v) for v in th[P_J]],
+            "inertia_products": [float(v) for v in th[P_JP]],
+            "torque_bias": [float(v) for v in th[P_B]],
+            "lag_s": float(lag),
+            "lag_sd_s": float(math.sqrt(lag_var)),
+            "accel_bias": None if best.step1 is None else [float(v) for v in best.step1.theta[4:7]],
+            "hac_inflation": float(inflation),
+            "blocks": int(nb),
+        }
+        notes = [
+            f"ident: {len(best.reg.time_ns)} rows at {prep.fs:.0f} Hz ({nb} one-second blocks), "
+            f"low-pass {min(LOWPASS_HZ, 0.3 * prep.fs):g} Hz zero phase; lag {1000 * lag:.1f} ms "
+            f"(grid {', '.join(f'{1000 * v:g}' for v in self.lag_grid)} ms); gains ["
+            + ", ".join(f"{v:.4f}" for v in best.gains)
+            + "]; J diag ["
+            + ", ".join(f"{v:.4g}" for v in th[P_J])
+            + "] kg m^2; torque bias ["
+            + ", ".join(f"{1000 * v:.3g}" for v in th[P_B])
+            + "] mN m; HAC inflation "
+            f"{inflation:.3g} over white noise"
+        ]
+        trace = Trace(t_rows, com, {"ci95": ci, "torque_bias": tb_trace})
+        return EstimatorOutput(
+            self.name,
+            trace,
+            (obs[0], obs[1], obs[2]),
+            time.perf_counter() - t0,
+            notes,
+            warnings=warnings,
+            details=details,
+        )
+
+    def _refine_lag(
+        self,
+        prep: Preparer,
+        grid: FloatArray,
+        evals: list[IdentResult],
+        costs: FloatArray,
+        w1: FloatArray | None,
+        w2: FloatArray,
+        com: FloatArray,
+    ) -> tuple[float, IdentResult, float, FloatArray]:
+        """The best lag (parabola through three neighbouring candidates), its variance and
+        dp/dlag."""
+        k = int(np.argmin(costs))
+        if len(grid) < 3:
+            return float(grid[k]), evals[k], UNMODELLED.lag_s**2, np.zeros(N2)
+        c2, c1, _ = np.polyfit(grid, costs, 2)
+        lag = float(grid[k])
+        if c2 > 0:
+            vertex = -c1 / (2 * c2)
+            if grid[0] <= vertex <= grid[-1]:
+                lag = float(vertex)
+        best = self._evaluate(prep, lag, w1, w2, com)
+        if _total_cost(best) > costs[k]:
+            lag, best = float(grid[k]), evals[k]
+        # the cost is chi^2 in white units: var(lag) = 2 / cost'' (the caller inflates it for
+        # the residuals' colour)
+        lag_var = 1.0 / c2 if c2 > 0 else UNMODELLED.lag_s**2
+        lag_var = min(lag_var, 4 * UNMODELLED.lag_s**2)
+        dp = (evals[2].step2.theta - evals[0].step2.theta) / (grid[2] - grid[0])
+        return lag, best, float(lag_var), np.asarray(dp)
+
+
+def _total_cost(e: IdentResult) -> float:
+    return e.step2.cost + (0.0 if e.step1 is None else e.step1.cost)
+
+
+def _solve(fit: Fit, phi: FloatArray, y: FloatArray, w: FloatArray, block: int) -> FloatArray:
+    a_b, b_b = _blocked(phi, y, w, block)
+    return np.asarray(
+        np.linalg.solve(a_b.sum(axis=0) + fit.prior_prec, b_b.sum(axis=0) + fit.prior_rhs)
+    )
+
+
+def _scores(fit: Fit, theta: FloatArray) -> FloatArray:
+    """Block scores g_b = b_b - A_b theta (B, p)."""
+    return np.asarray(fit.b_blocks - np.einsum("bij,j->bi", fit.a_blocks, theta))
+
+
+def _hac_cov(fit: Fit) -> FloatArray:
+    a_inv = np.linalg.inv(fit.a_blocks.sum(axis=0) + fit.prior_prec)
+    return sandwich(a_inv, hac_meat(_scores(fit, fit.theta)))
+
+
+def _inflation(fit: Fit) -> float:
+    """How much larger the HAC variance of the CoM is than the white-noise one (>= 1)."""
+    a_inv = np.linalg.inv(fit.a_blocks.sum(axis=0) + fit.prior_prec)
+    hac = sandwich(a_inv, hac_meat(_scores(fit, fit.theta)))
+    white = a_inv  # weights are 1 / residual variance
+    ratio = np.diag(hac)[P_COM] / np.maximum(np.diag(white)[P_COM], 1e-300)
+    return float(max(1.0, np.median(ratio)))
+
+
+def _trace(
+    best: IdentResult, gain_term: FloatArray, lag_term: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Growing-window CoM and 95 % half-width after each block."""
+    fit = best.step2
+    nb = fit.a_blocks.shape[0]
+    cum_a = np.cumsum(fit.a_blocks, axis=0) + fit.prior_prec
+    cum_b = np.cumsum(fit.b_blocks, axis=0) + fit.prior_rhs
+    theta = np.linalg.solve(cum_a, cum_b[:, :, None])[:, :, 0]
+    a_inv = np.linalg.inv(cum_a)
+    meat = cumulative_hac_meat(_scores(fit, fit.theta))
+    cov = np.asarray(a_inv @ meat @ a_inv)
+    scale = nb / np.arange(1, nb + 1)
+    cov = cov + gain_term[None] * scale[:, None, None] + lag_term[None] * scale[:, None, None]
+    ci = np.empty((nb, 3))
+    for b in range(nb):
+        ci[b] = np.sqrt(np.clip(np.diag(cov[b])[P_COM], 0.0, None)) * t_quantile95(b)
+    ci[0] = np.inf
+    return np.asarray(theta[:, P_COM]), ci

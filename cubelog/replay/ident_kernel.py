@@ -1,0 +1,81 @@
+"""Compiled pass of the identification estimator: lagged per-thruster force and moment regressors.
+
+One pass over the 1 kHz actuator data: each thrust command goes through the rotor lag
+(first order, exact discretisation ``alpha = 1 - exp(-dt / tau)``), is multiplied by its
+thruster's direction u_i(theta) and moment M_i(theta) = r_i x u_i + s_i xi u_i (the per-thruster
+columns of :func:`cubelog.model.esc.geometry_terms`, written out), and the products are averaged
+over blocks of ``dec`` samples (the decimation to the identification rate). The Python side
+(:mod:`cubelog.replay.ident`) filters, differentiates and solves.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+from numba import njit
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@njit(cache=True)
+def thruster_regressors(
+    thrust: FloatArray,
+    servo: FloatArray,
+    geo: FloatArray,
+    alpha: float,
+    dec: int,
+    force_out: FloatArray,
+    moment_out: FloatArray,
+) -> None:
+    """Block means of u_i F_i and M_i F_i for the lagged thrust F_i.
+
+    Args:
+        thrust: (N, 4) thrust commands, N.
+        servo: (N, 2) servo angles, rad.
+        geo: ``[r, l, xi]``.
+        alpha: Rotor-lag filter gain per sample (1: no lag).
+        dec: Samples per block.
+        force_out: (N // dec, 4, 3) output, N.
+        moment_out: (N // dec, 4, 3) output, N m (about the body origin).
+    """
+    r = geo[0]
+    l = geo[1]
+    xi = geo[2]
+    nd = force_out.shape[0]
+    f = np.empty(4)
+    for i in range(4):
+        f[i] = thrust[0, i]
+    inv = 1.0 / dec
+    for b in range(nd):
+        acc_f = np.zeros((4, 3))
+        acc_m = np.zeros((4, 3))
+        for k in range(b * dec, (b + 1) * dec):
+            for i in range(4):
+                f[i] += alpha * (thrust[k, i] - f[i])
+            s1 = np.sin(servo[k, 0])
+            c1 = np.cos(servo[k, 0])
+            s2 = np.sin(servo[k, 1])
+            c2 = np.cos(servo[k, 1])
+            # directions: thrusters 1, 3 [0, s1, -c1]; thrusters 2, 4 [-s2, 0, -c2]
+            for i in (0, 2):
+                acc_f[i, 1] += s1 * f[i]
+                acc_f[i, 2] -= c1 * f[i]
+            for i in (1, 3):
+                acc_f[i, 0] -= s2 * f[i]
+                acc_f[i, 2] -= c2 * f[i]
+            acc_m[0, 0] += -l * s1 * f[0]
+            acc_m[0, 1] += (r * c1 + xi * s1) * f[0]
+            acc_m[0, 2] += (r * s1 - xi * c1) * f[0]
+            acc_m[1, 0] += (r * c2 + xi * s2) * f[1]
+            acc_m[1, 1] += l * s2 * f[1]
+            acc_m[1, 2] += (-r * s2 + xi * c2) * f[1]
+            acc_m[2, 0] += -l * s1 * f[2]
+            acc_m[2, 1] += (-r * c1 + xi * s1) * f[2]
+            acc_m[2, 2] += (-r * s1 - xi * c1) * f[2]
+            acc_m[3, 0] += (-r * c2 + xi * s2) * f[3]
+            acc_m[3, 1] += l * s2 * f[3]
+            acc_m[3, 2] += (r * s2 + xi * c2) * f[3]
+        for i in range(4):
+            for j in range(3):
+                force_out[b, i, j] = acc_f[i, j] * inv
+                moment_out[b, i, j] = acc_m[i, j] * inv
