@@ -47,7 +47,11 @@ import numpy.typing as npt
 
 from cubelog.model.geometry import geo_array
 from cubelog.model.params import Params
-from cubelog.replay.ident_kernel import thruster_regressors
+from cubelog.replay.ident_kernel import (
+    blocked_normal_equations,
+    filtfilt_rows,
+    thruster_regressors,
+)
 from cubelog.replay.inputs import ReplayInputs
 from cubelog.replay.intervals import (
     OBSERVABLE_CI95_M,
@@ -73,6 +77,10 @@ LAG_GRID_S = (0.0, 0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.08)
 EDGE_S = 1.0
 """Trimmed at each end of the airborne part (the filters' edge transients), s."""
 MIN_FLIGHT_S = 5.0
+WARMUP_S = 2.0
+"""Margin before and after a window of rows, for the lag and low-pass filters to settle, s."""
+LAG_WINDOW_S = 120.0
+"""The rotor lag is searched on at most this much of the flight (its middle), s."""
 
 # Parameter layout of step 2.
 P_COM, P_J, P_JP, P_B = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
@@ -117,12 +125,17 @@ class Fit:
 
 
 def _lowpass(x: FloatArray, fs: float) -> FloatArray:
-    from scipy.signal import butter, sosfiltfilt
+    """The zero-phase 2nd-order Butterworth low-pass of each column of ``x`` ((n, channels)),
+    as ``scipy.signal.sosfiltfilt`` computes it (compiled: :func:`filtfilt_rows`)."""
+    from scipy.signal import butter, sosfilt_zi
 
     fc = min(LOWPASS_HZ, 0.3 * fs)
     sos = butter(2, fc, fs=fs, output="sos")
+    c = np.array([sos[0, 0], sos[0, 1], sos[0, 2], sos[0, 4], sos[0, 5]], dtype=np.float64)
+    zi = np.ascontiguousarray(sosfilt_zi(sos)[0], dtype=np.float64)
     padlen = min(3 * 6, x.shape[0] - 1)
-    return np.asarray(sosfiltfilt(sos, x, axis=0, padlen=padlen), dtype=np.float64)
+    out = filtfilt_rows(np.ascontiguousarray(x.T, dtype=np.float64), c, zi, padlen)
+    return np.ascontiguousarray(out.T)
 
 
 class Preparer:
@@ -164,27 +177,41 @@ class Preparer:
         lo, hi = int(up[0]) + edge, int(up[-1]) + 1 - edge
         return slice(lo, max(lo, hi))
 
-    def regressors(self, lag_s: float) -> Regressors:
-        """The regressors for a rotor lag of ``lag_s`` seconds."""
+    def window(self, seconds: float) -> slice:
+        """At most ``seconds`` of the usable rows, from the middle of the flight."""
+        r = self.rows
+        want = round(seconds * self.fs)
+        if r.stop - r.start <= want:
+            return r
+        mid = (r.start + r.stop) // 2
+        return slice(mid - want // 2, mid - want // 2 + want)
+
+    def regressors(self, lag_s: float, rows: slice | None = None) -> Regressors:
+        """The regressors for a rotor lag of ``lag_s`` seconds, over ``rows`` (default: all
+        usable rows; a window computes only what it needs, with a filter margin)."""
+        r = self.rows if rows is None else rows
+        margin = round(WARMUP_S * self.fs)
+        lo, hi = max(0, r.start - margin), min(self.n, r.stop + margin)
+        nw = hi - lo
         alpha = 1.0 if lag_s <= 0.0 else 1.0 - math.exp(-self.inputs.dt / lag_s)
-        fo = np.empty((self.n, 4, 3))
-        mo = np.empty((self.n, 4, 3))
+        fo = np.empty((nw, 4, 3))
+        mo = np.empty((nw, 4, 3))
+        raw = slice(lo * self.dec, hi * self.dec)
         thruster_regressors(
-            np.ascontiguousarray(self.inputs.thrust),
-            np.ascontiguousarray(self.inputs.servo),
+            np.ascontiguousarray(self.inputs.thrust[raw]),
+            np.ascontiguousarray(self.inputs.servo[raw]),
             self.geo,
             alpha,
             self.dec,
             fo,
             mo,
         )
-        fo = _lowpass(fo.reshape(self.n, 12), self.fs).reshape(self.n, 4, 3)
-        mo = _lowpass(mo.reshape(self.n, 12), self.fs).reshape(self.n, 4, 3)
-        r = self.rows
+        both = _lowpass(np.concatenate([fo.reshape(nw, 12), mo.reshape(nw, 12)], 1), self.fs)
+        k = slice(r.start - lo, r.stop - lo)
         return Regressors(
             self.time_ns[r],
-            fo[r],
-            mo[r],
+            np.ascontiguousarray(both[k, :12].reshape(-1, 4, 3)),
+            np.ascontiguousarray(both[k, 12:].reshape(-1, 4, 3)),
             self.gyro[r],
             self.dgyro[r],
             None if self.accel is None else self.accel[r],
@@ -194,19 +221,22 @@ class Preparer:
 
 def _blocked(
     phi: FloatArray, y: FloatArray, w: FloatArray, block: int
-) -> tuple[FloatArray, FloatArray]:
-    """Per-block A = sum Phi' W Phi and b = sum Phi' W y for (n, 3, p) Phi, (n, 3) y, (3,) w."""
+) -> tuple[FloatArray, FloatArray, float]:
+    """Per-block A = sum Phi' W Phi, b = sum Phi' W y, and y' W y, for (n, 3, p) Phi, (n, 3) y,
+    (3,) w (compiled: :func:`blocked_normal_equations`)."""
     n, _, p = phi.shape
     nb = (n + block - 1) // block
-    pad = nb * block - n
-    if pad:
-        phi = np.concatenate([phi, np.zeros((pad, 3, p))])
-        y = np.concatenate([y, np.zeros((pad, 3))])
-    ph = phi.reshape(nb, block, 3, p)
-    yy = y.reshape(nb, block, 3)
-    a = np.einsum("bkli,l,bklj->bij", ph, w, ph, optimize=True)
-    b = np.einsum("bkli,l,bkl->bi", ph, w, yy, optimize=True)
-    return np.asarray(a), np.asarray(b)
+    a = np.empty((nb, p, p))
+    b = np.empty((nb, p))
+    yy = blocked_normal_equations(
+        np.ascontiguousarray(phi),
+        np.ascontiguousarray(y),
+        np.ascontiguousarray(w, float),
+        block,
+        a,
+        b,
+    )
+    return a, b, float(yy)
 
 
 def _fit(
@@ -216,15 +246,19 @@ def _fit(
     block: int,
     prior_mean: FloatArray,
     prior_sd: FloatArray,
+    robust: bool = True,
 ) -> Fit:
-    a_b, b_b = _blocked(phi, y, w, block)
+    a_b, b_b, yy = _blocked(phi, y, w, block)
     prec = np.diag(1.0 / prior_sd**2)
     rhs0 = prec @ prior_mean
-    theta = np.linalg.solve(a_b.sum(axis=0) + prec, b_b.sum(axis=0) + rhs0)
-    res = y - np.einsum("kli,i->kl", phi, theta)
-    cost = float(np.sum(res**2 * w))
-    med = np.median(res, axis=0)
-    sd = 1.482602218505602 * np.median(np.abs(res - med), axis=0)
+    a, b = a_b.sum(axis=0), b_b.sum(axis=0)
+    theta = np.linalg.solve(a + prec, b + rhs0)
+    cost = float(max(yy - 2.0 * theta @ b + theta @ a @ theta, 0.0))
+    sd = np.ones(3)
+    if robust:
+        res = y - np.einsum("kli,i->kl", phi, theta)
+        med = np.median(res, axis=0)
+        sd = 1.482602218505602 * np.median(np.abs(res - med), axis=0)
     return Fit(np.asarray(theta), a_b, b_b, prec, rhs0, cost, np.maximum(sd, 1e-12))
 
 
@@ -327,9 +361,10 @@ class IdentEstimator:
         w1: FloatArray | None,
         w2: FloatArray | None,
         com: FloatArray,
+        rows: slice | None = None,
     ) -> IdentResult:
         params = prep.params
-        reg = prep.regressors(lag)
+        reg = prep.regressors(lag, rows)
         j_hat = np.asarray(params.esc.j_hat, dtype=np.float64)
         step1 = None
         gains = np.ones(4)
@@ -385,33 +420,45 @@ class IdentEstimator:
         # 1. the lag on unit weights (each step's cost relative to its best), 2. weights from
         # the residuals there, 3. the weighted costs around it for the parabola and lag_var
         grid = np.asarray(self.lag_grid, dtype=np.float64)
+        win = prep.window(LAG_WINDOW_S)
+        frac = (win.stop - win.start) / (prep.rows.stop - prep.rows.start)
         p0 = np.asarray(params.esc.p0, dtype=np.float64)
-        evals0 = [self._evaluate(prep, float(lag), None, None, p0) for lag in grid]
+        evals0 = [self._evaluate(prep, float(lag), None, None, p0, win) for lag in grid]
         c2 = np.array([e.step2.cost for e in evals0])
         cost0 = c2 / max(float(c2.min()), 1e-300)
         if evals0[0].step1 is not None:
             c1 = np.array([e.step1.cost for e in evals0 if e.step1 is not None])
             cost0 = cost0 + c1 / max(float(c1.min()), 1e-300)
         k0 = int(np.argmin(cost0))
-        s1 = evals0[k0].step1
-        w1 = None if s1 is None else 1.0 / s1.resid_sd**2
-        w2 = 1.0 / evals0[k0].step2.resid_sd ** 2
+
+        def weights(e: IdentResult) -> tuple[FloatArray | None, FloatArray]:
+            return (
+                None if e.step1 is None else 1.0 / e.step1.resid_sd**2,
+                1.0 / e.step2.resid_sd**2,
+            )
+
+        # the lever arm depends on the CoM, the weights on the residuals: two fixed-point
+        # rounds at the chosen lag (on the window), then the weighted costs around it
+        w1, w2 = weights(evals0[k0])
+        com = evals0[k0].step2.theta[P_COM]
+        for _ in range(2):
+            it = self._evaluate(prep, float(grid[k0]), w1, w2, com, win)
+            com = it.step2.theta[P_COM]
+            w1, w2 = weights(it)
         if len(grid) >= 3:
             lo = min(max(k0 - 1, 0), len(grid) - 3)
             near = grid[lo : lo + 3]
         else:
             near = grid
-        # the lever arm depends on the CoM: two fixed-point rounds at the chosen lag
-        com = evals0[k0].step2.theta[P_COM]
-        for _ in range(2):
-            it = self._evaluate(prep, float(grid[k0]), w1, w2, com)
-            com = it.step2.theta[P_COM]
-            if it.step1 is not None:
-                w1 = 1.0 / it.step1.resid_sd**2
-            w2 = 1.0 / it.step2.resid_sd**2
-        evals = [self._evaluate(prep, float(lag), w1, w2, com) for lag in near]
+        evals = [self._evaluate(prep, float(lag), w1, w2, com, win) for lag in near]
         costs = np.array([_total_cost(e) for e in evals])
-        lag, best, lag_var, dp_dlag = self._refine_lag(prep, near, evals, costs, w1, w2, com)
+        lag, _, lag_var, dp_dlag = self._refine_lag(prep, near, evals, costs, w1, w2, com, win)
+        lag_var *= frac  # the variance of the lag from the window, for the whole flight
+        # the whole flight at that lag: one more fixed-point round, then the fit
+        it = self._evaluate(prep, lag, w1, w2, com)
+        com = it.step2.theta[P_COM]
+        w1, w2 = weights(it)
+        best = self._evaluate(prep, lag, w1, w2, com)
         cov_stat = _hac_cov(best.step2)
         inflation = _inflation(best.step2)
         # propagate the gains' and the lag's uncertainty to the CoM
@@ -493,6 +540,7 @@ class IdentEstimator:
         w1: FloatArray | None,
         w2: FloatArray,
         com: FloatArray,
+        rows: slice,
     ) -> tuple[float, IdentResult, float, FloatArray]:
         """The best lag (parabola through three neighbouring candidates), its variance and
         dp/dlag."""
@@ -505,7 +553,7 @@ class IdentEstimator:
             vertex = -c1 / (2 * c2)
             if grid[0] <= vertex <= grid[-1]:
                 lag = float(vertex)
-        best = self._evaluate(prep, lag, w1, w2, com)
+        best = self._evaluate(prep, lag, w1, w2, com, rows)
         if _total_cost(best) > costs[k]:
             lag, best = float(grid[k]), evals[k]
         # the cost is chi^2 in white units: var(lag) = 2 / cost'' (the caller inflates it for
@@ -521,7 +569,7 @@ def _total_cost(e: IdentResult) -> float:
 
 
 def _solve(fit: Fit, phi: FloatArray, y: FloatArray, w: FloatArray, block: int) -> FloatArray:
-    a_b, b_b = _blocked(phi, y, w, block)
+    a_b, b_b, _ = _blocked(phi, y, w, block)
     return np.asarray(
         np.linalg.solve(a_b.sum(axis=0) + fit.prior_prec, b_b.sum(axis=0) + fit.prior_rhs)
     )

@@ -79,3 +79,86 @@ def thruster_regressors(
             for j in range(3):
                 force_out[b, i, j] = acc_f[i, j] * inv
                 moment_out[b, i, j] = acc_m[i, j] * inv
+
+
+@njit(cache=True)
+def blocked_normal_equations(
+    phi: FloatArray, y: FloatArray, w: FloatArray, block: int, a_out: FloatArray, b_out: FloatArray
+) -> float:
+    """Per-block A = sum Phi' W Phi, b = sum Phi' W y, and the total y' W y.
+
+    Args:
+        phi: (n, 3, p) regressors.
+        y: (n, 3) measurements.
+        w: (3,) weights per measurement row.
+        block: Rows per block.
+        a_out: (ceil(n / block), p, p) output.
+        b_out: (ceil(n / block), p) output.
+
+    Returns:
+        sum over rows of y' W y (for the weighted residual sum of squares).
+    """
+    n = phi.shape[0]
+    p = phi.shape[2]
+    a_out[:] = 0.0
+    b_out[:] = 0.0
+    yy = 0.0
+    for k in range(n):
+        bk = k // block
+        for l in range(3):
+            wl = w[l]
+            yl = y[k, l]
+            yy += wl * yl * yl
+            for i in range(p):
+                pi = phi[k, l, i]
+                if pi == 0.0:
+                    continue
+                wpi = wl * pi
+                b_out[bk, i] += wpi * yl
+                for j in range(i, p):
+                    a_out[bk, i, j] += wpi * phi[k, l, j]
+    for bk in range(a_out.shape[0]):
+        for i in range(p):
+            for j in range(i + 1, p):
+                a_out[bk, j, i] = a_out[bk, i, j]
+    return yy
+
+
+@njit(cache=True)
+def _biquad_pass(x: FloatArray, c: FloatArray, zi: FloatArray, out: FloatArray) -> None:
+    """One direct-form-II-transposed biquad pass over ``x`` (1-D), started at steady state for
+    ``x[0]`` (``zi`` is the steady state for a unit input)."""
+    b0, b1, b2, a1, a2 = c[0], c[1], c[2], c[3], c[4]
+    z1 = zi[0] * x[0]
+    z2 = zi[1] * x[0]
+    for k in range(x.shape[0]):
+        xk = x[k]
+        yk = b0 * xk + z1
+        z1 = b1 * xk - a1 * yk + z2
+        z2 = b2 * xk - a2 * yk
+        out[k] = yk
+
+
+@njit(cache=True)
+def filtfilt_rows(x: FloatArray, c: FloatArray, zi: FloatArray, padlen: int) -> FloatArray:
+    """Zero-phase (forward-backward) biquad filter of each row of ``x`` ((channels, n)), with
+    odd extension by ``padlen`` samples at both ends, as ``scipy.signal.sosfiltfilt``."""
+    ch, n = x.shape
+    m = n + 2 * padlen
+    ext = np.empty(m)
+    fwd = np.empty(m)
+    bwd = np.empty(m)
+    out = np.empty((ch, n))
+    for r in range(ch):
+        for k in range(padlen):
+            ext[k] = 2.0 * x[r, 0] - x[r, padlen - k]
+            ext[m - 1 - k] = 2.0 * x[r, n - 1] - x[r, n - 1 - padlen + k]
+        for k in range(n):
+            ext[padlen + k] = x[r, k]
+        _biquad_pass(ext, c, zi, fwd)
+        for k in range(m):
+            ext[k] = fwd[m - 1 - k]
+        _biquad_pass(ext, c, zi, bwd)
+        for k in range(n):
+            out[r, k] = bwd[m - 1 - padlen - k]
+    return out
