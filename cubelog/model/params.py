@@ -151,6 +151,78 @@ class SensorParams:
     servo_quantum: float = 2.0 * math.pi / 4096.0
 
 
+Vec4 = tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class PlantErrors:
+    """How the TRUE plant differs from the model the controller and the onboard ESC assume.
+
+    Only the simulated vehicle changes: the controller, the allocation and the onboard ESC keep
+    the nominal parameters (those the log's ``cubelog.vehicle`` record holds), as a real vehicle
+    never matches its model. Every default is neutral (the plant is the model) and leaves the
+    simulation bit-identical. A scenario file gives them as a ``[plant_errors]`` table.
+
+    Attributes:
+        inertia_scale: The bare vehicle's true diag(J) is ``vehicle.inertia`` times this, per
+            axis (the payload then adds its own share, products included).
+        inertia_products: True products of inertia of the bare vehicle, kg m^2, as the tensor
+            entries (J[0, 1], J[0, 2], J[1, 2]) = (Jxy, Jxz, Jyz) (a point mass m at (x, y, z)
+            adds -m x y to Jxy). The model has none.
+        thrust_gains: True thrust per unit of command of each thruster, multiplied with
+            ``vehicle.thrust_scale`` (the uniform gain): thruster i gives
+            ``thrust_scale * thrust_gains[i]`` times its lagged command.
+        torque_bias: A constant unmodelled body torque, N m, body FRD (e.g. a canted rotor).
+        gyro_bias: Extra constant gyro bias, rad/s, added to ``sensors.gyro_bias``; the logged
+            gyro and the one the attitude controller and the onboard ESC use both carry it.
+        rotor_tau_scale: The true rotor lag is ``vehicle.rotor_tau`` times this.
+        servo_tau_scale: The true servo lag is ``vehicle.servo_tau`` times this.
+        servo_offset: Servo zero offset, rad, per servo: the servo loop and its encoder (the
+            logged measured angle) work on the encoder angle, the true tilt of the thrusters is
+            the encoder angle plus this offset.
+        imu_time_jitter: Standard deviation of a random error of each logged IMU timestamp, s
+            (drawn per sample from the scenario's seed, clipped to +-0.45 control periods so
+            the stamps stay in order). The onboard loop is unaffected; the constant part is
+            ``Scenario.imu_time_offset``.
+    """
+
+    inertia_scale: Vec3 = (1.0, 1.0, 1.0)
+    inertia_products: Vec3 = (0.0, 0.0, 0.0)
+    thrust_gains: Vec4 = (1.0, 1.0, 1.0, 1.0)
+    torque_bias: Vec3 = (0.0, 0.0, 0.0)
+    gyro_bias: Vec3 = (0.0, 0.0, 0.0)
+    rotor_tau_scale: float = 1.0
+    servo_tau_scale: float = 1.0
+    servo_offset: tuple[float, float] = (0.0, 0.0)
+    imu_time_jitter: float = 0.0
+
+    @property
+    def neutral(self) -> bool:
+        """Whether the true plant is the model (every value at its default)."""
+        return self == PlantErrors()
+
+    def validate(self, source: str = "<scenario>") -> None:
+        """Check values that the types cannot.
+
+        Raises:
+            ConfigError: With the key and what was expected.
+        """
+        pre = "plant_errors."
+        if not all(s > 0 for s in self.inertia_scale):
+            raise ConfigError(source, "inertia scales must be positive", pre + "inertia_scale")
+        if not all(0 < g <= 2 for g in self.thrust_gains):
+            raise ConfigError(source, "thrust gains must be in (0, 2]", pre + "thrust_gains")
+        for key in ("rotor_tau_scale", "servo_tau_scale"):
+            if not getattr(self, key) > 0:
+                raise ConfigError(source, f"{key} must be positive", pre + key)
+        if not all(abs(o) < 0.3 for o in self.servo_offset):
+            raise ConfigError(source, "servo offsets must be below 0.3 rad", pre + "servo_offset")
+        if not 0 <= self.imu_time_jitter <= 0.1:
+            raise ConfigError(
+                source, "imu_time_jitter must be in [0, 0.1] s", pre + "imu_time_jitter"
+            )
+
+
 @dataclass(frozen=True)
 class Params:
     """All model parameters."""

@@ -4,10 +4,15 @@ State vector layout (``X_*``): CoM position (world NED), CoM velocity, quaternio
 world NED), body rates, actual thrusts, actual servo angles, and the last linear (world) and angular
 (body) accelerations, which the accelerometer model needs.
 
-- Rotors: first-order lag toward the (already bounded) thrust command; the force is the
-  rotor state times ``thrust_scale``.
-- Servos: first-order lag with a rate limit and the hard +-0.3 rad stop.
-- Rigid body: m a = R F + m g; J w_dot = T - w x J w, T about the true CoM (Eq. 6 with p_c true).
+- Rotors: first-order lag toward the (already bounded) thrust command; the force of thruster i
+  is the rotor state times its true gain ``thrust_scale * thrust_gains[i]``.
+- Servos: first-order lag with a rate limit and the hard +-0.3 rad stop, on the encoder angle;
+  the thrusters tilt by the encoder angle plus the true servo offset.
+- Rigid body: m a = R F + m g; J w_dot = T + T_bias - w x J w, T about the true CoM (Eq. 6 with
+  p_c true), T_bias the unmodelled constant torque.
+
+The true lags, gains, offsets and torque come from :class:`cubelog.model.params.PlantErrors`
+(neutral by default: the plant is the model).
   Integrated with semi-implicit Euler and an exact quaternion update at the physics rate.
 """
 
@@ -20,7 +25,7 @@ import numpy.typing as npt
 from numba import njit
 
 from cubelog.model.geometry import m_tau, net_force
-from cubelog.model.params import VehicleParams
+from cubelog.model.params import PlantErrors, VehicleParams
 from cubelog.model.rotation import matvec, quat_integrate, quat_to_rot
 
 FloatArray = npt.NDArray[np.float64]
@@ -42,20 +47,37 @@ V_ROTOR_K = 2
 V_SERVO_TAU = 3
 V_SERVO_RATE = 4
 V_SERVO_LIMIT = 5
-V_THRUST_SCALE = 6
-V_SIZE = 7
+V_GAIN = 6  # 4 true thrust gains
+V_TORQUE_BIAS = 10  # 3, N m body
+V_SERVO_OFFSET = 13  # 2, rad
+V_SIZE = 15
 
 
-def plant_constants(vehicle: VehicleParams, true_mass: float, h: float) -> FloatArray:
-    """Plant constants for :func:`plant_step` at physics step ``h``."""
+def plant_constants(
+    vehicle: VehicleParams, true_mass: float, h: float, errors: PlantErrors | None = None
+) -> FloatArray:
+    """Plant constants for :func:`plant_step` at physics step ``h``.
+
+    Args:
+        vehicle: The model's vehicle parameters.
+        true_mass: True mass, kg.
+        h: Physics step, s.
+        errors: How the true plant differs from the model (default: not at all).
+
+    Returns:
+        The constants vector (``V_*`` layout).
+    """
+    e = errors if errors is not None else PlantErrors()
     v = np.zeros(V_SIZE)
     v[V_MASS] = true_mass
     v[V_G] = vehicle.g
-    v[V_ROTOR_K] = 1.0 - math.exp(-h / vehicle.rotor_tau)
-    v[V_SERVO_TAU] = vehicle.servo_tau
+    v[V_ROTOR_K] = 1.0 - math.exp(-h / (vehicle.rotor_tau * e.rotor_tau_scale))
+    v[V_SERVO_TAU] = vehicle.servo_tau * e.servo_tau_scale
     v[V_SERVO_RATE] = vehicle.servo_rate
     v[V_SERVO_LIMIT] = vehicle.servo_limit
-    v[V_THRUST_SCALE] = vehicle.thrust_scale
+    v[V_GAIN : V_GAIN + 4] = [vehicle.thrust_scale * g for g in e.thrust_gains]
+    v[V_TORQUE_BIAS : V_TORQUE_BIAS + 3] = e.torque_bias
+    v[V_SERVO_OFFSET : V_SERVO_OFFSET + 2] = e.servo_offset
     return v
 
 
@@ -91,11 +113,11 @@ def plant_step(
         elif th < -lim:
             th = -lim
         x[X_SERVO + i] = th
-    thrust = x[X_THRUST : X_THRUST + 4] * v[V_THRUST_SCALE]
-    th1 = x[X_SERVO]
-    th2 = x[X_SERVO + 1]
+    thrust = x[X_THRUST : X_THRUST + 4] * v[V_GAIN : V_GAIN + 4]
+    th1 = x[X_SERVO] + v[V_SERVO_OFFSET]
+    th2 = x[X_SERVO + 1] + v[V_SERVO_OFFSET + 1]
     fb = net_force(thrust, th1, th2)
-    tq = matvec(m_tau(pc, th1, th2, geo), thrust)
+    tq = matvec(m_tau(pc, th1, th2, geo), thrust) + v[V_TORQUE_BIAS : V_TORQUE_BIAS + 3]
     q = x[X_QUAT : X_QUAT + 4]
     r = quat_to_rot(q)
     w = x[X_OMEGA : X_OMEGA + 3]

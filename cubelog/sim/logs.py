@@ -9,8 +9,10 @@ The writers themselves live in :mod:`cubelog.parsers`.
 from __future__ import annotations
 
 import dataclasses
+import json
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -63,6 +65,8 @@ def sim_topics(result: SimResult) -> list[Topic]:
     out = result.out
     topics: list[Topic] = []
     t_imu = t + round(sc.imu_time_offset * 1e9)
+    if result.imu_stamp_error_ns is not None:
+        t_imu = t_imu + result.imu_stamp_error_ns
     topics.append(
         _topic(
             S.IMU,
@@ -147,8 +151,47 @@ def sim_topics(result: SimResult) -> list[Topic]:
     return topics
 
 
+def plant_truth(result: SimResult) -> dict[str, Any] | None:
+    """The true plant's deviations from the model, for scoring nuisance-parameter estimates.
+
+    Returns:
+        The ``cubelog.plant_truth`` values (see docs/log-schema.md), or None when the plant is
+        the model (neutral ``plant_errors``, ``thrust_scale`` 1, no IMU time offset).
+    """
+    sc = result.scenario
+    v = sc.params.vehicle
+    e = sc.plant_errors
+    if e.neutral and v.thrust_scale == 1.0 and sc.imu_time_offset == 0.0:
+        return None
+    stamps = result.imu_stamp_error_ns
+    return {
+        "mass_kg": float(result.mass.mass),
+        "com_m": [float(x) for x in result.mass.com],
+        "inertia_kg_m2": [[float(x) for x in row] for row in result.mass.inertia],
+        "inertia_model_kg_m2": [float(x) for x in v.inertia],
+        "inertia_scale": list(e.inertia_scale),
+        "inertia_products_kg_m2": list(e.inertia_products),
+        "thrust_gains": [v.thrust_scale * g for g in e.thrust_gains],
+        "thrust_scale": v.thrust_scale,
+        "torque_bias_n_m": list(e.torque_bias),
+        "gyro_bias_rad_s": [
+            a + b for a, b in zip(sc.params.sensors.gyro_bias, e.gyro_bias, strict=True)
+        ],
+        "gyro_bias_extra_rad_s": list(e.gyro_bias),
+        "rotor_tau_s": v.rotor_tau * e.rotor_tau_scale,
+        "rotor_tau_model_s": v.rotor_tau,
+        "servo_tau_s": v.servo_tau * e.servo_tau_scale,
+        "servo_tau_model_s": v.servo_tau,
+        "servo_offset_rad": list(e.servo_offset),
+        "imu_time_offset_s": sc.imu_time_offset,
+        "imu_time_jitter_s": e.imu_time_jitter,
+        "imu_time_jitter_std_drawn_s": None if stamps is None else float(np.std(stamps) * 1e-9),
+    }
+
+
 def sim_meta(result: SimResult) -> LogMeta:
-    """Metadata records: vehicle parameters and scenario (full TOML plus flat keys)."""
+    """Metadata records: vehicle parameters, scenario (full TOML plus flat keys) and, when the
+    plant differs from the model, its truth (``cubelog.plant_truth``, JSON)."""
     sc = result.scenario
     params = to_dict(sc.params)
     scenario = dataclasses.replace(sc)
@@ -167,6 +210,9 @@ def sim_meta(result: SimResult) -> LogMeta:
         "mass_true": repr(float(result.mass.mass)),
         "crashed": str(summary["crashed"]).lower(),
     }
+    truth = plant_truth(result)
+    if truth is not None:
+        meta.metadata["cubelog.plant_truth"] = {"json": json.dumps(truth, sort_keys=True)}
     meta.metadata["cubelog.schema"] = {
         "name": S.SCHEMA_NAME,
         "version": str(S.SCHEMA_VERSION),

@@ -2,7 +2,9 @@
 and TOML scenario files for everything else (see ``docs/scenario-example.toml``).
 
 A scenario file may start from a built-in with ``base = "transport"`` and override any field; its
-``[vehicle]``, ``[esc]``, ``[controller]`` and ``[sensors]`` tables override model parameters.
+``[vehicle]``, ``[esc]``, ``[controller]`` and ``[sensors]`` tables override model parameters;
+its ``[plant_errors]`` table makes the true plant differ from that model
+(:class:`cubelog.model.params.PlantErrors`).
 """
 
 from __future__ import annotations
@@ -13,9 +15,13 @@ from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import numpy.typing as npt
+
 from cubelog.errors import ConfigError
 from cubelog.model.params import (
     Params,
+    PlantErrors,
     dumps_toml,
     parse_toml,
     read_toml_text,
@@ -76,7 +82,9 @@ class Scenario:
         ground_z: World z of the ground (NED, m); reaching it is a crash.
         imu_time_offset: The IMU's timestamps in the log are late by this much (s) against the
             actuator streams, as with an unsynchronised IMU (the onboard loop is unaffected).
-        params: Model parameters.
+        params: Model parameters (what the controller, the onboard ESC and the log's
+            ``cubelog.vehicle`` record assume).
+        plant_errors: How the true plant differs from ``params`` (default: not at all).
     """
 
     name: str = "custom"
@@ -94,6 +102,7 @@ class Scenario:
     ground_z: float = 0.0
     imu_time_offset: float = 0.0
     params: Params = field(default_factory=Params)
+    plant_errors: PlantErrors = field(default_factory=PlantErrors)
 
     def validate(self, source: str = "<scenario>") -> None:
         """Check values that the types cannot.
@@ -127,6 +136,14 @@ class Scenario:
             raise ConfigError(source, "waypoint times must increase", "waypoints")
         if self.params.vehicle.mass <= 0 or self.params.vehicle.bare_mass <= 0:
             raise ConfigError(source, "masses must be positive", "vehicle.mass")
+        self.plant_errors.validate(source)
+        if not np.all(np.linalg.eigvalsh(true_bare_inertia(self)) > 0):
+            raise ConfigError(
+                source,
+                "the true inertia (vehicle.inertia scaled, with the products) is not positive "
+                "definite",
+                "plant_errors.inertia_products",
+            )
 
     @property
     def n_steps(self) -> int:
@@ -141,6 +158,8 @@ class Scenario:
             del d["esc_stop"]
         if d["translation_start"] is None:
             del d["translation_start"]
+        if self.plant_errors.neutral:
+            del d["plant_errors"]  # a nominal plant writes the same file as before the key
         return d
 
     def to_toml(self) -> str:
@@ -151,6 +170,18 @@ class Scenario:
         for w in waypoints:
             text += "\n[[waypoints]]\n" + dumps_toml(w)
         return text
+
+
+def true_bare_inertia(scenario: Scenario) -> npt.NDArray[np.float64]:
+    """The bare vehicle's true inertia tensor about its CoM, kg m^2 (model x plant errors)."""
+    e = scenario.plant_errors
+    diag = np.array(scenario.params.vehicle.inertia, float) * np.array(e.inertia_scale, float)
+    j = np.diag(diag)
+    jxy, jxz, jyz = e.inertia_products
+    j[0, 1] = j[1, 0] = jxy
+    j[0, 2] = j[2, 0] = jxz
+    j[1, 2] = j[2, 1] = jyz
+    return j
 
 
 HOVER_HOLD = (Waypoint(0.0, (0.0, 0.0, -1.5)),)

@@ -21,7 +21,7 @@ from cubelog.model.esc import coefficients, initial_state
 from cubelog.model.geometry import geo_array
 from cubelog.model.plant import X_POS, X_QUAT, X_SERVO, X_SIZE, X_THRUST, plant_constants
 from cubelog.sim import kernel as K
-from cubelog.sim.scenario import Scenario
+from cubelog.sim.scenario import Scenario, true_bare_inertia
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -36,14 +36,18 @@ class MassProperties:
 
 
 def mass_properties(scenario: Scenario) -> MassProperties:
-    """Combine the bare vehicle and the point-mass payload (parallel-axis theorem)."""
+    """Combine the bare vehicle and the point-mass payload (parallel-axis theorem).
+
+    The bare vehicle's inertia is the TRUE one (``vehicle.inertia`` with the scenario's
+    ``plant_errors`` inertia scale and products).
+    """
     v = scenario.params.vehicle
     mb, mp = v.bare_mass, scenario.payload.mass
     cb = np.array(v.bare_com, float)
     pp = np.array(scenario.payload.position, float)
     m = mb + mp
     pc = (mb * cb + mp * pp) / m
-    inertia = np.diag(np.array(v.inertia, float))
+    inertia = true_bare_inertia(scenario)
     for mass, pos in ((mb, cb), (mp, pp)):
         r = pos - pc
         inertia = inertia + mass * (np.dot(r, r) * np.eye(3) - np.outer(r, r))
@@ -95,6 +99,8 @@ class SimResult:
         crash_reason: 0 none, 1 attitude beyond ``crash_angle``, 2 ground.
         out: (steps, kernel.O_SIZE) per-step values; see the ``O_*`` columns in the kernel.
         setpoint_pos, setpoint_yaw: The setpoints of each step.
+        imu_stamp_error_ns: Random error of each logged IMU timestamp, ns (None without
+            ``plant_errors.imu_time_jitter``); the constant ``imu_time_offset`` comes on top.
     """
 
     scenario: Scenario
@@ -105,6 +111,7 @@ class SimResult:
     out: FloatArray
     setpoint_pos: FloatArray
     setpoint_yaw: FloatArray
+    imu_stamp_error_ns: npt.NDArray[np.int64] | None = None
 
     @property
     def crashed(self) -> bool:
@@ -181,7 +188,8 @@ def simulate(
     mp = mass_properties(scenario)
     geo = geo_array(p.vehicle)
     h = dt / rates.physics_substeps
-    plant_k = plant_constants(p.vehicle, mp.mass, h)
+    errors = scenario.plant_errors
+    plant_k = plant_constants(p.vehicle, mp.mass, h, errors)
     sp_pos, sp_vel, sp_acc, sp_yaw = min_jerk_setpoints(scenario, t)
 
     esc_active = np.zeros(n, dtype=np.bool_)
@@ -203,13 +211,18 @@ def simulate(
     n_accel = rng.standard_normal((n, 3)) * s.accel_noise
     n_att = rng.standard_normal((n, 3)) * s.att_noise
     n_pos = rng.standard_normal((n, 3)) * s.pos_noise
+    stamp_err: npt.NDArray[np.int64] | None = None
+    if errors.imu_time_jitter > 0:  # drawn last: the other draws do not depend on it
+        lim = 0.45 * dt
+        jit = np.clip(rng.standard_normal(n) * errors.imu_time_jitter, -lim, lim)
+        stamp_err = np.round(jit * 1e9).astype(np.int64)
 
     # Start in trimmed hover (as after take-off): the integrators hold the payload's torque and
-    # weight, the actuators the matching commands.
+    # weight and the unmodelled torque bias, the actuators the matching commands.
     g = p.vehicle.g
     force0 = np.array([0.0, 0.0, -mp.mass * g])
     dp = mp.com - np.array(p.esc.p0, float)
-    torque0 = np.cross(dp, force0)
+    torque0 = np.cross(dp, force0) - np.array(errors.torque_bias, float)
     c1_0, c2_0, _ = allocate_settled(torque0, force0, np.array(p.esc.p0, float), p.vehicle)
     x = np.zeros(X_SIZE)
     x[X_QUAT] = 1.0
@@ -257,7 +270,7 @@ def simulate(
         sp_acc,
         sp_yaw,
         sens,
-        np.array(s.gyro_bias, float),
+        np.array(s.gyro_bias, float) + np.array(errors.gyro_bias, float),
         np.array(s.accel_bias, float),
         n_gyro,
         n_accel,
@@ -278,4 +291,14 @@ def simulate(
             k = k_next
             break
         k = k_next
-    return SimResult(scenario, mp, dt_ns, k, reason, out[:k], sp_pos[:k], sp_yaw[:k])
+    return SimResult(
+        scenario,
+        mp,
+        dt_ns,
+        k,
+        reason,
+        out[:k],
+        sp_pos[:k],
+        sp_yaw[:k],
+        None if stamp_err is None else stamp_err[:k],
+    )
