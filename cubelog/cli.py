@@ -676,7 +676,16 @@ def bench(
     vary: Annotated[
         str | None,
         typer.Option(
-            help="Variations: payload,noise,inertia,thrust-scale,time-offset (default all)."
+            help="Variations: payload,noise,inertia,thrust-scale,time-offset (the default), "
+            "any of the --disturbances names, or all."
+        ),
+    ] = None,
+    disturbances: Annotated[
+        str | None,
+        typer.Option(
+            help="Model errors of the true plant: realistic (all together), none, or some of "
+            "inertia-true,thrust-scale,thrust-gains,torque-bias,gyro-bias,lag,servo-offset,"
+            "time-offset,time-jitter. With it, --vary defaults to payload,noise."
         ),
     ] = None,
     estimators: Annotated[
@@ -696,6 +705,8 @@ def bench(
     from cubelog.compare import parse_estimators
     from cubelog.compare.bench import bench as run_bench
     from cubelog.compare.bench import parse_vary, write_tables
+    from cubelog.compare.bench_scores import aggregate_scores
+    from cubelog.compare.disturbances import parse_disturbances
     from cubelog.replay.estimators import ESTIMATORS
 
     if runs < 1:
@@ -704,7 +715,11 @@ def bench(
         fail(f"--duration must be at least 20 s (the estimators need time), got {duration}")
     try:
         names = parse_estimators(estimators) if estimators else list(ESTIMATORS)
+        dist = parse_disturbances(disturbances)
+        if dist and vary is None:
+            vary = "payload,noise"
         variations = parse_vary(vary)
+        variations = variations + tuple(d for d in dist if d not in variations)
     except CubelogError as exc:
         fail(exc.one_line())
     if out.exists() and not out.is_dir():
@@ -713,6 +728,7 @@ def bench(
         with progress_bar(f"bench ({runs} runs)", quiet or as_json) as cb:
             table, summary = run_bench(runs, seed, variations, names, duration, workers, cb)
         paths = write_tables(table, summary, out)
+        scores = aggregate_scores(table.to_dict("records"))
     except CubelogError as exc:
         fail(exc.one_line())
     except OSError as exc:
@@ -723,7 +739,9 @@ def bench(
                 "runs": runs,
                 "seed": seed,
                 "vary": list(variations),
+                "disturbances": list(dist),
                 "summary": json.loads(summary.to_json(orient="index")),
+                "scores": scores,
                 "files": [str(p) for p in paths],
             }
         )
@@ -739,9 +757,13 @@ def bench(
         "conv. s median",
         "p90 ",
         "us/sample",
+        "p95 |err| x,y,z mm",
+        "cov95",
+        "false conv.",
     ):
         t.add_column(c, justify="left" if c == "estimator" else "right")
     for name, row in summary.iterrows():
+        sc_ = scores.get(str(name), {})
         t.add_row(
             str(name),
             f"{int(row['converged'])}/{int(row['runs'])}",
@@ -750,6 +772,9 @@ def bench(
             _num(row["convergence_s_median"], ".1f"),
             _num(row["convergence_s_p90"], ".1f"),
             _num(row["us_per_sample_median"], ".3f"),
+            ",".join(_num(v, ".2f") for v in sc_.get("p95_error_mm", [None] * 3)),
+            _num(sc_.get("coverage95"), ".2f"),
+            _num(sc_.get("false_convergence"), ".2f"),
         )
     out_console.print(t)
     out_console.print(f"tables: {', '.join(str(p) for p in paths)}", highlight=False)

@@ -9,7 +9,14 @@ exactly as the MCAP writer would lay it out, and runs every estimator on it. Var
 - ``noise``: gyro noise x logU(0.5, 10) (accelerometer noise scaled alike);
 - ``inertia``: the estimators' J_hat off by U(-30 %, +30 %) per axis;
 - ``thrust-scale``: the thrusters produce U(0.95, 1.05) times their command;
-- ``time-offset``: the IMU's timestamps late by U(0, 10) ms against the actuator streams.
+- ``time-offset``: the IMU's timestamps late by U(0, 10) ms against the actuator streams;
+
+and the model errors of the true plant of :mod:`cubelog.compare.disturbances` (``inertia-true``,
+``thrust-gains``, ``torque-bias``, ``gyro-bias``, ``lag``, ``servo-offset``, ``time-jitter``),
+which ``--disturbances realistic`` draws all together with ``thrust-scale`` and ``time-offset``.
+
+Every estimator replays each run WITHOUT the truth (as on a real flight); the bench scores it
+against the truth it knows (:mod:`cubelog.compare.bench_scores`).
 """
 
 from __future__ import annotations
@@ -25,18 +32,27 @@ from typing import Any
 
 import numpy as np
 
+from cubelog.compare.bench_scores import dither_start_ns, run_scores
+from cubelog.compare.disturbances import PLANT_DISTURBANCES, draw_plant_errors, flat_plant_errors
 from cubelog.errors import ConfigError
+from cubelog.model.params import PlantErrors
 
-VARIATIONS = ("payload", "noise", "inertia", "thrust-scale", "time-offset")
+DEFAULT_VARY = ("payload", "noise", "inertia", "thrust-scale", "time-offset")
+"""What ``--vary`` draws when not given."""
+
+VARIATIONS = DEFAULT_VARY + PLANT_DISTURBANCES
 
 
 def parse_vary(text: str | None) -> tuple[str, ...]:
-    """``"payload,noise"`` -> the variation names (all when None or ``all``).
+    """``"payload,noise"`` -> the variation names (:data:`DEFAULT_VARY` when None, every one
+    for ``all``).
 
     Raises:
         ConfigError: For an unknown name.
     """
-    if text is None or text.strip() in ("", "all"):
+    if text is None or text.strip() == "":
+        return DEFAULT_VARY
+    if text.strip() == "all":
         return VARIATIONS
     names = tuple(v.strip() for v in text.split(",") if v.strip())
     for v in names:
@@ -47,7 +63,8 @@ def parse_vary(text: str | None) -> tuple[str, ...]:
 
 @dataclass(frozen=True)
 class RunSpec:
-    """One Monte-Carlo run: its index, seed and drawn variations."""
+    """One Monte-Carlo run: its index, seed and drawn variations (``plant_errors``: the true
+    plant's model errors)."""
 
     run: int
     seed: int
@@ -58,6 +75,7 @@ class RunSpec:
     j_hat_scale: tuple[float, float, float]
     thrust_scale: float
     time_offset_ms: float
+    plant_errors: PlantErrors = dataclasses.field(default_factory=PlantErrors)
 
 
 def draw_runs(runs: int, seed: int, vary: tuple[str, ...]) -> list[RunSpec]:
@@ -82,6 +100,7 @@ def draw_runs(runs: int, seed: int, vary: tuple[str, ...]) -> list[RunSpec]:
                 else (1.0, 1.0, 1.0),
                 thrust_scale=0.95 + 0.1 * u[7] if "thrust-scale" in vary else 1.0,
                 time_offset_ms=float(rng.uniform(0.0, 10.0)) if "time-offset" in vary else 0.0,
+                plant_errors=draw_plant_errors(child.spawn(1)[0], vary),
             )
         )
     return specs
@@ -116,6 +135,7 @@ def run_one(spec: RunSpec, estimators: list[str], duration: float) -> list[dict[
         payload=Payload(spec.payload_mass, (spec.payload_x, spec.payload_y, -0.121)),
         imu_time_offset=spec.time_offset_ms * 1e-3,
         params=dataclasses.replace(p, sensors=sensors, vehicle=vehicle),
+        plant_errors=spec.plant_errors,
     )
     t0 = time.perf_counter()
     result = simulate(sc)
@@ -131,15 +151,21 @@ def run_one(spec: RunSpec, estimators: list[str], duration: float) -> list[dict[
     inputs = build_inputs(log, est_params)
     truth = np.asarray(result.mass.com)
     rows = []
+    spec_cols = dataclasses.asdict(spec)
+    spec_cols.pop("plant_errors")
+    spec_cols.update(flat_plant_errors(spec.plant_errors))
     for name in estimators:
-        res = replay(log, name, est_params, inputs=inputs, params_origin="bench")
+        res = replay(log, name, est_params, inputs=inputs, params_origin="bench", truth="none")
         m = estimator_metrics(res, truth)
         row: dict[str, Any] = {
-            **dataclasses.asdict(spec),
+            **spec_cols,
             "estimator": name,
             "crashed": result.crashed,
             "sim_s": sim_s,
         }
+        t0 = int(res.trace.time_ns[0]) if len(res.trace.time_ns) else 0
+        start_ns = dither_start_ns(res.summary, t0, inputs.time_ns[inputs.active])
+        row.update(run_scores(res.summary, res.trace.time_ns, res.trace.com, truth, start_ns))
         row["j_hat_scale"] = list(spec.j_hat_scale)
         for key in (
             "error_norm_mm",
