@@ -338,3 +338,23 @@ def test_aggregate_scores_on_a_known_table() -> None:
     assert s["b"]["coverage95"] is None and s["b"]["coverage_pairs"] == 0
     assert s["b"]["false_convergence"] == pytest.approx(0.25)  # run 2: converged, 3 mm off
     assert s["c"]["coverage95"] == pytest.approx(6 / 8)  # x: 0.5, 0.2 held; y: all four
+
+
+def test_plant_errors_toml_round_trip(tmp_path: Path) -> None:
+    """A scenario's plant errors survive its own TOML (the log's scenario record), and the
+    documented example file gives them."""
+    sc = dataclasses.replace(
+        builtin("transport", "on"),
+        plant_errors=PlantErrors(
+            inertia_scale=(1.3, 0.9, 1.1),
+            thrust_gains=(0.94, 1.0, 1.01, 1.0),
+            servo_offset=(0.004, -0.002),
+            imu_time_jitter=2e-4,
+        ),
+    )
+    path = tmp_path / "s.toml"
+    path.write_text(sc.to_toml())
+    assert load_scenario(path) == sc
+    example = load_scenario(Path(__file__).resolve().parents[1] / "docs/scenario-example.toml")
+    assert example.plant_errors.thrust_gains == (0.94, 1.0, 1.0, 1.0)
+    assert example.plant_errors.torque_bias == (0.02, 0.0, 0.0)
