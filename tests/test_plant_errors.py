@@ -358,3 +358,38 @@ def test_plant_errors_toml_round_trip(tmp_path: Path) -> None:
     example = load_scenario(Path(__file__).resolve().parents[1] / "docs/scenario-example.toml")
     assert example.plant_errors.thrust_gains == (0.94, 1.0, 1.0, 1.0)
     assert example.plant_errors.torque_bias == (0.02, 0.0, 0.0)
+
+
+def test_bench_cli_disturbances(tmp_path: Path) -> None:
+    """``--disturbances`` draws the plant errors into the table and ``--json`` carries the
+    scores per estimator; a bad name is one line."""
+    r = run_cli(
+        "bench",
+        "--runs",
+        "2",
+        "--seed",
+        "1",
+        "--duration",
+        "25",
+        "-e",
+        "kf",
+        "--disturbances",
+        "torque-bias,thrust-gains",
+        "--json",
+        "--out",
+        str(tmp_path),
+    )
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d["vary"] == ["payload", "noise", "torque-bias", "thrust-gains"]
+    s = d["scores"]["kf"]
+    assert s["runs"] == 2 and len(s["p95_error_mm"]) == 3 and len(s["p95_error_20s_mm"]) == 3
+    assert set(s) >= {"coverage95", "false_convergence"}
+    import pandas as pd
+
+    t = pd.read_csv(tmp_path / "runs.csv")
+    assert (t["pe_torque_bias_0"] != 0).all() and (t["pe_thrust_gains_0"] != 1).all()
+    assert (t["pe_inertia_scale_0"] == 1).all() and (t["thrust_scale"] == 1).all()
+    bad = run_cli("bench", "--runs", "1", "--disturbances", "wind", "--out", str(tmp_path))
+    assert bad.returncode == 2 and "wind" in bad.stderr and "Traceback" not in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
