@@ -19,8 +19,11 @@ identifies what the data can separate, in two linear least-squares steps over th
 
 Every regressor is averaged to about 100 Hz and passes the same zero-phase low-pass
 (2nd-order Butterworth at 8 Hz, forward-backward) before the gyro is differentiated, so every
-term sees the same filter. The rotor lag (which also absorbs an IMU-to-actuator delay) is
-found by a grid search on the residual with a parabolic refinement.
+term sees the same filter. The rotor lag and how late the IMU's stamps are against the
+actuators' (a pure delay) are found by a coordinate search on the residual (lag grid, delay grid
+at that lag, lag grid again), each with a parabolic refinement, on the middle two minutes of the
+flight. A servo's zero offset (true tilt = logged angle + d) enters both steps, to first order,
+through the regressors' derivatives by the servo angle.
 
 Intervals (:mod:`cubelog.replay.intervals`): HAC sandwich covariances from block scores, plus
 the propagated uncertainty of the gains (step 1's covariance, or the documented gain spread
@@ -73,19 +76,24 @@ IDENT_RATE_HZ = 100.0
 LOWPASS_HZ = 8.0
 """Corner of the zero-phase Butterworth low-pass."""
 LAG_GRID_S = (0.0, 0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.08)
-"""Rotor-lag (plus IMU delay) candidates, s."""
+"""Rotor-lag candidates, s."""
+DELAY_GRID_S = (0.0, 0.0025, 0.005, 0.0075, 0.01, 0.015, 0.02)
+"""Candidates for how late the IMU's stamps are against the actuators', s."""
 EDGE_S = 1.0
 """Trimmed at each end of the airborne part (the filters' edge transients), s."""
 MIN_FLIGHT_S = 5.0
 WARMUP_S = 2.0
 """Margin before and after a window of rows, for the lag and low-pass filters to settle, s."""
+SERVO_OFFSET_SD = 0.01
+"""Prior std of a servo's zero offset, rad."""
 LAG_WINDOW_S = 120.0
 """The rotor lag is searched on at most this much of the flight (its middle), s."""
 
 # Parameter layout of step 2.
 P_COM, P_J, P_JP, P_B = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
-N2 = 12
-N1 = 7  # step 1: four gains, three accelerometer biases
+P_SERVO = slice(12, 14)
+N2 = 14
+N1 = 9  # step 1: four gains, three accelerometer biases, two servo offsets
 
 
 @dataclass
@@ -96,6 +104,7 @@ class Regressors:
         time_ns: (n,) time of each row (the end of its averaging block).
         force: (n, 4, 3) filtered u_i F_i, N.
         moment: (n, 4, 3) filtered M_i F_i, N m.
+        dforce, dmoment: (n, 2, 3) their derivatives by each servo angle (per radian).
         gyro: (n, 3) filtered gyro, rad/s.
         dgyro: (n, 3) its derivative, rad/s^2.
         accel: (n, 3) filtered specific force, m/s^2, or None.
@@ -105,6 +114,8 @@ class Regressors:
     time_ns: npt.NDArray[np.int64]
     force: FloatArray
     moment: FloatArray
+    dforce: FloatArray
+    dmoment: FloatArray
     gyro: FloatArray
     dgyro: FloatArray
     accel: FloatArray | None
@@ -186,7 +197,25 @@ class Preparer:
         mid = (r.start + r.stop) // 2
         return slice(mid - want // 2, mid - want // 2 + want)
 
-    def regressors(self, lag_s: float, rows: slice | None = None) -> Regressors:
+    def imu(self, delay_s: float, r: slice) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+        """Filtered gyro, its derivative and the accelerometer over rows ``r``, for IMU stamps
+        that are late by ``delay_s`` against the actuators (the sample stamped t + delay
+        was taken at t), linearly interpolated."""
+        if delay_s == 0.0:
+            acc = None if self.accel is None else self.accel[r]
+            return self.gyro[r], self.dgyro[r], acc
+        x = np.arange(r.start, r.stop) + delay_s * self.fs
+        idx = np.arange(self.n)
+
+        def at(v: FloatArray) -> FloatArray:
+            return np.column_stack([np.interp(x, idx, v[:, j]) for j in range(v.shape[1])])
+
+        acc = None if self.accel is None else at(self.accel)
+        return at(self.gyro), at(self.dgyro), acc
+
+    def regressors(
+        self, lag_s: float, rows: slice | None = None, delay_s: float = 0.0
+    ) -> Regressors:
         """The regressors for a rotor lag of ``lag_s`` seconds, over ``rows`` (default: all
         usable rows; a window computes only what it needs, with a filter margin)."""
         r = self.rows if rows is None else rows
@@ -196,6 +225,8 @@ class Preparer:
         alpha = 1.0 if lag_s <= 0.0 else 1.0 - math.exp(-self.inputs.dt / lag_s)
         fo = np.empty((nw, 4, 3))
         mo = np.empty((nw, 4, 3))
+        dfo = np.empty((nw, 2, 3))
+        dmo = np.empty((nw, 2, 3))
         raw = slice(lo * self.dec, hi * self.dec)
         thruster_regressors(
             np.ascontiguousarray(self.inputs.thrust[raw]),
@@ -205,16 +236,26 @@ class Preparer:
             self.dec,
             fo,
             mo,
+            dfo,
+            dmo,
         )
-        both = _lowpass(np.concatenate([fo.reshape(nw, 12), mo.reshape(nw, 12)], 1), self.fs)
+        both = _lowpass(
+            np.concatenate(
+                [fo.reshape(nw, 12), mo.reshape(nw, 12), dfo.reshape(nw, 6), dmo.reshape(nw, 6)], 1
+            ),
+            self.fs,
+        )
         k = slice(r.start - lo, r.stop - lo)
+        gyro, dgyro, acc = self.imu(delay_s, r)
         return Regressors(
             self.time_ns[r],
             np.ascontiguousarray(both[k, :12].reshape(-1, 4, 3)),
-            np.ascontiguousarray(both[k, 12:].reshape(-1, 4, 3)),
-            self.gyro[r],
-            self.dgyro[r],
-            None if self.accel is None else self.accel[r],
+            np.ascontiguousarray(both[k, 12:24].reshape(-1, 4, 3)),
+            np.ascontiguousarray(both[k, 24:30].reshape(-1, 2, 3)),
+            np.ascontiguousarray(both[k, 30:36].reshape(-1, 2, 3)),
+            gyro,
+            dgyro,
+            acc,
             max(1, round(self.fs)),
         )
 
@@ -272,7 +313,9 @@ def _cross(v: FloatArray) -> FloatArray:
 
 
 def gains_design(reg: Regressors, mass: float, lever: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Step 1: Phi (n, 3, 7) and y (n, 3) of m (f - a_lever) = sum s_i u_i F_i + m b_a.
+    """Step 1: Phi (n, 3, 9) and y (n, 3) of m (f - a_lever) = sum s_i u_i F_i + m b_a + dF d.
+
+    d are the servos' zero offsets (true tilt = logged angle + d), to first order.
 
     The accelerometer sits at ``lever`` from the CoM (body, m): it measures the extra
     acceleration dw x r + w x (w x r) = ([dw]x + [w]x [w]x) r, removed from f.
@@ -283,16 +326,22 @@ def gains_design(reg: Regressors, mass: float, lever: FloatArray) -> tuple[Float
     phi[:, :, :4] = np.transpose(reg.force, (0, 2, 1))
     for j in range(3):
         phi[:, j, 4 + j] = mass
+    phi[:, :, 7:9] = np.transpose(reg.dforce, (0, 2, 1))
     w = _cross(reg.gyro)
     a_lever = np.einsum("kij,j->ki", _cross(reg.dgyro) + w @ w, lever)
     return phi, mass * (reg.accel - a_lever)
 
 
 def torque_design(
-    reg: Regressors, gains: FloatArray, j_hat: FloatArray
+    reg: Regressors, q: FloatArray, j_hat: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
-    """Step 2: Phi (n, 3, 12) and y (n, 3) of the torque balance (module docstring)."""
-    f = np.einsum("kij,i->kj", reg.force, gains)
+    """Step 2: Phi (n, 3, 14) and y (n, 3) of the torque balance (module docstring).
+
+    ``q`` holds step 1's nuisances: the four thrust gains and the two servo offsets (applied to
+    first order to the moment and the force).
+    """
+    gains, offset = q[:4], q[4:6]
+    f = np.einsum("kij,i->kj", reg.force, gains) + np.einsum("kij,i->kj", reg.dforce, offset)
     n = f.shape[0]
     phi = np.zeros((n, 3, N2))
     # p x F = -[F]x p
@@ -308,9 +357,14 @@ def torque_design(
     phi[:, 2, 7], phi[:, 2, 8] = dw[:, 0], dw[:, 1]
     for j in range(3):
         phi[:, j, 9 + j] = -1.0
+    phi[:, :, 12:14] = -np.transpose(reg.dmoment, (0, 2, 1))
     w = reg.gyro
     gyro_term = np.cross(w, w * j_hat)
-    y = np.einsum("kij,i->kj", reg.moment, gains) - gyro_term
+    y = (
+        np.einsum("kij,i->kj", reg.moment, gains)
+        + np.einsum("kij,i->kj", reg.dmoment, offset)
+        - gyro_term
+    )
     return phi, y
 
 
@@ -321,8 +375,8 @@ class IdentResult:
     reg: Regressors
     step1: Fit | None
     step2: Fit
-    gains: FloatArray
-    cov_gains: FloatArray
+    gains: FloatArray  # step 1's nuisances: four gains, two servo offsets
+    cov_gains: FloatArray  # (6, 6)
 
 
 IMU_POSITION = (0.0, 0.0, 0.0)
@@ -348,9 +402,17 @@ class IdentEstimator:
 
     def _priors(self, params: Params) -> tuple[FloatArray, FloatArray]:
         j_hat = np.asarray(params.esc.j_hat, dtype=np.float64)
-        mean = np.concatenate([np.asarray(params.esc.p0, float), j_hat, np.zeros(3), np.zeros(3)])
+        mean = np.concatenate(
+            [np.asarray(params.esc.p0, float), j_hat, np.zeros(3), np.zeros(3), np.zeros(2)]
+        )
         sd = np.concatenate(
-            [np.full(3, 0.1), 0.3 * j_hat, np.full(3, 0.01), np.full(3, UNMODELLED.torque_bias)]
+            [
+                np.full(3, 0.1),
+                0.3 * j_hat,
+                np.full(3, 0.01),
+                np.full(3, UNMODELLED.torque_bias),
+                np.full(2, SERVO_OFFSET_SD),
+            ]
         )
         return mean, sd
 
@@ -362,25 +424,34 @@ class IdentEstimator:
         w2: FloatArray | None,
         com: FloatArray,
         rows: slice | None = None,
+        delay: float = 0.0,
     ) -> IdentResult:
         params = prep.params
-        reg = prep.regressors(lag, rows)
+        reg = prep.regressors(lag, rows, delay)
         j_hat = np.asarray(params.esc.j_hat, dtype=np.float64)
         step1 = None
-        gains = np.ones(4)
-        cov_g = np.eye(4) * UNMODELLED.thrust_gain_rel**2
+        q = np.concatenate([np.ones(4), np.zeros(2)])
+        cov_q = np.diag(np.concatenate([np.full(4, UNMODELLED.thrust_gain_rel**2), np.zeros(2)]))
+        mean, sd = self._priors(params)
         if reg.accel is not None:
             lever = np.asarray(params_imu(params), dtype=np.float64) - com
             phi1, y1 = gains_design(reg, params.vehicle.mass, lever)
-            m1 = np.concatenate([np.ones(4), np.zeros(3)])
-            sd1 = np.concatenate([np.full(4, UNMODELLED.thrust_gain_rel), np.full(3, 0.5)])
+            m1 = np.concatenate([np.ones(4), np.zeros(5)])
+            sd1 = np.concatenate(
+                [
+                    np.full(4, UNMODELLED.thrust_gain_rel),
+                    np.full(3, 0.5),
+                    np.full(2, SERVO_OFFSET_SD),
+                ]
+            )
             step1 = _fit(phi1, y1, np.ones(3) if w1 is None else w1, reg.block, m1, sd1)
-            gains = step1.theta[:4]
-            cov_g = _hac_cov(step1)[:4, :4]
-        phi2, y2 = torque_design(reg, gains, j_hat)
-        mean, sd = self._priors(params)
+            pick = np.r_[0:4, 7:9]
+            q = step1.theta[pick]
+            cov_q = _hac_cov(step1)[np.ix_(pick, pick)]
+            sd[P_SERVO] = 1e-9  # known from step 1
+        phi2, y2 = torque_design(reg, q, j_hat)
         step2 = _fit(phi2, y2, np.ones(3) if w2 is None else w2, reg.block, mean, sd)
-        return IdentResult(reg, step1, step2, gains, cov_g)
+        return IdentResult(reg, step1, step2, q, cov_q)
 
     def run(self, inputs: ReplayInputs, params: Params, stride: int = 1) -> EstimatorOutput:
         """Identify the CoM and the nuisance parameters over the log.
@@ -423,13 +494,25 @@ class IdentEstimator:
         win = prep.window(LAG_WINDOW_S)
         frac = (win.stop - win.start) / (prep.rows.stop - prep.rows.start)
         p0 = np.asarray(params.esc.p0, dtype=np.float64)
+
+        def unit_costs(evs: list[IdentResult]) -> FloatArray:
+            """Each step's unit-weight cost relative to its best, summed."""
+            c2 = np.array([e.step2.cost for e in evs])
+            cost = c2 / max(float(c2.min()), 1e-300)
+            if evs[0].step1 is not None:
+                c1 = np.array([e.step1.cost for e in evs if e.step1 is not None])
+                cost = cost + c1 / max(float(c1.min()), 1e-300)
+            return cost
+
+        # coordinate search: the rotor lag, then the IMU delay at it, then the lag again
         evals0 = [self._evaluate(prep, float(lag), None, None, p0, win) for lag in grid]
-        c2 = np.array([e.step2.cost for e in evals0])
-        cost0 = c2 / max(float(c2.min()), 1e-300)
-        if evals0[0].step1 is not None:
-            c1 = np.array([e.step1.cost for e in evals0 if e.step1 is not None])
-            cost0 = cost0 + c1 / max(float(c1.min()), 1e-300)
-        k0 = int(np.argmin(cost0))
+        k0 = int(np.argmin(unit_costs(evals0)))
+        dgrid = np.asarray(DELAY_GRID_S, dtype=np.float64)
+        evd = [self._evaluate(prep, float(grid[k0]), None, None, p0, win, float(d)) for d in dgrid]
+        delay = _vertex(dgrid, unit_costs(evd))
+        if delay != 0.0:
+            evals0 = [self._evaluate(prep, float(lag), None, None, p0, win, delay) for lag in grid]
+            k0 = int(np.argmin(unit_costs(evals0)))
 
         def weights(e: IdentResult) -> tuple[FloatArray | None, FloatArray]:
             return (
@@ -442,7 +525,7 @@ class IdentEstimator:
         w1, w2 = weights(evals0[k0])
         com = evals0[k0].step2.theta[P_COM]
         for _ in range(2):
-            it = self._evaluate(prep, float(grid[k0]), w1, w2, com, win)
+            it = self._evaluate(prep, float(grid[k0]), w1, w2, com, win, delay)
             com = it.step2.theta[P_COM]
             w1, w2 = weights(it)
         if len(grid) >= 3:
@@ -450,26 +533,28 @@ class IdentEstimator:
             near = grid[lo : lo + 3]
         else:
             near = grid
-        evals = [self._evaluate(prep, float(lag), w1, w2, com, win) for lag in near]
+        evals = [self._evaluate(prep, float(lag), w1, w2, com, win, delay) for lag in near]
         costs = np.array([_total_cost(e) for e in evals])
-        lag, _, lag_var, dp_dlag = self._refine_lag(prep, near, evals, costs, w1, w2, com, win)
+        lag, _, lag_var, dp_dlag = self._refine_lag(
+            prep, near, evals, costs, w1, w2, com, win, delay
+        )
         lag_var *= frac  # the variance of the lag from the window, for the whole flight
         # the whole flight at that lag: one more fixed-point round, then the fit
-        it = self._evaluate(prep, lag, w1, w2, com)
+        it = self._evaluate(prep, lag, w1, w2, com, None, delay)
         com = it.step2.theta[P_COM]
         w1, w2 = weights(it)
-        best = self._evaluate(prep, lag, w1, w2, com)
+        best = self._evaluate(prep, lag, w1, w2, com, None, delay)
         cov_stat = _hac_cov(best.step2)
         inflation = _inflation(best.step2)
         # propagate the gains' and the lag's uncertainty to the CoM
         j_hat = np.asarray(params.esc.j_hat, dtype=np.float64)
-        jac = np.zeros((N2, 4))
-        for i in range(4):
+        jac = np.zeros((N2, 6))
+        for i in range(6):
             g = best.gains.copy()
-            g[i] += 0.01
+            g[i] += 0.01 if i < 4 else 0.001
             phi2, y2 = torque_design(best.reg, g, j_hat)
             th = _solve(best.step2, phi2, y2, w2, best.reg.block)
-            jac[:, i] = (th - best.step2.theta) / 0.01
+            jac[:, i] = (th - best.step2.theta) / (g[i] - best.gains[i])
         cov_gain_term = jac @ best.cov_gains @ jac.T
         lag_term = np.outer(dp_dlag, dp_dlag) * lag_var * inflation
         cov = cov_stat + cov_gain_term + lag_term
@@ -497,13 +582,17 @@ class IdentEstimator:
         th = best.step2.theta
         tb_trace = np.repeat(th[P_B][None, :], len(t_rows), axis=0)
         details: dict[str, Any] = {
-            "thrust_gains": [float(v) for v in best.gains],
+            "thrust_gains": [float(v) for v in best.gains[:4]],
             "thrust_gains_sd": [float(math.sqrt(max(best.cov_gains[i, i], 0.0))) for i in range(4)],
             "inertia_diag": [float(v) for v in th[P_J]],
             "inertia_products": [float(v) for v in th[P_JP]],
             "torque_bias": [float(v) for v in th[P_B]],
+            "servo_offset": [
+                float(v) for v in (th[P_SERVO] if best.step1 is None else best.gains[4:6])
+            ],
             "lag_s": float(lag),
             "lag_sd_s": float(math.sqrt(lag_var)),
+            "imu_delay_s": delay,
             "accel_bias": None if best.step1 is None else [float(v) for v in best.step1.theta[4:7]],
             "hac_inflation": float(inflation),
             "blocks": int(nb),
@@ -512,7 +601,7 @@ class IdentEstimator:
             f"ident: {len(best.reg.time_ns)} rows at {prep.fs:.0f} Hz ({nb} one-second blocks), "
             f"low-pass {min(LOWPASS_HZ, 0.3 * prep.fs):g} Hz zero phase; lag {1000 * lag:.1f} ms "
             f"(grid {', '.join(f'{1000 * v:g}' for v in self.lag_grid)} ms); gains ["
-            + ", ".join(f"{v:.4f}" for v in best.gains)
+            + ", ".join(f"{v:.4f}" for v in best.gains[:4])
             + "]; J diag ["
             + ", ".join(f"{v:.4g}" for v in th[P_J])
             + "] kg m^2; torque bias ["
@@ -541,6 +630,7 @@ class IdentEstimator:
         w2: FloatArray,
         com: FloatArray,
         rows: slice,
+        delay: float,
     ) -> tuple[float, IdentResult, float, FloatArray]:
         """The best lag (parabola through three neighbouring candidates), its variance and
         dp/dlag."""
@@ -553,7 +643,7 @@ class IdentEstimator:
             vertex = -c1 / (2 * c2)
             if grid[0] <= vertex <= grid[-1]:
                 lag = float(vertex)
-        best = self._evaluate(prep, lag, w1, w2, com, rows)
+        best = self._evaluate(prep, lag, w1, w2, com, rows, delay)
         if _total_cost(best) > costs[k]:
             lag, best = float(grid[k]), evals[k]
         # the cost is chi^2 in white units: var(lag) = 2 / cost'' (the caller inflates it for
@@ -562,6 +652,18 @@ class IdentEstimator:
         lag_var = min(lag_var, 4 * UNMODELLED.lag_s**2)
         dp = (evals[2].step2.theta - evals[0].step2.theta) / (grid[2] - grid[0])
         return lag, best, float(lag_var), np.asarray(dp)
+
+
+def _vertex(grid: FloatArray, costs: FloatArray) -> float:
+    """The minimum of the parabola through the best grid point and its neighbours (the best
+    grid point itself at an edge or without curvature)."""
+    k = int(np.argmin(costs))
+    if k == 0 or k == len(grid) - 1:
+        return float(grid[k])
+    c2, c1, _ = np.polyfit(grid[k - 1 : k + 2], costs[k - 1 : k + 2], 2)
+    if c2 <= 0:
+        return float(grid[k])
+    return float(np.clip(-c1 / (2 * c2), grid[k - 1], grid[k + 1]))
 
 
 def _total_cost(e: IdentResult) -> float:

@@ -26,8 +26,11 @@ def thruster_regressors(
     dec: int,
     force_out: FloatArray,
     moment_out: FloatArray,
+    dforce_out: FloatArray,
+    dmoment_out: FloatArray,
 ) -> None:
-    """Block means of u_i F_i and M_i F_i for the lagged thrust F_i.
+    """Block means of u_i F_i and M_i F_i for the lagged thrust F_i, and of their derivatives
+    with respect to each servo angle (for a servo zero offset).
 
     Args:
         thrust: (N, 4) thrust commands, N.
@@ -37,6 +40,8 @@ def thruster_regressors(
         dec: Samples per block.
         force_out: (N // dec, 4, 3) output, N.
         moment_out: (N // dec, 4, 3) output, N m (about the body origin).
+        dforce_out: (N // dec, 2, 3) output: d/d theta_j of sum_i u_i F_i, N/rad.
+        dmoment_out: (N // dec, 2, 3) output: d/d theta_j of sum_i M_i F_i, N m/rad.
     """
     r = geo[0]
     l = geo[1]
@@ -49,6 +54,8 @@ def thruster_regressors(
     for b in range(nd):
         acc_f = np.zeros((4, 3))
         acc_m = np.zeros((4, 3))
+        acc_df = np.zeros((2, 3))
+        acc_dm = np.zeros((2, 3))
         for k in range(b * dec, (b + 1) * dec):
             for i in range(4):
                 f[i] += alpha * (thrust[k, i] - f[i])
@@ -75,10 +82,26 @@ def thruster_regressors(
             acc_m[3, 0] += (-r * c2 + xi * s2) * f[3]
             acc_m[3, 1] += l * s2 * f[3]
             acc_m[3, 2] += (r * s2 + xi * c2) * f[3]
+            f13 = f[0] + f[2]
+            f24 = f[1] + f[3]
+            acc_df[0, 1] += c1 * f13
+            acc_df[0, 2] += s1 * f13
+            acc_df[1, 0] -= c2 * f24
+            acc_df[1, 2] += s2 * f24
+            acc_dm[0, 0] += -l * c1 * f13
+            acc_dm[0, 1] += (-r * s1 + xi * c1) * f[0] + (r * s1 + xi * c1) * f[2]
+            acc_dm[0, 2] += (r * c1 + xi * s1) * f[0] + (-r * c1 + xi * s1) * f[2]
+            acc_dm[1, 0] += (-r * s2 + xi * c2) * f[1] + (r * s2 + xi * c2) * f[3]
+            acc_dm[1, 1] += l * c2 * f24
+            acc_dm[1, 2] += (-r * c2 - xi * s2) * f[1] + (r * c2 - xi * s2) * f[3]
         for i in range(4):
             for j in range(3):
                 force_out[b, i, j] = acc_f[i, j] * inv
                 moment_out[b, i, j] = acc_m[i, j] * inv
+        for i in range(2):
+            for j in range(3):
+                dforce_out[b, i, j] = acc_df[i, j] * inv
+                dmoment_out[b, i, j] = acc_dm[i, j] * inv
 
 
 @njit(cache=True)
