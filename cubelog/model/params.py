@@ -336,8 +336,10 @@ def dumps_toml(table: dict[str, Any]) -> str:
     def value(v: Any) -> str:
         if isinstance(v, bool):
             return "true" if v else "false"
-        if isinstance(v, int | float):
-            return repr(v)
+        if isinstance(v, int):
+            return repr(int(v))
+        if isinstance(v, float):  # numpy's float64 is a float whose repr is not TOML
+            return repr(float(v))
         if isinstance(v, str):
             return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
         if isinstance(v, list):
