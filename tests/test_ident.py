@@ -51,9 +51,13 @@ def _with(base: Scenario, change: dict[str, Any]) -> Scenario:
 
 
 def _fly(sc: Scenario, drop: tuple[str, ...] = ()) -> tuple[FlightLog, np.ndarray]:
+    """Fly a scenario into an in-memory log; ``drop`` removes fields whose names start so."""
     res = simulate(sc)
     assert not res.crashed
-    topics = {t.name: t for t in sim_topics(res) if t.name not in drop}
+    topics = {}
+    for t in sim_topics(res):
+        cols = {k: v for k, v in t.columns.items() if not k.startswith(drop)}
+        topics[t.name] = dataclasses.replace(t, columns=cols) if drop else t
     log = FlightLog.from_parsed(ParsedLog("sim", "memory", topics, sim_meta(res)))
     return log, np.asarray(res.mass.com)
 
@@ -104,28 +108,31 @@ def test_without_accelerometer_wider_but_honest() -> None:
     """No accelerometer: the gains cannot be identified; the interval grows and says why."""
     sc = _with(_base("hover-com", 60.0), {"plant_errors": {"thrust_gains": (0.97, 1, 1, 1)}})
     with_acc, truth = _fly(sc)
-    without, _ = _fly(sc, drop=("/imu/accel",))
+    without, _ = _fly(sc, drop=("linear_acceleration",))
     assert without.signal("accel") is None
     a = replay(with_acc, "ident", truth="none").summary
     b = replay(without, "ident", truth="none").summary
     assert any("no accelerometer" in w for w in b["warnings"])
-    ci_a, ci_b = np.array(a["ci95_mm"]), np.array(b["ci95_mm"])
-    assert np.all(ci_b[:2] > ci_a[:2]), (ci_a, ci_b)
-    com_b = np.array([np.nan if c is None else c for c in b["com"]])
-    err_b = np.abs(com_b - truth) * 1000.0
-    ok = np.isfinite(err_b)
-    assert np.all(err_b[ok] <= ci_b[ok]), (err_b, ci_b)
+    for i, axis in enumerate("xyz"):
+        if b["ci95_mm"][i] is None:  # wider than the 5 mm gate: unobservable, and says so
+            assert b["com"][i] is None
+            assert any(w.startswith(f"{axis} of the CoM is not observable") for w in b["warnings"])
+            continue
+        assert b["ci95_mm"][i] > a["ci95_mm"][i], (a["ci95_mm"], b["ci95_mm"])
+        assert abs(b["com"][i] - truth[i]) * 1000.0 <= b["ci95_mm"][i]
+    assert b["ci95_mm"].count(None) < 3  # z (from the lateral dither) survives
 
 
 def test_without_dither_z_unobservable() -> None:
     """A hover flown without the dither: x and y with an interval, z unobservable with why."""
     log, truth = _fly(dataclasses.replace(builtin("hover-com", esc="off"), duration=40.0, seed=6))
     s = replay(log, "ident", truth="none").summary
-    assert s["observable"][2] is False and s["com"][2] is None and s["ci95_mm"][2] is None
+    assert s["observable"] == [True, True, False]
+    assert s["com"][2] is None and s["ci95_mm"][2] is None
     assert any(w.startswith("z of the CoM is not observable") for w in s["warnings"])
+    assert any("no vertical force variation" in w for w in s["warnings"])
     for i in (0, 1):
-        if s["observable"][i]:
-            assert abs(s["com"][i] - truth[i]) * 1000 <= s["ci95_mm"][i]
+        assert abs(s["com"][i] - truth[i]) * 1000 <= s["ci95_mm"][i] < 5.0
 
 
 def test_truth_none_esc_not_converged_on_short_hover() -> None:

@@ -59,6 +59,7 @@ from cubelog.replay.inputs import ReplayInputs
 from cubelog.replay.intervals import (
     OBSERVABLE_CI95_M,
     UNMODELLED,
+    block_sums,
     cumulative_hac_meat,
     hac_meat,
     half_width,
@@ -84,6 +85,8 @@ EDGE_S = 1.0
 MIN_FLIGHT_S = 5.0
 WARMUP_S = 2.0
 """Margin before and after a window of rows, for the lag and low-pass filters to settle, s."""
+MIN_EXCITATION_N = 0.1
+"""Least std of the force variation (vertical for x, y and the nuisances; lateral for z), N."""
 SERVO_OFFSET_SD = 0.01
 """Prior std of a servo's zero offset, rad."""
 LAG_WINDOW_S = 120.0
@@ -133,6 +136,7 @@ class Fit:
     prior_rhs: FloatArray  # (p,)
     cost: float  # weighted SSR
     resid_sd: FloatArray  # (3,) robust residual std
+    colour: FloatArray  # (3,) long-run over white variance of the residual (>= 1)
 
 
 def _lowpass(x: FloatArray, fs: float) -> FloatArray:
@@ -296,11 +300,14 @@ def _fit(
     theta = np.linalg.solve(a + prec, b + rhs0)
     cost = float(max(yy - 2.0 * theta @ b + theta @ a @ theta, 0.0))
     sd = np.ones(3)
+    colour = np.ones(3)
     if robust:
         res = y - np.einsum("kli,i->kl", phi, theta)
         med = np.median(res, axis=0)
         sd = 1.482602218505602 * np.median(np.abs(res - med), axis=0)
-    return Fit(np.asarray(theta), a_b, b_b, prec, rhs0, cost, np.maximum(sd, 1e-12))
+        g = block_sums(res, block)
+        colour = np.maximum(np.diag(hac_meat(g)) / np.maximum(np.sum(res**2, axis=0), 1e-300), 1.0)
+    return Fit(np.asarray(theta), a_b, b_b, prec, rhs0, cost, np.maximum(sd, 1e-12), colour)
 
 
 def _cross(v: FloatArray) -> FloatArray:
@@ -399,6 +406,7 @@ class IdentEstimator:
 
     def __init__(self, lag_grid: tuple[float, ...] = LAG_GRID_S) -> None:
         self.lag_grid = lag_grid
+        self._hover_only = False
 
     def _priors(self, params: Params) -> tuple[FloatArray, FloatArray]:
         j_hat = np.asarray(params.esc.j_hat, dtype=np.float64)
@@ -433,7 +441,12 @@ class IdentEstimator:
         q = np.concatenate([np.ones(4), np.zeros(2)])
         cov_q = np.diag(np.concatenate([np.full(4, UNMODELLED.thrust_gain_rel**2), np.zeros(2)]))
         mean, sd = self._priors(params)
-        if reg.accel is not None:
+        if self._hover_only:
+            # no exogenous vertical force variation: what the data say about J, b and the gains
+            # is the closed loop's reaction, not the vehicle; they stay at their priors, whose
+            # uncertainty run() adds to the interval
+            sd[P_J] = sd[P_JP] = sd[P_B] = 1e-9
+        if reg.accel is not None and not self._hover_only:
             lever = np.asarray(params_imu(params), dtype=np.float64) - com
             phi1, y1 = gains_design(reg, params.vehicle.mass, lever)
             m1 = np.concatenate([np.ones(4), np.zeros(5)])
@@ -449,6 +462,8 @@ class IdentEstimator:
             q = step1.theta[pick]
             cov_q = _hac_cov(step1)[np.ix_(pick, pick)]
             sd[P_SERVO] = 1e-9  # known from step 1
+        elif self._hover_only:
+            sd[P_SERVO] = 1e-9
         phi2, y2 = torque_design(reg, q, j_hat)
         step2 = _fit(phi2, y2, np.ones(3) if w2 is None else w2, reg.block, mean, sd)
         return IdentResult(reg, step1, step2, q, cov_q)
@@ -492,6 +507,10 @@ class IdentEstimator:
         # the residuals there, 3. the weighted costs around it for the parabola and lag_var
         grid = np.asarray(self.lag_grid, dtype=np.float64)
         win = prep.window(LAG_WINDOW_S)
+        f_win = prep.regressors(0.0, win).force.sum(axis=1)
+        exc = np.std(f_win - f_win.mean(axis=0), axis=0)
+        exc_vertical, exc_lateral = float(exc[2]), float(np.hypot(exc[0], exc[1]))
+        self._hover_only = exc_vertical < MIN_EXCITATION_N
         frac = (win.stop - win.start) / (prep.rows.stop - prep.rows.start)
         p0 = np.asarray(params.esc.p0, dtype=np.float64)
 
@@ -515,9 +534,11 @@ class IdentEstimator:
             k0 = int(np.argmin(unit_costs(evals0)))
 
         def weights(e: IdentResult) -> tuple[FloatArray | None, FloatArray]:
+            """1 / (residual variance x its colour): the data's effective information, so that
+            the priors keep their weight where coloured residuals carry little of it."""
             return (
-                None if e.step1 is None else 1.0 / e.step1.resid_sd**2,
-                1.0 / e.step2.resid_sd**2,
+                None if e.step1 is None else 1.0 / (e.step1.resid_sd**2 * e.step1.colour),
+                1.0 / (e.step2.resid_sd**2 * e.step2.colour),
             )
 
         # the lever arm depends on the CoM, the weights on the residuals: two fixed-point
@@ -558,6 +579,25 @@ class IdentEstimator:
         cov_gain_term = jac @ best.cov_gains @ jac.T
         lag_term = np.outer(dp_dlag, dp_dlag) * lag_var * inflation
         cov = cov_stat + cov_gain_term + lag_term
+        if self._hover_only:
+            phi2, y2 = torque_design(best.reg, best.gains, j_hat)
+            for j in range(3):
+                for dy, size in (
+                    (np.eye(3)[j][None, :] * np.ones((len(y2), 1)), UNMODELLED.torque_bias),
+                    (
+                        np.outer(best.reg.dgyro[:, j], np.eye(3)[j]),
+                        UNMODELLED.inertia_rel * j_hat[j],
+                    ),
+                ):
+                    th = _solve(best.step2, phi2, y2 + size * dy, w2, best.reg.block)
+                    d = th - best.step2.theta
+                    cov = cov + np.outer(d, d)
+                    cov_gain_term = cov_gain_term + np.outer(d, d)
+            warnings.append(
+                f"ident: no vertical force variation ({exc_vertical:.3g} N, needs "
+                f"{MIN_EXCITATION_N:g}): x and y from the hover torque balance, with the "
+                "torque bias, inertia and thrust gains at their documented sizes in the interval"
+            )
         nb = best.step2.a_blocks.shape[0]
         ci_final = half_width(cov[P_COM, P_COM], nb - 1)
         # growing-window trace, one row per block
@@ -568,6 +608,9 @@ class IdentEstimator:
         com[-1] = best.step2.theta[P_COM]
         ci[-1] = ci_final
         obs = tuple(bool(np.isfinite(c) and c <= OBSERVABLE_CI95_M) for c in ci_final)
+        if exc_lateral < MIN_EXCITATION_N:
+            obs = (obs[0], obs[1], False)
+            ci_final[2] = np.inf
         for i, a in enumerate("xyz"):
             if not obs[i]:
                 warnings.append(
