@@ -54,9 +54,11 @@ from cubelog.replay.ident_kernel import (
     blocked_normal_equations,
     filtfilt_rows,
     thruster_regressors,
+    torque_rows,
 )
 from cubelog.replay.inputs import ReplayInputs
 from cubelog.replay.intervals import (
+    BLOCK_S,
     OBSERVABLE_CI95_M,
     UNMODELLED,
     block_sums,
@@ -175,6 +177,7 @@ class Preparer:
         acc = inputs.accel
         self.accel = None if acc is None or n <= 8 else _lowpass(mean(acc), self.fs)
         self.rows = self._usable_rows()
+        self._cache: dict[tuple[float, int, int], tuple[FloatArray, ...]] = {}
 
     def _usable_rows(self) -> slice:
         """The airborne rows (total thrust at least half the weight), less the filter edges."""
@@ -217,12 +220,10 @@ class Preparer:
         acc = None if self.accel is None else at(self.accel)
         return at(self.gyro), at(self.dgyro), acc
 
-    def regressors(
-        self, lag_s: float, rows: slice | None = None, delay_s: float = 0.0
-    ) -> Regressors:
-        """The regressors for a rotor lag of ``lag_s`` seconds, over ``rows`` (default: all
-        usable rows; a window computes only what it needs, with a filter margin)."""
-        r = self.rows if rows is None else rows
+    def _actuators(
+        self, lag_s: float, r: slice
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """The filtered actuator regressors over rows ``r`` (computed with a filter margin)."""
         margin = round(WARMUP_S * self.fs)
         lo, hi = max(0, r.start - margin), min(self.n, r.stop + margin)
         nw = hi - lo
@@ -250,17 +251,36 @@ class Preparer:
             self.fs,
         )
         k = slice(r.start - lo, r.stop - lo)
-        gyro, dgyro, acc = self.imu(delay_s, r)
-        return Regressors(
-            self.time_ns[r],
+        return (
             np.ascontiguousarray(both[k, :12].reshape(-1, 4, 3)),
             np.ascontiguousarray(both[k, 12:24].reshape(-1, 4, 3)),
             np.ascontiguousarray(both[k, 24:30].reshape(-1, 2, 3)),
             np.ascontiguousarray(both[k, 30:36].reshape(-1, 2, 3)),
+        )
+
+    def regressors(
+        self, lag_s: float, rows: slice | None = None, delay_s: float = 0.0
+    ) -> Regressors:
+        """The regressors for a rotor lag of ``lag_s`` seconds, over ``rows`` (default: all
+        usable rows; a window computes only what it needs, with a filter margin)."""
+        r = self.rows if rows is None else rows
+        key = (lag_s, r.start, r.stop)
+        if key not in self._cache:
+            if len(self._cache) > 24:
+                self._cache.clear()
+            self._cache[key] = self._actuators(lag_s, r)
+        fo, mo, dfo, dmo = self._cache[key]
+        gyro, dgyro, acc = self.imu(delay_s, r)
+        return Regressors(
+            self.time_ns[r],
+            fo,
+            mo,
+            dfo,
+            dmo,
             gyro,
             dgyro,
             acc,
-            max(1, round(self.fs)),
+            max(1, round(BLOCK_S * self.fs)),
         )
 
 
@@ -347,30 +367,20 @@ def torque_design(
     ``q`` holds step 1's nuisances: the four thrust gains and the two servo offsets (applied to
     first order to the moment and the force).
     """
-    gains, offset = q[:4], q[4:6]
-    f = np.einsum("kij,i->kj", reg.force, gains) + np.einsum("kij,i->kj", reg.dforce, offset)
-    n = f.shape[0]
-    phi = np.zeros((n, 3, N2))
-    # p x F = -[F]x p
-    phi[:, 0, 1], phi[:, 0, 2] = f[:, 2], -f[:, 1]
-    phi[:, 1, 0], phi[:, 1, 2] = -f[:, 2], f[:, 0]
-    phi[:, 2, 0], phi[:, 2, 1] = f[:, 1], -f[:, 0]
-    dw = reg.dgyro
-    for j in range(3):
-        phi[:, j, 3 + j] = dw[:, j]
-    # products of inertia (Jxy, Jxz, Jyz)
-    phi[:, 0, 6], phi[:, 0, 7] = dw[:, 1], dw[:, 2]
-    phi[:, 1, 6], phi[:, 1, 8] = dw[:, 0], dw[:, 2]
-    phi[:, 2, 7], phi[:, 2, 8] = dw[:, 0], dw[:, 1]
-    for j in range(3):
-        phi[:, j, 9 + j] = -1.0
-    phi[:, :, 12:14] = -np.transpose(reg.dmoment, (0, 2, 1))
-    w = reg.gyro
-    gyro_term = np.cross(w, w * j_hat)
-    y = (
-        np.einsum("kij,i->kj", reg.moment, gains)
-        + np.einsum("kij,i->kj", reg.dmoment, offset)
-        - gyro_term
+    n = reg.force.shape[0]
+    phi = np.empty((n, 3, N2))
+    y = np.empty((n, 3))
+    torque_rows(
+        reg.force,
+        reg.moment,
+        reg.dforce,
+        reg.dmoment,
+        np.ascontiguousarray(reg.gyro),
+        np.ascontiguousarray(reg.dgyro),
+        np.ascontiguousarray(q, dtype=np.float64),
+        np.ascontiguousarray(j_hat, dtype=np.float64),
+        phi,
+        y,
     )
     return phi, y
 
@@ -527,9 +537,12 @@ class IdentEstimator:
         evals0 = [self._evaluate(prep, float(lag), None, None, p0, win) for lag in grid]
         k0 = int(np.argmin(unit_costs(evals0)))
         dgrid = np.asarray(DELAY_GRID_S, dtype=np.float64)
-        evd = [self._evaluate(prep, float(grid[k0]), None, None, p0, win, float(d)) for d in dgrid]
-        delay = _vertex(dgrid, unit_costs(evd))
-        if delay != 0.0:
+        delay = 0.0
+        for _ in range(2):  # two rounds: the lag and the delay trade off against each other
+            evd = [
+                self._evaluate(prep, float(grid[k0]), None, None, p0, win, float(d)) for d in dgrid
+            ]
+            delay = _vertex(dgrid, unit_costs(evd))
             evals0 = [self._evaluate(prep, float(lag), None, None, p0, win, delay) for lag in grid]
             k0 = int(np.argmin(unit_costs(evals0)))
 
@@ -641,7 +654,8 @@ class IdentEstimator:
             "blocks": int(nb),
         }
         notes = [
-            f"ident: {len(best.reg.time_ns)} rows at {prep.fs:.0f} Hz ({nb} one-second blocks), "
+            f"ident: {len(best.reg.time_ns)} rows at {prep.fs:.0f} Hz "
+            f"({nb} blocks of {BLOCK_S:g} s), "
             f"low-pass {min(LOWPASS_HZ, 0.3 * prep.fs):g} Hz zero phase; lag {1000 * lag:.1f} ms "
             f"(grid {', '.join(f'{1000 * v:g}' for v in self.lag_grid)} ms); gains ["
             + ", ".join(f"{v:.4f}" for v in best.gains[:4])

@@ -185,3 +185,63 @@ def filtfilt_rows(x: FloatArray, c: FloatArray, zi: FloatArray, padlen: int) -> 
         for k in range(n):
             out[r, k] = bwd[m - 1 - padlen - k]
     return out
+
+
+@njit(cache=True)
+def torque_rows(
+    force: FloatArray,
+    moment: FloatArray,
+    dforce: FloatArray,
+    dmoment: FloatArray,
+    gyro: FloatArray,
+    dgyro: FloatArray,
+    q: FloatArray,
+    j_hat: FloatArray,
+    phi: FloatArray,
+    y: FloatArray,
+) -> None:
+    """The torque-balance regressors of :func:`cubelog.replay.ident.torque_design`, compiled.
+
+    ``phi`` (n, 3, 14) is filled in full, ``y`` (n, 3) too; ``q`` = four gains, two offsets.
+    """
+    n = force.shape[0]
+    phi[:] = 0.0
+    f = np.empty(3)
+    mv = np.empty(3)
+    for k in range(n):
+        for j in range(3):
+            a = 0.0
+            b = 0.0
+            for i in range(4):
+                a += force[k, i, j] * q[i]
+                b += moment[k, i, j] * q[i]
+            for i in range(2):
+                a += dforce[k, i, j] * q[4 + i]
+                b += dmoment[k, i, j] * q[4 + i]
+            f[j] = a
+            mv[j] = b
+        phi[k, 0, 1] = f[2]
+        phi[k, 0, 2] = -f[1]
+        phi[k, 1, 0] = -f[2]
+        phi[k, 1, 2] = f[0]
+        phi[k, 2, 0] = f[1]
+        phi[k, 2, 1] = -f[0]
+        dw0, dw1, dw2 = dgyro[k, 0], dgyro[k, 1], dgyro[k, 2]
+        phi[k, 0, 3] = dw0
+        phi[k, 1, 4] = dw1
+        phi[k, 2, 5] = dw2
+        phi[k, 0, 6] = dw1
+        phi[k, 0, 7] = dw2
+        phi[k, 1, 6] = dw0
+        phi[k, 1, 8] = dw2
+        phi[k, 2, 7] = dw0
+        phi[k, 2, 8] = dw1
+        for j in range(3):
+            phi[k, j, 9 + j] = -1.0
+            for i in range(2):
+                phi[k, j, 12 + i] = -dmoment[k, i, j]
+        w0, w1, w2 = gyro[k, 0], gyro[k, 1], gyro[k, 2]
+        h0, h1, h2 = w0 * j_hat[0], w1 * j_hat[1], w2 * j_hat[2]
+        y[k, 0] = mv[0] - (w1 * h2 - w2 * h1)
+        y[k, 1] = mv[1] - (w2 * h0 - w0 * h2)
+        y[k, 2] = mv[2] - (w0 * h1 - w1 * h0)

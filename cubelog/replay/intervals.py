@@ -28,10 +28,11 @@ import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
 
-BLOCK_S = 1.0
-"""Length of the score blocks, s."""
+BLOCK_S = 3.0
+"""Length of the score blocks, s: longer than a period of the slower dither (2.1 s at 3 rad/s),
+so that a block's scores do not cancel within a dither period."""
 HAC_LAGS = 2
-"""Neighbouring blocks in the Bartlett kernel (covers correlations up to about 3 s)."""
+"""Neighbouring blocks in the Bartlett kernel (covers correlations up to about 9 s)."""
 OBSERVABLE_CI95_M = 0.005
 """An axis is observable once its 95 % half-width is at most this, m."""
 CONVERGED_CI95_M = 0.002

@@ -27,6 +27,7 @@ from cubelog.model.params import Params
 from cubelog.replay.ident import Preparer, _cross
 from cubelog.replay.inputs import ReplayInputs
 from cubelog.replay.intervals import (
+    BLOCK_S,
     OBSERVABLE_CI95_M,
     UNMODELLED,
     cumulative_hac_meat,
@@ -145,7 +146,7 @@ def fixed_model_ci(
     out = np.where(idx[:, None] >= 0, ci_b[np.maximum(idx, 0)], np.nan)
     left = [k for k in ("torque_bias", "inertia") if k not in identified]
     note = (
-        f"95 % interval: HAC over {nb} one-second blocks plus the unmodelled "
+        f"95 % interval: HAC over {nb} blocks of {BLOCK_S:g} s plus the unmodelled "
         + ", ".join([*left, "thrust gains", "lag"])
         + f" at their documented sizes (rotor lag {1000 * lag:g} ms)"
     )
