@@ -7,21 +7,52 @@ Notebook API (imported on first use, so that ``import cubelog`` stays light)::
     esc = cubelog.replay(log, "esc")
     cmp = cubelog.compare(log, ["esc", "kf"])
     cubelog.report(log, out="flight.html")
+
+``cubelog.replay`` and ``cubelog.compare`` are these functions whatever was imported first,
+although subpackages of the same names exist: importing a subpackage makes Python set the
+package attribute of its name to the subpackage (``setattr(cubelog, "replay", module)``), which
+would shadow the function. The package's module type refuses exactly that assignment (the
+design of scientific-python/lazy-loader's ``_ShadowGuardModule``), so the subpackages are
+reached with ``from cubelog.replay import ...`` or ``importlib.import_module``, and
+``cubelog.replay`` stays the function.
 """
 
 from __future__ import annotations
 
-from typing import Any
+import sys
+import types
+from typing import TYPE_CHECKING, Any
 
 __version__ = "0.1.0"
 
 _API = ("load", "simulate", "replay", "compare", "report")
-__all__ = ["__version__", *_API]
+__all__ = ["__version__", "compare", "load", "replay", "report", "simulate"]
+
+if TYPE_CHECKING:
+    from cubelog.api import compare, load, replay, report, simulate
+
+
+class _ApiFirstModule(types.ModuleType):
+    """The ``cubelog`` package: an API function wins over the subpackage of the same name."""
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name in _API and value is sys.modules.get(f"{self.__name__}.{name}"):
+            return  # the import system binding the subpackage: keep the function
+        super().__setattr__(name, value)
 
 
 def __getattr__(name: str) -> Any:
     if name in _API:
         from cubelog import api
 
-        return getattr(api, name)
+        func = getattr(api, name)
+        globals()[name] = func
+        return func
     raise AttributeError(f"module 'cubelog' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_API})
+
+
+sys.modules[__name__].__class__ = _ApiFirstModule
