@@ -3,10 +3,15 @@
 The input: the hover-com scenario (150 s at 1 kHz, seed 1) simulated, written as MCAP, read back
 with ``cubelog.log.load`` and turned into replay inputs with ``build_inputs`` (or ``--log PATH``).
 
+Both paths of each comparison are timed alike: one warm-up call first (it imports filterpy and
+loads numba's compiled kernel from its cache), then the best of ``--repeat`` calls (default 3)
+on the same samples.
+
 - filterpy KF: ``KalmanFilter`` predict + update with H set per step, timed on a prefix
-  (``--prefix``, default 20 000 samples: the whole log would take about 5 s on its own);
-- numba KF: :func:`cubelog.replay.kf_kernel.kf_run` on the whole log (warm, best of 5), and on
-  the same prefix for the difference to filterpy (max abs over com, sigma and innovation);
+  (``--prefix``, default 20 000 samples: the whole log would take about 5 s per call);
+- numba KF: :func:`cubelog.replay.kf_kernel.kf_run` on the same prefix (the speedup, and the
+  difference to filterpy: max abs over com, sigma and innovation), and on the whole log
+  (steps/s);
 - EKF: the 9-state augmented filter on the decimated measurement (every 10th sample), numba and
   filterpy's ``ExtendedKalmanFilter`` on the whole decimated log;
 - batch: the whole :class:`BatchEstimator` run (samples/s);
@@ -68,6 +73,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--log", help="a log to replay instead of a fresh hover-com simulation")
     ap.add_argument("--prefix", type=int, default=20000, help="samples for filterpy's KF")
+    ap.add_argument("--repeat", type=int, default=3, help="timed calls per path (best kept)")
     args = ap.parse_args()
 
     from cubelog.replay.ekf import EkfEstimator, ekf_filterpy, ekf_numba
@@ -91,13 +97,17 @@ def main() -> None:
     npre = min(args.prefix, n)
     f_pre, y_pre = meas.force[:npre], meas.y[:npre]
 
-    kf_numba(x0, p0, q, r, f_pre[:10], y_pre[:10])  # compile / load the cache
-    t_fp, ref = best_of(lambda: kf_filterpy(x0, p0, q, r, f_pre, y_pre), 1)
-    t_nb_pre, fast_pre = best_of(lambda: kf_numba(x0, p0, q, r, f_pre, y_pre), 5)
-    t_nb, _ = best_of(lambda: kf_numba(x0, p0, q, r, meas.force, meas.y), 5)
+    rep = max(1, args.repeat)
+    # warm-up of both paths alike: filterpy's import, numba's kernel from its cache
+    kf_numba(x0, p0, q, r, f_pre[:10], y_pre[:10])
+    kf_filterpy(x0, p0, q, r, f_pre[:10], y_pre[:10])
+    t_fp, ref = best_of(lambda: kf_filterpy(x0, p0, q, r, f_pre, y_pre), rep)
+    t_nb_pre, fast_pre = best_of(lambda: kf_numba(x0, p0, q, r, f_pre, y_pre), rep)
+    t_nb, _ = best_of(lambda: kf_numba(x0, p0, q, r, meas.force, meas.y), rep)
     diff = max(float(np.max(np.abs(a - b))) for a, b in zip(fast_pre, ref, strict=True))
     fp_rate = npre / t_fp
     nb_rate = n / t_nb
+    speedup = t_fp / t_nb_pre  # same prefix, both warm, best of rep
 
     ekf = EkfEstimator()
     _, dw, fo, tg = ekf.prepare(inputs, params)
@@ -108,8 +118,9 @@ def main() -> None:
     eq = np.repeat([DEFAULT_Q_DENSITY, 1e-6, 1e-5], 3) ** 2 * inputs.dt * ekf.decimate
     er, _ = residual_noise(fo, jhat * dw - tg)
     ekf_numba(ex0, ep0, eq, er, dw[:10], fo[:10], tg[:10])
-    t_efp, eref = best_of(lambda: ekf_filterpy(ex0, ep0, eq, er, dw, fo, tg), 1)
-    t_enb, efast = best_of(lambda: ekf_numba(ex0, ep0, eq, er, dw, fo, tg), 3)
+    ekf_filterpy(ex0, ep0, eq, er, dw[:10], fo[:10], tg[:10])
+    t_efp, eref = best_of(lambda: ekf_filterpy(ex0, ep0, eq, er, dw, fo, tg), rep)
+    t_enb, efast = best_of(lambda: ekf_numba(ex0, ep0, eq, er, dw, fo, tg), rep)
     ediff = max(float(np.max(np.abs(a - b))) for a, b in zip(efast, eref, strict=True))
 
     runs = {}
@@ -126,9 +137,9 @@ def main() -> None:
     print(f"input: {what}: {n} samples at {1 / inputs.dt:g} Hz")
     print(f"{'path':<44} {'steps/s':>14} {'max abs diff':>14}")
     rows = [
-        (f"filterpy KalmanFilter (prefix {npre})", fp_rate, "reference"),
-        ("numba kf_run (whole log, best of 5)", nb_rate, f"{diff:.3g}"),
-        (f"numba kf_run (prefix {npre})", npre / t_nb_pre, ""),
+        (f"filterpy KalmanFilter (prefix {npre}, best of {rep})", fp_rate, "reference"),
+        (f"numba kf_run (prefix {npre}, best of {rep})", npre / t_nb_pre, f"{diff:.3g}"),
+        (f"numba kf_run (whole log, best of {rep})", nb_rate, ""),
         (f"filterpy ExtendedKalmanFilter, 9 states ({m})", m / t_efp, "reference"),
         (f"numba lkf_run, 9 states ({m})", m / t_enb, f"{ediff:.3g}"),
     ]
@@ -136,11 +147,12 @@ def main() -> None:
         print(f"{label:<44} {rate:>14,.0f} {d:>14}")
     for name, t in runs.items():
         print(f"{'estimator ' + name + '.run (end to end)':<44} {n / t:>14,.0f} {t:>12.3f} s")
-    print(f"kf speedup vs filterpy: {nb_rate / fp_rate:,.0f}x (filterpy timed on a prefix)")
+    print(f"kf speedup vs filterpy: {speedup:,.0f}x (both warm, same {npre}-sample prefix)")
+    print(f"ekf speedup vs filterpy: {t_efp / t_enb:,.0f}x (both warm, whole decimated log)")
     print(
         json.dumps(
             {
-                "kf_speedup_vs_filterpy": round(nb_rate / fp_rate, 1),
+                "kf_speedup_vs_filterpy": round(speedup, 1),
                 "kf_steps_per_s": round(nb_rate),
                 "kf_max_abs_diff_vs_filterpy": diff,
                 "filterpy_kf_steps_per_s": round(fp_rate),
@@ -148,6 +160,7 @@ def main() -> None:
                 "ekf_steps_per_s": round(m / t_enb),
                 "ekf_filterpy_steps_per_s": round(m / t_efp),
                 "ekf_max_abs_diff_vs_filterpy": ediff,
+                "ekf_speedup_vs_filterpy": round(t_efp / t_enb, 1),
                 "batch_samples_per_s": round(n / runs["batch"]),
                 "samples": n,
             }

@@ -8,7 +8,9 @@ its peak RSS against the bytes of the decoded arrays.
 
 Prints a table, then one JSON line last with ``speedup_mcap``, ``speedup_ros2``,
 ``speedup_ros1``, ``speedup_dataflash``, ``speedup_tlog`` and ``peak_rss_over_arrays``
-(max over formats of (peak RSS - 300 MB base) / decoded array bytes).
+(max over formats of (peak RSS - base RSS) / decoded array bytes, where the base is the RSS the
+probe process measures on itself after importing cubelog and the format's reader, before
+decoding), and ``base_rss_mb`` (the largest base).
 
 Usage: ``python benchmarks/bench_parse.py [N]``
 """
@@ -23,14 +25,14 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 FORMATS = ("mcap", "ros2", "ros1", "dataflash", "tlog")
-BASE_MB = 300.0
 
 RSS_PROBE = r"""
 import json, resource, sys
 from pathlib import Path
 import numpy as np
-from cubelog.parsers import read_log
-base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+from cubelog.parsers import detect_format, format_module, read_log
+format_module(detect_format(Path(sys.argv[1])))  # the reader and its libraries imported
+base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # RSS before decoding
 log = read_log(Path(sys.argv[1]))
 nbytes = 0
 for t in log.topics.values():
@@ -79,23 +81,27 @@ def main() -> None:
                 results[fmt] = r
     print(
         f"{'format':<10}{'messages':>10}{'cubelog msg/s':>15}{'library msg/s':>15}"
-        f"{'speedup':>9}{'arrays MB':>11}{'peak RSS MB':>13}{'ratio':>7}"
+        f"{'speedup':>9}{'arrays MB':>11}{'base RSS MB':>13}{'peak RSS MB':>13}{'ratio':>7}"
     )
     ratios = []
+    bases = []
     for fmt, r in results.items():
         arrays = float(r.get("array_bytes", 0) or 0)
         peak = float(r.get("peak_rss", 0) or 0)
-        ratio = max(0.0, peak / 1e6 - BASE_MB) / (arrays / 1e6) if arrays else float("nan")
+        base = float(r.get("import_rss", 0) or 0)
+        bases.append(base / 1e6)
+        ratio = max(0.0, peak - base) / arrays if arrays and peak else float("nan")
         ratios.append(ratio)
         print(
             f"{fmt:<10}{r['messages']:>10}{float(r['cubelog_msgs_per_s']):>15,.0f}"
             f"{float(r['library_msgs_per_s']):>15,.0f}{float(r['speedup']):>9.1f}"
-            f"{arrays / 1e6:>11.1f}{peak / 1e6:>13.1f}{ratio:>7.2f}"
+            f"{arrays / 1e6:>11.1f}{base / 1e6:>13.1f}{peak / 1e6:>13.1f}{ratio:>7.2f}"
         )
     out: dict[str, object] = {
         f"speedup_{f}": round(float(results[f]["speedup"]), 2) for f in FORMATS if f in results
     }
     out["peak_rss_over_arrays"] = round(max(ratios), 3) if ratios else None
+    out["base_rss_mb"] = round(max(bases), 1) if bases else None
     print(json.dumps(out))
 
 

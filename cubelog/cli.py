@@ -358,20 +358,6 @@ def convert(
     out_console.print(f"wrote {out} ({len(topics)} topics, {to.value})", highlight=False)
 
 
-def parse_truth(text: str | None) -> tuple[float, float, float] | None:
-    """``"0.0175,0.0085,-0.043"`` -> a tuple (metres); one-line error otherwise."""
-    if text is None:
-        return None
-    parts = [p.strip() for p in text.split(",")]
-    try:
-        vals = [float(p) for p in parts]
-    except ValueError:
-        fail(f"--truth: expected three numbers x,y,z in metres, got {text!r}")
-    if len(vals) != 3 or not all(v == v and abs(v) != float("inf") for v in vals):
-        fail(f"--truth: expected three finite numbers x,y,z in metres, got {text!r}")
-    return vals[0], vals[1], vals[2]
-
-
 class ServoSource(StrEnum):
     measured = "measured"
     model = "model"
@@ -380,6 +366,51 @@ class ServoSource(StrEnum):
 class Differentiator(StrEnum):
     causal = "causal"
     smooth = "smooth"
+
+
+# The options of every verb that replays (replay, compare, report), defined once; one function,
+# replay_options(), turns them into the library's ReplayOptions (cubelog/compare/options.py).
+ParamsOpt = Annotated[
+    Path | None,
+    typer.Option("--params", help="Parameter TOML, over the log's onboard parameters."),
+]
+SetOpt = Annotated[
+    list[str] | None,
+    typer.Option("--set", help="Override a parameter, applied last (repeatable): esc.g1=2.0."),
+]
+ServoOpt = Annotated[
+    ServoSource, typer.Option("--servo", help="Servo angles: measured or model.")
+]
+DiffOpt = Annotated[
+    Differentiator,
+    typer.Option("--diff", help="Angular acceleration: causal (onboard) or smooth (offline)."),
+]
+TruthOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--truth",
+        help="True CoM x,y,z in metres, or 'none' to ignore any truth the log carries.",
+    ),
+]
+
+
+def replay_options(
+    params_file: Path | None,
+    set_: list[str] | None,
+    servo: ServoSource,
+    diff: Differentiator,
+    truth: str | None,
+) -> Any:
+    """The shared replay options as the library's ``ReplayOptions``; a bad one is one line
+    on stderr and exit 2."""
+    from cubelog.compare.options import ReplayOptions, parse_truth
+
+    try:
+        return ReplayOptions(
+            params_file, tuple(set_ or ()), servo.value, diff.value, parse_truth(truth)
+        )
+    except CubelogError as exc:
+        fail(exc.one_line())
 
 
 def _fmt_vec_mm(v: Any) -> str:
@@ -406,18 +437,11 @@ def replay(
             "--sweep", help="NAME=v1,v2,... (repeatable: cartesian product), e.g. g1=1,1.5,2."
         ),
     ] = None,
-    params_file: Annotated[Path | None, typer.Option("--params", help="Parameter TOML.")] = None,
-    set_: Annotated[
-        list[str] | None, typer.Option("--set", help="Override a parameter: esc.g1=2.0.")
-    ] = None,
-    servo: Annotated[ServoSource, typer.Option(help="Servo angles: measured or model.")] = (
-        ServoSource.measured
-    ),
-    diff: Annotated[
-        Differentiator,
-        typer.Option("--diff", help="Angular acceleration: causal (onboard) or smooth (offline)."),
-    ] = Differentiator.causal,
-    truth: Annotated[str | None, typer.Option(help="True CoM x,y,z in metres.")] = None,
+    params_file: ParamsOpt = None,
+    set_: SetOpt = None,
+    servo: ServoOpt = ServoSource.measured,
+    diff: DiffOpt = Differentiator.causal,
+    truth: TruthOpt = None,
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="Save the result archive.")
     ] = None,
@@ -426,24 +450,34 @@ def replay(
     quiet: QuietOpt = False,
 ) -> None:
     """Rerun the CoM estimator (and the allocation) on a log's recorded data."""
-    from cubelog.replay import ESTIMATORS, build_inputs, params_for_log
-    from cubelog.replay import replay as run_replay
+    from cubelog.replay import ESTIMATORS, build_inputs
 
     if estimator not in ESTIMATORS:
         fail(f"unknown estimator {estimator!r} (known: {', '.join(ESTIMATORS)})")
-    ref = parse_truth(truth)
+    opts = replay_options(params_file, set_, servo, diff, truth)
+    if sweep:
+        from cubelog.replay.sweep import parse_sweep
+
+        if estimator != "esc":
+            fail(f"--sweep sweeps the ESC's parameters; it does not run --estimator {estimator}")
+        if check:
+            fail("--sweep and --check do not go together (--check replays one parameter set)")
+        try:
+            grid = parse_sweep(sweep)
+        except CubelogError as exc:
+            fail(exc.one_line())
     if out is not None:
         _check_writable(out)
     log = load_log(log_path, mapping, quiet or as_json, for_replay=True)
     try:
-        params, origin = params_for_log(log, params_file, set_)
-        inputs = build_inputs(log, params, servo=servo.value, differentiator=diff.value)
-        if sweep:
-            _run_sweep(log, inputs, params, sweep, ref, as_json, out)
-            return
-        result = run_replay(
-            log, estimator, params, servo.value, diff.value, check, ref, inputs, origin
+        params, origin = opts.params_for(log)
+        inputs = build_inputs(
+            log, params, servo=opts.servo, differentiator=opts.differentiator
         )
+        if sweep:
+            _run_sweep(log, inputs, params, grid, opts.truth, as_json, out)
+            return
+        result = opts.replay(log, estimator, check, (params, origin), inputs)
         if out is not None:
             result.save(out)
     except CubelogError as exc:
@@ -495,60 +529,29 @@ def _run_sweep(
     log: Any,
     inputs: Any,
     params: Any,
-    specs: list[str],
-    truth: tuple[float, float, float] | None,
+    grid: dict[str, list[float]],
+    truth: Any,
     as_json: bool,
     out: Path | None,
 ) -> None:
-    import numpy as np
+    from cubelog.replay.run import truth_of
+    from cubelog.replay.sweep import sweep_rows
 
-    from cubelog.model.esc import geometry_terms_all
-    from cubelog.model.geometry import geo_array
-    from cubelog.replay.run import convergence_time
-    from cubelog.replay.sweep import combinations, parse_sweep, run_sweep
-
-    grid = parse_sweep(specs)
-    combos = combinations(grid)
-    tg, fo = geometry_terms_all(inputs.thrust, inputs.servo, geo_array(params.vehicle))
-    res = run_sweep(
-        combos,
-        params,
-        inputs.dt,
-        inputs.gyro,
-        tg,
-        fo,
-        inputs.dither,
-        inputs.active,
-        inputs.time_ns,
-        inputs.dw_ext,
-    )
-    ref = None
-    if truth is not None:
-        ref = np.asarray(truth)
-    elif (sig := log.signal("com_true")) is not None:
-        ref = sig.values[-1]
-    t_s = (res.time_ns - inputs.time_ns[0]) * 1e-9
-    rows: list[dict[str, Any]] = []
-    axes = np.ones(3, dtype=bool)
-    for combo, tr, final in zip(combos, res.traces, res.final, strict=True):
-        rows.append(
-            {
-                **combo,
-                "com": [float(x) for x in final],
-                "error_mm": None if ref is None else [float(x) for x in (final - ref) * 1000],
-                "convergence_s": convergence_time(t_s, tr, ref if ref is not None else final, axes),
-            }
-        )
+    swept = sweep_rows(grid, params, inputs, truth_of(log, truth))
+    rows = swept.rows
     if out is not None:
         import pandas as pd
+
+        def _nan(v: float | None) -> float:
+            return float("nan") if v is None else v
 
         pd.DataFrame(
             [
                 {
                     **{k: v for k, v in r.items() if k not in ("com", "error_mm")},
-                    **{f"com_{a}": r["com"][i] for i, a in enumerate("xyz")},
+                    **{f"com_{a}": _nan(r["com"][i]) for i, a in enumerate("xyz")},
                     **(
-                        {f"error_mm_{a}": r["error_mm"][i] for i, a in enumerate("xyz")}
+                        {f"error_mm_{a}": _nan(r["error_mm"][i]) for i, a in enumerate("xyz")}
                         if r["error_mm"]
                         else {}
                     ),
@@ -557,7 +560,16 @@ def _run_sweep(
             ]
         ).to_parquet(out)
     if as_json:
-        _print_json({"sweep": rows, "parameters": list(grid), "combinations": len(rows)})
+        _print_json(
+            {
+                "sweep": rows,
+                "parameters": list(grid),
+                "combinations": len(rows),
+                "observable": list(swept.observable),
+                "convergence_reference": swept.convergence_reference,
+                "warnings": swept.notes,
+            }
+        )
         return
     from rich.table import Table
 
@@ -573,10 +585,12 @@ def _run_sweep(
             _fmt_vec_mm(r["com"]).removesuffix(" mm"),
             "-"
             if r["error_mm"] is None
-            else "[" + ", ".join(f"{e:+.2f}" for e in r["error_mm"]) + "]",
+            else "[" + ", ".join("n/a" if e is None else f"{e:+.2f}" for e in r["error_mm"]) + "]",
             "-" if r["convergence_s"] is None else f"{r['convergence_s']:.1f}",
         )
     out_console.print(table)
+    for note in swept.notes:
+        sys.stderr.write(f"cubelog: warning: {' '.join(note.split())}\n")
 
 
 def _num(v: Any, fmt: str = ".2f") -> str:
@@ -589,10 +603,11 @@ def compare(
     estimators: Annotated[
         str, typer.Option("--estimators", "-e", help="Comma-separated: esc,kf,ekf,batch.")
     ] = "esc",
-    truth: Annotated[str | None, typer.Option(help="True CoM x,y,z in metres.")] = None,
-    diff: Annotated[
-        Differentiator, typer.Option("--diff", help="Angular acceleration: causal or smooth.")
-    ] = Differentiator.causal,
+    params_file: ParamsOpt = None,
+    set_: SetOpt = None,
+    servo: ServoOpt = ServoSource.measured,
+    diff: DiffOpt = Differentiator.causal,
+    truth: TruthOpt = None,
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="Save the comparison archive (one log).")
     ] = None,
@@ -603,14 +618,13 @@ def compare(
     """Benchmark CoM estimators against each other (and the truth) on logs."""
     from rich.table import Table
 
-    from cubelog.compare import compare as run_compare
     from cubelog.compare import parse_estimators
 
     try:
         names = parse_estimators(estimators)
     except CubelogError as exc:
         fail(exc.one_line())
-    ref = parse_truth(truth)
+    opts = replay_options(params_file, set_, servo, diff, truth)
     if out is not None:
         if len(logs) != 1:
             fail("--out saves the comparison of one log; give one LOG")
@@ -619,7 +633,7 @@ def compare(
     for path in logs:
         log = load_log(path, mapping, quiet or as_json, for_replay=True)
         try:
-            results[str(path)] = run_compare(log, names, truth=ref, differentiator=diff.value)
+            results[str(path)] = opts.compare(log, names)
         except CubelogError as exc:
             fail(exc.one_line())
     if out is not None:
@@ -764,9 +778,17 @@ def report(
     estimators: Annotated[
         str, typer.Option("--estimators", "-e", help="Estimators to replay logs with.")
     ] = "esc",
+    params_file: ParamsOpt = None,
+    set_: SetOpt = None,
+    servo: ServoOpt = ServoSource.measured,
+    diff: DiffOpt = Differentiator.causal,
+    truth: TruthOpt = None,
+    mapping: MappingOpt = None,
     quiet: QuietOpt = False,
 ) -> None:
-    """Write an HTML or PDF report (chosen by the suffix of --out) of logs and results."""
+    """Write an HTML or PDF report (chosen by the suffix of --out) of logs and results.
+
+    A log given without saved results is replayed with --estimators and the replay options."""
     from cubelog.compare import parse_estimators
     from cubelog.reports import check_suffix, report_from_paths
 
@@ -775,13 +797,16 @@ def report(
         names = parse_estimators(estimators)
     except (CubelogError, ValueError) as exc:
         fail(str(exc) if not isinstance(exc, CubelogError) else exc.one_line())
+    opts = replay_options(params_file, set_, servo, diff, truth)
     _check_writable(out)
     for p in inputs:
         if not p.exists():
             fail(f"{p}: no such file or folder")
     try:
         with progress_bar("report", quiet):
-            path = report_from_paths(inputs, out, estimators=names)
+            path = report_from_paths(
+                inputs, out, estimators=names, options=opts, mapping=mapping
+            )
     except CubelogError as exc:
         fail(exc.one_line())
     except OSError as exc:

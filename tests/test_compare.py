@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -146,10 +147,16 @@ def test_estimation_while_moving(tmp_path: Path) -> None:
         "--json",
     )
     assert r.returncode == 0, r.stderr
-    assert json.loads(r.stdout)["crashed"] is False
+    sim = json.loads(r.stdout)
+    assert sim["crashed"] is False
     d = json.loads(run_cli("compare", str(log), "-e", "esc,kf,ekf,batch", "--json").stdout)
     assert set(d) == {"esc", "kf", "ekf", "batch"}
     for name in ("kf", "batch"):
         assert d[name]["error_norm_mm"] < 1.0, (name, d[name])
         assert d[name]["convergence_s"] < 20.0
-    assert d["esc"]["error_norm_mm"] is not None
+    # The ESC needs about 75 s to converge (docs/model.md): after 60 s of moving it has not,
+    # but it reproduces the onboard ESC exactly and has covered most of the initial error.
+    esc = d["esc"]
+    assert esc["com"] == pytest.approx(sim["com_est_final"], abs=1e-9)
+    initial_mm = 1000.0 * float(np.linalg.norm(sim["com_true"]))  # from p0 = 0
+    assert esc["error_norm_mm"] < 0.25 * initial_mm, (esc, initial_mm)

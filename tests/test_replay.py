@@ -46,7 +46,9 @@ def test_hover_com_replay_json_and_check(hover_mcap: Path) -> None:
 
 def test_check_fails_when_parameters_differ(hover_mcap: Path) -> None:
     r = run_cli("replay", str(hover_mcap), "--check", "--set", "esc_params.g1=2.0")
-    assert r.returncode != 0 or "unknown key" in r.stderr
+    assert r.returncode == 2, r.stderr
+    assert "esc_params" in r.stderr and "unknown key" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
     r = run_cli("replay", str(hover_mcap), "--check", "--set", "esc.g1=2.0")
     assert r.returncode == 1
     assert "differs from the onboard estimate" in r.stderr

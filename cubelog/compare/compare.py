@@ -14,7 +14,7 @@ from cubelog.compare.metrics import agreement, estimator_metrics
 from cubelog.errors import ReplayError
 from cubelog.log.flightlog import FlightLog
 from cubelog.model.params import Params
-from cubelog.replay.estimators import ESTIMATORS
+from cubelog.replay.estimators import ESTIMATORS, get_estimator, warm
 from cubelog.replay.inputs import build_inputs
 from cubelog.replay.run import ReplayResult, TruthArg, params_for_log, replay, truth_of
 
@@ -116,8 +116,19 @@ def compare(
     params: Params | None = None,
     truth: TruthArg = None,
     differentiator: str = "causal",
+    servo: str = "measured",
+    params_origin: str = "given",
 ) -> Comparison:
     """Run each estimator on the same inputs and compute the metrics.
+
+    Args:
+        log: The log.
+        estimators: Estimator names (see :data:`cubelog.replay.estimators.ESTIMATORS`).
+        params: Parameters (default: the log's onboard parameters or Table 1).
+        truth: The true CoM (m), ``"none"`` to ignore the log's own, or None (the log's).
+        differentiator: ``causal`` (onboard) or ``smooth`` (offline).
+        servo: ``measured`` or ``model`` servo angles.
+        params_origin: Where ``params`` came from (kept in each result's details).
 
     Raises:
         MappingError: When the log lacks a signal the estimators need.
@@ -126,20 +137,27 @@ def compare(
     for name in estimators:
         if name not in ESTIMATORS:
             raise ReplayError(f"unknown estimator {name!r} (known: {', '.join(ESTIMATORS)})")
-    origin = "given"
+    origin = params_origin
     if params is None:
         params, origin = params_for_log(log)
-    inputs = build_inputs(log, params, differentiator=differentiator)
+    inputs = build_inputs(log, params, servo=servo, differentiator=differentiator)
     ref = truth_of(log, truth)
     notes: list[str] = []
     if ref is None:
+        why = (
+            "the log's truth is ignored (--truth none)"
+            if isinstance(truth, str)
+            else "the log has no true CoM and none was given (--truth)"
+        )
         notes.append(
-            "no truth: the log has no true CoM and none was given (--truth); "
+            f"no truth: {why}; "
             "errors and convergence to the truth are not computed, the estimators "
             "are compared with each other (agreement) and with themselves (spread)"
         )
     results = {}
     metrics = {}
+    for name in estimators:  # every estimator warm before any is timed (us_per_sample)
+        warm(get_estimator(name), inputs, params)
     for name in estimators:
         res = replay(
             log,
@@ -148,6 +166,7 @@ def compare(
             inputs=inputs,
             truth=truth,
             params_origin=origin,
+            servo=servo,
             differentiator=differentiator,
         )
         results[name] = res

@@ -57,13 +57,34 @@ class EstimatorOutput:
 
 
 class Estimator(Protocol):
-    """The estimator protocol."""
+    """The estimator protocol.
+
+    Before an estimator is timed (``compare``'s ``us_per_sample``), :func:`warm` runs it once on
+    the first :data:`WARM_SAMPLES` samples, so that every estimator is timed warm alike (numba
+    kernels loaded from their cache, lazy imports done); the ESC also warms itself in ``run``.
+    """
 
     name: str
 
     def run(self, inputs: ReplayInputs, params: Params, stride: int = 1) -> EstimatorOutput:
         """Estimate the CoM over the inputs (trace every ``stride``-th sample)."""
         ...
+
+
+WARM_SAMPLES = 200
+"""Samples of the warm-up run before an estimator is timed."""
+
+
+def warm(estimator: Estimator, inputs: ReplayInputs, params: Params) -> None:
+    """Run ``estimator`` once on the first :data:`WARM_SAMPLES` samples of ``inputs`` (its
+    result is dropped), so that its timed run does not pay for loading kernels or imports.
+
+    Args:
+        estimator: Any estimator of :data:`ESTIMATORS`.
+        inputs: The inputs it will be timed on.
+        params: The parameters it will run with.
+    """
+    estimator.run(inputs.slice(0, min(len(inputs), WARM_SAMPLES)), params)
 
 
 def observability(inputs: ReplayInputs) -> tuple[tuple[bool, bool, bool], list[str]]:

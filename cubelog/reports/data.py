@@ -13,6 +13,7 @@ from cubelog.errors import CubelogError
 if TYPE_CHECKING:
     import pandas as pd
 
+    from cubelog.compare.options import ReplayOptions
     from cubelog.log.flightlog import FlightLog
     from cubelog.model.params import Params
     from cubelog.replay.allocation import AllocationReplay
@@ -104,6 +105,7 @@ def collect(
     estimators: Sequence[str] = ("esc",),
     allocation: bool = True,
     data: ReportData | None = None,
+    options: ReplayOptions | None = None,
 ) -> ReportData:
     """Replay a log for a report: each estimator (when the log has what replay needs) and the
     allocation. What cannot run is said in ``notes`` instead of raising.
@@ -113,20 +115,26 @@ def collect(
         estimators: Estimators to replay (names of ``cubelog.replay.ESTIMATORS``).
         allocation: Also rerun the allocation.
         data: Add to this instead of a new :class:`ReportData`.
+        options: The replay options (``--params/--set/--servo/--diff/--truth``; default: the
+            log's onboard parameters, measured servo angles, the causal differentiator, the
+            log's own truth).
 
     Returns:
         The report data with ``log``, ``replays``, ``allocation`` and ``params`` set.
     """
+    from cubelog.compare.options import ReplayOptions
     from cubelog.model.params import Params
     from cubelog.replay.allocation import replay_allocation
     from cubelog.replay.inputs import build_inputs
-    from cubelog.replay.run import params_for_log, replay
 
+    opts = options if options is not None else ReplayOptions()
     out = data if data is not None else ReportData()
     out.log = log
     try:
-        params, origin = params_for_log(log)
+        params, origin = opts.params_for(log)
     except CubelogError as exc:
+        if options is not None and (options.params_file or options.overrides):
+            raise  # the user's own parameters are wrong: say so, do not report on defaults
         params, origin = Params(), "Table 1 defaults"
         out.notes.append(
             f"The log's vehicle parameters are unusable ({exc.one_line()}); "
@@ -137,15 +145,15 @@ def collect(
     missing = log.missing_for_replay()
     if not missing and estimators:
         try:
-            inputs = build_inputs(log, params)
+            inputs = build_inputs(
+                log, params, servo=opts.servo, differentiator=opts.differentiator
+            )
         except CubelogError as exc:
             out.notes.append(f"Replay not possible: {exc.one_line()}")
         else:
             for name in estimators:
                 try:
-                    out.replays.append(
-                        replay(log, name, params=params, inputs=inputs, params_origin=origin)
-                    )
+                    out.replays.append(opts.replay(log, name, False, (params, origin), inputs))
                 except CubelogError as exc:
                     out.notes.append(f"Replay of {name} failed: {exc.one_line()}")
     if allocation:
@@ -218,15 +226,20 @@ def _load_comparison_archive(path: Path, data: ReportData) -> None:
         raise ReportError(f"{path}: not a readable comparison archive ({exc})") from None
 
 
-def load_inputs(paths: Sequence[str | Path], estimators: Sequence[str] = ("esc",)) -> ReportData:
+def load_inputs(
+    paths: Sequence[str | Path],
+    estimators: Sequence[str] = ("esc",),
+    options: ReplayOptions | None = None,
+    mapping: str | Path | None = None,
+) -> ReportData:
     """Gather report data from files.
 
     Each path is one of: a saved replay result (:meth:`ReplayResult.save` archive), a saved
     comparison (``Comparison.save`` archive: its table and every estimator's replay), a
     ``.parquet`` table (a sweep, a Monte-Carlo bench or a comparison, told apart by their
     columns, see :func:`table_kind`), or a log of any supported format. At most one log may be
-    given; it is replayed with ``estimators`` when it has the signals replay needs, and its
-    allocation is rerun (see :func:`collect`).
+    given; it is read with ``mapping``, replayed with ``estimators`` and ``options`` when it has
+    the signals replay needs, and its allocation is rerun (see :func:`collect`).
 
     Raises:
         ReportError: For no paths, a missing file or more than one log.
@@ -266,8 +279,8 @@ def load_inputs(paths: Sequence[str | Path], estimators: Sequence[str] = ("esc",
     if len(logs) > 1:
         raise ReportError("a report covers one log; got " + ", ".join(str(p) for p in logs))
     if logs:
-        log = load(logs[0])
-        collect(log, estimators if not data.replays else (), data=data)
+        log = load(logs[0], mapping=mapping)
+        collect(log, estimators if not data.replays else (), data=data, options=options)
     return data
 
 
@@ -275,6 +288,8 @@ def report_from_paths(
     paths: Sequence[str | Path],
     out: str | Path,
     estimators: Sequence[str] = ("esc",),
+    options: ReplayOptions | None = None,
+    mapping: str | Path | None = None,
 ) -> Path:
     """Make a report from files: the function behind ``cubelog report LOG|RESULT... -o OUT``.
 
@@ -287,6 +302,8 @@ def report_from_paths(
         paths: Logs and result files (see :func:`load_inputs`).
         out: The report file; ``.html`` or ``.pdf``.
         estimators: Estimators to replay the log with.
+        options: The replay options (see :class:`cubelog.compare.options.ReplayOptions`).
+        mapping: A mapping file to read the log with.
 
     Returns:
         The path written.
@@ -298,4 +315,4 @@ def report_from_paths(
     from cubelog.reports.build import build_report, check_suffix
 
     check_suffix(out)
-    return build_report(load_inputs(paths, estimators), out)
+    return build_report(load_inputs(paths, estimators, options, mapping), out)
