@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -77,16 +76,11 @@ def test_kf_fast_path_equals_filterpy(hover: dict[str, Any]) -> None:
     x0 = np.asarray(params.esc.p0, dtype=np.float64)
     p0 = np.eye(3) * 0.05**2
     q = np.full(3, 1e-10 * inputs.dt)
-    kf_numba(x0, p0, q, r, meas.force[:10], meas.y[:10])  # compiled / cache loaded
-    t0 = time.perf_counter()
+    # Values only: the speed is measured (warm, alike) by benchmarks/bench_estimators.py.
     fast = kf_numba(x0, p0, q, r, meas.force[:n], meas.y[:n])
-    t_fast = time.perf_counter() - t0
-    t0 = time.perf_counter()
     ref = kf_filterpy(x0, p0, q, r, meas.force[:n], meas.y[:n])
-    t_ref = time.perf_counter() - t0
     for a, b in zip(fast, ref, strict=True):
         assert np.max(np.abs(a - b)) <= 1e-9
-    assert t_ref > 0 and t_fast > 0  # the speed itself is shown by benchmarks/bench_estimators.py
     # the estimator's backends agree too (same data-derived R)
     sl = inputs.slice(0, 3000)
     o1 = KfEstimator(backend="numba").run(sl, params, stride=7)
