@@ -7,6 +7,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -146,3 +147,86 @@ def test_unknown_estimator_and_bad_truth(hover_mcap: Path) -> None:
     assert r.returncode == 2 and "unknown estimator" in r.stderr
     r = run_cli("replay", str(hover_mcap), "--truth", "1,2")
     assert r.returncode == 2 and "--truth" in r.stderr
+
+
+def _without_dither_topic(path: Path) -> tuple[Any, Any]:
+    from cubelog.log.flightlog import FlightLog
+    from cubelog.parsers import read_log
+
+    parsed = read_log(path)
+    full = FlightLog.from_parsed(parsed)
+    parsed.topics = {k: v for k, v in parsed.topics.items() if k != "/esc/dither"}
+    return full, FlightLog.from_parsed(parsed)
+
+
+@pytest.mark.parametrize("scenario", ["hover-com", "transport"])
+def test_dither_reconstructed_without_the_topic(
+    scenario: str, hover_mcap: Path, tmp_path: Path
+) -> None:
+    """A log without /esc/dither: the dither is found in the force command, and the replayed
+    ESC lands within 1 mm per axis of the replay with the topic (half the 2 mm band that replay
+    calls converged; the reconstructed phase includes the controller's response, which slows
+    the ESC on z but keeps its fixed point). The KF and batch estimators match within 0.1 mm."""
+    from cubelog.replay.inputs import build_inputs
+    from cubelog.replay.run import params_for_log
+
+    path = hover_mcap
+    if scenario == "transport":  # its dither stops at 150 s, 47 s before the log ends
+        path = tmp_path / "t-on.mcap"
+        r = run_cli("simulate", "--scenario", "transport", "--esc", "on", "--out", str(path))
+        assert r.returncode == 0, r.stderr
+    full, bare = _without_dither_topic(path)
+    assert full.signal("dither") is not None and bare.signal("dither") is None
+    params, _ = params_for_log(full)
+    a, b = build_inputs(full, params), build_inputs(bare, params)
+    assert b.sources["dither"] == "reconstructed from wrench_des force"
+    assert not b.warnings
+    on_a, on_b = np.flatnonzero(a.active), np.flatnonzero(b.active)
+    assert len(on_b), "no dither found"
+    assert abs(on_b[0] - on_a[0]) * a.dt < 0.25  # start within a fifth of the 1.26 s period
+    assert abs(on_b[-1] - on_a[-1]) * a.dt < 0.1  # stop
+    # the rebuilt dither has the known amplitudes
+    np.testing.assert_allclose(
+        np.abs(b.dither).max(axis=0), np.abs(a.dither).max(axis=0), rtol=1e-3
+    )
+    with_topic = replay(full, "esc")
+    without = replay(bare, "esc")
+    assert without.summary["observable"] == [True, True, True]
+    diff_mm = 1000 * np.abs(np.subtract(without.summary["com"], with_topic.summary["com"]))
+    assert np.all(diff_mm < 1.0), diff_mm
+    assert all(abs(e) < 1.5 for e in without.summary["error_mm"]), without.summary
+    for name in ("kf", "batch"):
+        ca, cb = replay(full, name).summary["com"], replay(bare, name).summary["com"]
+        assert np.all(1000 * np.abs(np.subtract(ca, cb)) < 0.1), (name, ca, cb)
+
+
+def test_force_without_dither_gives_no_dither(hover_mcap: Path) -> None:
+    """An ESC-off flight has nothing at the dither frequencies: no dither, a warning per axis."""
+    from cubelog.model.params import EscParams
+    from cubelog.replay.inputs import reconstruct_dither
+
+    t = np.arange(0, 60, 0.001)
+    rng = np.random.default_rng(0)
+    force = np.column_stack([np.sin(0.4 * t), np.cos(0.3 * t), -25 + 0.1 * np.sin(t)])
+    force += rng.normal(scale=0.02, size=force.shape)
+    d, note = reconstruct_dither(t, force, EscParams())
+    assert not d.any()
+    assert note.count("no dither") == 3
+    # the same force with a 0.3/0.7 N dither from 10 s to 50 s: found, to the samples
+    e = EscParams()
+    on = (t >= 10) & (t < 50)
+    force[on, 0] += e.a1 * np.sin(e.w1 * (t[on] - 10))
+    force[on, 1] += e.a1 * np.sin(e.w1 * (t[on] - 10))
+    force[on, 2] += e.a2 * np.sin(e.w2 * (t[on] - 10))
+    d, note = reconstruct_dither(t, force, e)
+    assert note == ""
+    nz = np.flatnonzero(d.any(axis=1))
+    # a sine starts at 0: the first tens of ms carry little of it
+    assert abs(t[nz[0]] - 10) < 0.05 and abs(t[nz[-1]] - 50) < 0.05
+    ref = np.zeros_like(d)
+    ref[on] = np.column_stack(
+        [e.a1 * np.sin(e.w1 * (t[on] - 10))] * 2 + [e.a2 * np.sin(e.w2 * (t[on] - 10))]
+    )
+    inside = (t > 10.1) & (t < 49.9)
+    assert np.max(np.abs(d - ref)[inside]) < 0.02  # phase right to about 1 degree
+    assert np.max(np.abs(d - ref)) < 0.1  # the edges: a few tens of ms off

@@ -9,8 +9,10 @@ inputs are:
 - servo angles C2: measured (``servo_meas``, default), or the commands passed through the servo
   model (first-order lag with rate limit and hard stop, ``servo="model"``);
 - the dither: the logged dither (``dither``) when present, else reconstructed from the logged
-  force command (``wrench_des``): the force's components are fitted, over the window where the
-  estimator ran, with a1 sin(w1 t + phi1) on x and y and a2 sin(w2 t + phi2) on z;
+  force command (``wrench_des``): each force component is fitted at its known frequency (w1 on
+  x and y, w2 on z) over sliding windows a few periods long; the start and stop of the dither
+  are found from the fitted amplitude and placed to the sample, and the dither is rebuilt as
+  a1 sin(w1 (t - t0)), a2 sin(w2 (t - t0)) from its start t0 (see :func:`reconstruct_dither`);
 - the estimator is active where the dither is (from its first to its last non-zero sample).
 """
 
@@ -93,23 +95,131 @@ def servo_model(t_ns: npt.NDArray[np.int64], cmd: FloatArray, vehicle: VehiclePa
     return out
 
 
+PHASE_MODE = "zero"
+DITHER_WINDOW_PERIODS = 4
+"""Length of the sliding windows of the dither fit, in periods of the fitted frequency."""
+
+
+def _box(x: FloatArray, n: int) -> FloatArray:
+    """Centred moving average over ``n`` samples (edges averaged over what exists)."""
+    c = np.concatenate([[0.0], np.cumsum(x)])
+    k = np.arange(len(x))
+    lo = np.clip(k - n // 2, 0, len(x))
+    hi = np.clip(k - n // 2 + n, 0, len(x))
+    return (c[hi] - c[lo]) / np.maximum(hi - lo, 1)
+
+
+def _window_sums(v: FloatArray, lo: npt.NDArray[np.int64], hi: npt.NDArray[np.int64]) -> FloatArray:
+    c = np.concatenate([[0.0], np.cumsum(v)])
+    return c[hi] - c[lo]  # type: ignore[no-any-return]
+
+
+def _fit_axis(
+    t_s: FloatArray, f: FloatArray, w: float, a: float
+) -> tuple[float, int, int] | None:
+    """First and end sample of the dither ``a sin(w t + phase)`` in one force component, or None.
+
+    The force is high-passed by subtracting a moving average exactly one period long (its gain
+    at ``w`` is zero, so the dither passes whole); the sine and cosine at ``w`` are fitted over
+    sliding windows of :data:`DITHER_WINDOW_PERIODS` periods (half a period apart). The windows
+    whose amplitude exceeds a/2 give the span, the fit over its inside the
+    amplitude and phase of what the force holds at ``w`` (the dither plus the controller's
+    response to it). The fitted sine is then removed before the moving average, so the
+    high-passed force has sharp edges, and the start and stop are placed to the sample by
+    maximising the fit's gain sum(2 r m - m^2) near the span's ends (``r`` the high-passed
+    force, ``m`` the fitted sine).
+    """
+    n = len(t_s)
+    dt = float(np.median(np.diff(t_s))) if n > 1 else 0.0
+    if not dt > 0:
+        return None
+    per = max(2, round(2.0 * np.pi / w / dt))
+    win = DITHER_WINDOW_PERIODS * per
+    if n < 2 * win:
+        return None
+    r = f - _box(f, per)
+    s, c = np.sin(w * t_s), np.cos(w * t_s)
+    lo = np.arange(0, n - win + 1, max(1, per // 2), dtype=np.int64)
+    hi = lo + win
+    ss, cc, sc = (_window_sums(v, lo, hi) for v in (s * s, c * c, s * c))
+    rs, rc = _window_sums(r * s, lo, hi), _window_sums(r * c, lo, hi)
+    det = ss * cc - sc * sc
+    ok = det > 1e-12 * win * win
+    safe = np.where(ok, det, 1.0)
+    amp = np.hypot(
+        np.where(ok, (rs * cc - rc * sc) / safe, 0.0), np.where(ok, (rc * ss - rs * sc) / safe, 0.0)
+    )
+    on = amp > 0.5 * a
+    if not on.any():
+        return None
+    edges = np.diff(np.concatenate([[0], on.astype(np.int8), [0]]))
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    k = int(np.argmax(stops - starts))
+    span_lo, span_hi = int(lo[starts[k]]), int(hi[stops[k] - 1])
+    if span_hi - span_lo < 2 * win:
+        return None
+    inner = slice(span_lo + win // 2, span_hi - win // 2)
+    basis = np.column_stack([s[inner], c[inner]])
+    coef, *_ = np.linalg.lstsq(basis, r[inner], rcond=None)
+    m = coef[0] * s + coef[1] * c
+    i0, i1 = span_lo, span_hi
+    for _ in range(2):  # the trend without the dither, then the edges to the sample
+        m_on = np.zeros(n)
+        m_on[i0:i1] = m[i0:i1]
+        r = f - _box(f - m_on, per)
+        gain = np.concatenate([[0.0], np.cumsum(2.0 * r * m - m * m)])
+        a0, a1 = max(0, span_lo - win), min(n, span_lo + win)
+        b0, b1 = max(0, span_hi - win), min(n, span_hi + win)
+        i0 = a0 + int(np.argmin(gain[a0 : a1 + 1]))
+        i1 = b0 + int(np.argmax(gain[b0 : b1 + 1]))
+    if i1 - i0 < win:
+        return None
+    return float(np.arctan2(coef[1], coef[0])), i0, i1
+
+
 def reconstruct_dither(
     t_s: FloatArray, force: FloatArray, esc: EscParams
 ) -> tuple[FloatArray, str]:
-    """The dither as flown, fitted to the force command (see the module docstring)."""
+    """The dither as flown, found in the force command (see the module docstring).
+
+    Each force component is searched at its known frequency (``w1`` on x and y, ``w2`` on z)
+    with :func:`_fit_axis`. The dither runs from the median start to the median stop found (one
+    switch onboard), each axis with the known amplitude and the phase fitted to its force. That
+    phase is the one of everything the force holds at the dither's frequency, the dither and the
+    controller's response to it (in hover-com 5 degrees off the logged dither on x and y, 66 on z):
+    demodulating with it scales the ESC's gradient by the cosine of the difference but leaves its
+    fixed point, so the replayed estimate converges to the same CoM, more slowly on z
+    (``tests/test_replay.py::test_dither_reconstructed_without_the_topic``).
+
+    Args:
+        t_s: Sample times, s.
+        force: (N, 3) force command, N, body FRD.
+        esc: The ESC parameters (amplitudes ``a1``, ``a2``, frequencies ``w1``, ``w2``).
+
+    Returns:
+        The (N, 3) dither and a note naming the axes where none was found ("" when all were).
+    """
     d = np.zeros((len(t_s), 3))
     notes = []
-    for axes, w, a in (((0, 1), esc.w1, esc.a1), ((2,), esc.w2, esc.a2)):
-        basis = np.column_stack([np.sin(w * t_s), np.cos(w * t_s)])
+    spans: list[tuple[float, int, int]] = []
+    groups = (((0, 1), esc.w1, esc.a1), ((2,), esc.w2, esc.a2))
+    found: list[int] = []
+    for axes, w, a in groups:
         for ax in axes:
-            f = force[:, ax] - np.convolve(force[:, ax], np.ones(201) / 201, mode="same")
-            coef, *_ = np.linalg.lstsq(basis, f, rcond=None)
-            amp = float(np.hypot(*coef))
-            if amp < 0.1 * a:
+            span = _fit_axis(t_s, force[:, ax], w, a) if a > 0 and w > 0 else None
+            if span is None:
                 notes.append(f"axis {'xyz'[ax]}: no dither at {w:g} rad/s found in the force")
                 continue
-            phase = float(np.arctan2(coef[1], coef[0]))
-            d[:, ax] = a * np.sin(w * t_s + phase)
+            spans.append(span)
+            found.append(ax)
+    if spans:
+        i0 = int(np.median([sp[1] for sp in spans]))
+        i1 = int(np.median([sp[2] for sp in spans]))
+        for (axes, w, a) in groups:
+            for ax in axes:
+                if ax in found:
+                    phase = spans[found.index(ax)][0]
+                    d[i0:i1, ax] = a * np.sin(w * t_s[i0:i1] + phase)
     return d, "; ".join(notes)
 
 
