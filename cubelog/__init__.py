@@ -25,11 +25,11 @@ from typing import TYPE_CHECKING, Any
 
 __version__ = "0.1.0"
 
-_API = ("load", "simulate", "replay", "compare", "report")
-__all__ = ["__version__", "compare", "load", "replay", "report", "simulate"]
+_API = ("load", "simulate", "replay", "compare", "report", "estimators")
+__all__ = ["__version__", "compare", "estimators", "load", "replay", "report", "simulate"]
 
 if TYPE_CHECKING:
-    from cubelog.api import compare, load, replay, report, simulate
+    from cubelog.api import compare, estimators, load, replay, report, simulate
 
 
 class _ApiFirstModule(types.ModuleType):

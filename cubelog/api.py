@@ -71,27 +71,12 @@ class Compared(Comparison):
         )
 
     def plot(self, ax: Any = None) -> Any:
-        """Every estimator's CoM estimate (mm) over time, per axis, against the truth."""
-        import matplotlib.pyplot as plt
+        """Every estimator's CoM estimate (mm) over time per axis: with its 95 % interval when
+        it gives one, the truth when known, convergence times in the legend, each axis from
+        when it is observable (matplotlib figure; ``ax`` is not used: three axes are drawn)."""
+        from cubelog.reports.notebook import plot_replays
 
-        if ax is None:
-            fig, axes = plt.subplots(3, 1, sharex=True, figsize=(8, 6), constrained_layout=True)
-        else:
-            fig, axes = ax.figure, [ax, ax, ax]
-        for name, res in self.results.items():
-            t = (res.trace.time_ns - res.trace.time_ns[0]) * 1e-9
-            for i, a in enumerate("xyz"):
-                axes[i].plot(t, res.trace.com[:, i] * 1000, label=f"{name} {a}", lw=1)
-        if self.truth is not None:
-            for i, a in enumerate("xyz"):
-                axes[i].axhline(
-                    self.truth[i] * 1000, color="k", ls="--", lw=0.8, label=f"truth {a}"
-                )
-        for i, a in enumerate("xyz"):
-            axes[i].set_ylabel(f"{a} (mm)")
-            axes[i].legend(fontsize=7, ncol=3)
-        axes[-1].set_xlabel("time (s)")
-        return fig
+        return plot_replays(list(self.results.values()), title=f"{Path(self.log).name}")
 
 
 @dataclass
@@ -113,6 +98,13 @@ class Report:
     def plot(self, ax: Any = None) -> Any:
         """Not a plot of its own: a report holds many; open :attr:`path`."""
         raise TypeError(f"a report is a file ({self.path}); open it, or plot the log or replay")
+
+
+def estimators() -> list[str]:
+    """The names of the registered estimators (for ``replay`` and ``compare``)."""
+    from cubelog.replay.estimators import ESTIMATORS
+
+    return list(ESTIMATORS)
 
 
 def load(path: str | Path, mapping: str | Path | None = None) -> Log:
@@ -184,6 +176,9 @@ def report(*items: FlightLog | ReplayResult | Comparison | str | Path, out: str 
                 data.log = item
         elif isinstance(item, Comparison):
             data.comparison = item.to_frame()
+            reason = getattr(item, "recommended_reason", None)
+            if reason:
+                data.recommended_reason = str(reason)
             data.replays.extend(item.results.values())
         elif isinstance(item, ReplayResult):
             data.replays.append(item)

@@ -17,6 +17,7 @@ from cubelog.log.mapping import CANONICAL
 from cubelog.reports.data import SWEEP_RESULT_COLUMNS, ReportData
 from cubelog.reports.spec import (
     PALETTE,
+    Band,
     Block,
     BoxFigure,
     Document,
@@ -29,6 +30,7 @@ from cubelog.reports.spec import (
     Table,
     Text,
     TimeFigure,
+    envelope,
 )
 
 if TYPE_CHECKING:
@@ -58,6 +60,7 @@ REPLAY_NEED_WORDS = {
 }
 
 SECTION_TITLES = {
+    "answer": "Answer: the centre of mass",
     "summary": "Flight summary",
     "flight": "Flight data",
     "internals": "ESC internals",
@@ -154,6 +157,85 @@ def replay_missing_text(missing: Sequence[str]) -> str:
 
 
 # ---------------------------------------------------------------- sections
+def _pm(v: Any, ci: Any) -> str:
+    """``+17.54 ± 0.12`` (mm) from metres and a half-width in mm; ``–`` for no value."""
+    if v is None:
+        return "–"
+    out = f"{1000.0 * float(v):+.2f}"
+    return out if ci is None else f"{out} ± {float(ci):.2f}"
+
+
+def _answer(data: ReportData) -> Section | None:
+    """The first page: per estimator, the CoM with its interval, whether and when it converged,
+    its warnings, and which estimator is recommended and why."""
+    from cubelog.replay.estimators import RECOMMENDED
+
+    if not data.replays:
+        return None
+    sec = Section("answer", SECTION_TITLES["answer"])
+    b = sec.blocks
+    names = [r.estimator for r in data.replays]
+    reason = data.recommended_reason
+    if RECOMMENDED in names:
+        b.append(
+            Text(
+                f"Recommended estimate: {RECOMMENDED}"
+                + (f" ({reason})" if reason else "")
+                + ".",
+                "note",
+            )
+        )
+    else:
+        b.append(
+            Text(
+                f"The recommended estimator, {RECOMMENDED}, was not run for this report"
+                + (f" ({reason})" if reason else "")
+                + f"; shown: {', '.join(names)}.",
+                "note",
+            )
+        )
+    truth = next(
+        (r.summary.get("com_true") for r in data.replays if r.summary.get("com_true")), None
+    )
+    rows = []
+    for r in data.replays:
+        s = r.summary
+        com = s.get("com") or [None, None, None]
+        ci = s.get("ci95_mm")
+        cells = [r.estimator + (" (recommended)" if r.estimator == RECOMMENDED else "")]
+        cells += [_pm(com[i], None if ci is None else ci[i]) for i in range(3)]
+        cells.append("given" if ci is not None else "no interval")
+        conv = s.get("convergence_s")
+        cells.append("not converged" if conv is None else f"yes, at {float(conv):.1f} s")
+        if truth is not None:
+            err = s.get("error_mm")
+            cells.append(
+                "–" if not err else ", ".join("–" if e is None else f"{e:+.2f}" for e in err)
+            )
+        cells.append(str(len(s.get("warnings") or [])))
+        rows.append(cells)
+    cols = ["estimator", "x (mm)", "y (mm)", "z (mm)", "95 % interval", "converged"]
+    if truth is not None:
+        cols.append("error x, y, z (mm)")
+    cols.append("warnings")
+    ref = "the truth" if truth is not None else "its own final estimate"
+    b.append(
+        Table(
+            cols,
+            rows,
+            title="CoM estimate per estimator (body FRD)",
+            caption="Estimate ± the half-width of its 95 % interval when the estimator gives one. "
+            f"Converged: the estimate stays within 2 mm of {ref} on every observable axis from "
+            "then on. An axis that is not observable shows –."
+            + ("" if truth is None else f" Truth: {fmt_vec_mm(truth)}."),
+        )
+    )
+    for r in data.replays:
+        for w in r.summary.get("warnings") or []:
+            b.append(Text(f"{r.estimator}: {w}", "warn"))
+    return sec
+
+
 def _summary(data: ReportData) -> Section:
     sec = Section("summary", SECTION_TITLES["summary"])
     b = sec.blocks
@@ -472,50 +554,141 @@ def _summary_rows(replays: Sequence[ReplayResult]) -> list[list[str]]:
     return rows
 
 
+def dither_start_ns(replays: Sequence[ReplayResult], log: FlightLog | None) -> int | None:
+    """When the dither started: the log's first non-zero ``dither`` sample, else the first
+    sample where an ESC replay leaves its initial value (the ESC integrates only while it
+    dithers), else None."""
+    sig = log.signal("dither") if log is not None else None
+    if sig is not None and len(sig):
+        nz = np.flatnonzero(np.any(sig.values != 0.0, axis=1))
+        if len(nz):
+            return int(sig.time_ns[nz[0]])
+    for r in replays:
+        if r.estimator == "esc" and len(r.trace.com):
+            com = r.trace.com
+            moved = np.flatnonzero(np.any(com != com[:1], axis=1))
+            if len(moved):
+                return int(r.trace.time_ns[max(0, moved[0] - 1)])
+    return None
+
+
+def observable_since(r: ReplayResult, dither_ns: int | None = None) -> list[float | None]:
+    """Per axis, seconds since the trace's start from which the estimate means something.
+
+    The summary's ``observable_since_s`` when it has it; else, for an observable axis, the
+    dither's start ``dither_ns`` (see :func:`dither_start_ns`; the trace's start when unknown);
+    None for an axis that is not observable.
+    """
+    s = r.summary
+    obs = s.get("observable") or [True, True, True]
+    since = s.get("observable_since_s")
+    if since is not None:
+        return [None if (v is None or not obs[i]) else float(v) for i, v in enumerate(since)]
+    start = 0.0
+    if dither_ns is not None and len(r.trace.time_ns):
+        start = max(0.0, (dither_ns - int(r.trace.time_ns[0])) * 1e-9)
+    return [start if obs[i] else None for i in range(3)]
+
+
+def _ci(r: ReplayResult) -> FloatArray | None:
+    ci = r.trace.internals.get("ci95")
+    return None if ci is None else np.asarray(ci, dtype=np.float64)
+
+
+def _robust_range(values: list[FloatArray], fixed: list[float]) -> tuple[float, float] | None:
+    """The y range that matters: the 1st to 99th percentile of the (post-observable) traces,
+    widened to hold the fixed values (truth), with a margin."""
+    vals = [v[np.isfinite(v)] for v in values]
+    vals = [v for v in vals if len(v)]
+    if not vals and not fixed:
+        return None
+    both = np.concatenate(vals) if vals else np.empty(0)
+    lo_hi = [*fixed]
+    if len(both):
+        lo_hi += [float(np.percentile(both, 1)), float(np.percentile(both, 99))]
+    lo, hi = min(lo_hi), max(lo_hi)
+    pad = max(0.08 * (hi - lo), 0.5)
+    return lo - pad, hi + pad
+
+
 def com_figure(replays: Sequence[ReplayResult], log: FlightLog | None = None) -> TimeFigure:
-    """The CoM estimate of each replay per axis (mm) against the truth and the onboard
-    estimate, with each estimator's convergence time marked (the paper's Fig. 4, right)."""
+    """The CoM estimate of each replay per axis (mm), with the truth when known, each
+    estimator's 95 % interval when its trace has one (``ci95``), and its convergence time in
+    the legend (the paper's Fig. 4, right). Each axis is drawn from when it is observable
+    (:func:`observable_since`) and scaled to what matters there (:func:`_robust_range`)."""
     colors = _colors(replays)
     truth = next((r.summary.get("com_true") for r in replays if r.summary.get("com_true")), None)
     onboard = log.signal("com_est") if log is not None else None
+    dither_ns = dither_start_ns(replays, log)
     panels = []
     for ax in range(3):
         lines: list[Line] = []
+        bands: list[Band] = []
         vlines: list[Marker] = []
+        scale: list[FloatArray] = []
         for i, r in enumerate(replays):
             t0, shift = _replay_offset(r, log)
             t = (r.trace.time_ns - t0) * 1e-9
-            lines.append(
-                Line.of(f"{r.estimator} {XYZ[ax]}", t, r.trace.com[:, ax] * 1000.0, colors[i])
-            )
+            since = observable_since(r, dither_ns)[ax]
+            if since is None:
+                continue
+            keep = (r.trace.time_ns - r.trace.time_ns[0]) * 1e-9 >= since
+            y = r.trace.com[:, ax] * 1000.0
+            lines.append(Line.of(f"{r.estimator} {XYZ[ax]}", t[keep], y[keep], colors[i]))
+            scale.append(y[keep])
+            ci = _ci(r)
+            if ci is not None and len(ci) == len(y):
+                half = ci[keep, ax] * 1000.0
+                tb, lo = envelope(t[keep], y[keep] - half)
+                _, hi = envelope(t[keep], y[keep] + half)
+                bands.append(Band(f"{r.estimator} 95 %", tb, lo, hi, colors[i]))
+                scale.extend([y[keep] - half, y[keep] + half])
             conv = r.summary.get("convergence_s")
-            if conv is not None and ax == 0:
-                vlines.append(
-                    Marker(
-                        float(conv) + shift,
-                        f"{r.estimator} converged {float(conv):.1f} s",
-                        colors[i],
-                    )
-                )
-        if onboard is not None and len(onboard) and log is not None:
+            if conv is not None:
+                label = f"{r.estimator} converged {float(conv):.1f} s" if ax == 0 else "_nolegend_"
+                vlines.append(Marker(float(conv) + shift, label, colors[i], legend=True))
+        if onboard is not None and len(onboard) and log is not None and lines:
             t = (onboard.time_ns - log_t0(log)) * 1e-9
+            first = min(float(ln.t[0]) for ln in lines if len(ln.t))
+            keep_o = t >= first
             lines.append(
-                Line.of(f"onboard {XYZ[ax]}", t, onboard.values[:, ax] * 1000.0, "#7f7f7f", True)
+                Line.of(
+                    f"onboard {XYZ[ax]}",
+                    t[keep_o],
+                    onboard.values[keep_o, ax] * 1000.0,
+                    "#7f7f7f",
+                    True,
+                )
             )
         hl = []
+        fixed: list[float] = []
         if truth is not None:
             hl.append(Marker(float(truth[ax]) * 1000.0, f"truth {XYZ[ax]}", "#000000"))
-        panels.append(Panel(f"CoM {XYZ[ax]}", "mm", lines, hlines=hl, vlines=vlines))
-    # Convergence marks on every panel.
-    marks = panels[0].vlines
-    for p in panels[1:]:
-        p.vlines = list(marks)
-    return TimeFigure(
-        "CoM estimates against the truth (body FRD)",
-        panels,
-        caption="Dashed black: the true CoM; dashed grey: the onboard estimate logged; "
-        "vertical lines: convergence (the paper's Fig. 4, right column).",
+            fixed.append(float(truth[ax]) * 1000.0)
+        title = f"CoM {XYZ[ax]}" + ("" if lines else " (not observable)")
+        panels.append(
+            Panel(
+                title,
+                "mm",
+                lines,
+                hlines=hl,
+                vlines=vlines,
+                bands=bands,
+                ylim=_robust_range(scale, fixed),
+            )
+        )
+    if truth is not None:
+        title = "CoM estimates against the truth (body FRD)"
+        cap = "Dashed black: the true CoM; "
+    else:
+        title = "CoM estimates (body FRD; no truth known)"
+        cap = ""
+    cap += (
+        "dashed grey: the onboard estimate logged; shaded: 95 % intervals where the estimator "
+        "gives them; vertical lines: convergence (in the legend). Each axis is drawn from when "
+        "it is observable and scaled to the estimates from then on."
     )
+    return TimeFigure(title, panels, caption=cap[0].upper() + cap[1:])
 
 
 def _com(data: ReportData) -> Section | None:
@@ -569,29 +742,62 @@ COMPARISON_UNITS = {
 }
 
 
+COMPARISON_COLUMNS = (
+    # (column base, header, scale, format)
+    ("com", "{a} (mm)", 1000.0, "+.2f"),
+    ("error_mm", "err {a} (mm)", 1.0, "+.2f"),
+    ("error_norm_mm", "|err| (mm)", 1.0, ".2f"),
+    ("convergence_s", "conv. (s)", 1.0, ".1f"),
+    ("rms_after_convergence_mm", "RMS (mm)", 1.0, ".2f"),
+    ("peak_error_mm", "peak (mm)", 1.0, ".1f"),
+    ("agreement_mm", "agree (mm)", 1.0, ".2f"),
+    ("us_per_sample", "µs/sample", 1.0, ".3f"),
+)
+"""The comparison table's columns: units in the headers, one number format per unit."""
+
+
 def _comparison_rows(df: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
-    """The comparison table turned so that each estimator is a column, each metric a row."""
+    """The comparison table, one row per estimator: the columns of :data:`COMPARISON_COLUMNS`
+    that hold at least one value (CoM in mm, errors in mm, times in s), consistent decimals."""
     frame = df
     if "estimator" in frame.columns:
         frame = frame.set_index("estimator")
-    names = [str(i) for i in frame.index]
+    cols: list[tuple[str, str, float, str]] = []
+    for base, header, scale, spec in COMPARISON_COLUMNS:
+        if "{a}" in header:
+            cols += [(f"{base}_{a}", header.format(a=a), scale, spec) for a in XYZ]
+        else:
+            cols.append((base, header, scale, spec))
+    present = [
+        c for c in cols if c[0] in frame.columns and frame[c[0]].astype(float).notna().any()
+    ]
     rows = []
-    for c in frame.columns:
-        col = str(c)
-        base = col.rsplit("_", 1)[0] if col.endswith(("_x", "_y", "_z")) else col
-        unit = COMPARISON_UNITS.get(base, "")
-        cells = [f"{col} ({unit})" if unit else col]
-        for v in frame[c].tolist():
-            cells.append(fmt(v, ".4g") if isinstance(v, int | float | np.number) else str(v))
+    for name, rec in frame.iterrows():
+        cells = [str(name)]
+        for col, _, scale, spec in present:
+            v = rec[col]
+            ok = v is not None and np.isfinite(float(v))
+            cells.append(format(float(v) * scale, spec) if ok else "–")
         rows.append(cells)
-    return ["metric", *names], rows
+    return ["estimator", *[c[1] for c in present]], rows
 
 
 def _comparison(data: ReportData) -> Section | None:
     blocks: list[Block] = []
     if data.comparison is not None:
         cols, rows = _comparison_rows(data.comparison)
-        blocks.append(Table(cols, rows, title="Estimators compared"))
+        blocks.append(
+            Table(
+                cols,
+                rows,
+                title="Estimators compared",
+                caption="x, y, z: the final CoM estimate; err: estimate − truth; conv.: the "
+                "time from which the error stays within 2 mm; RMS: the error's RMS after "
+                "convergence; peak: the largest error; agree: the distance to the "
+                "estimators' median (all of them); µs/sample: compute time, every "
+                "estimator warmed first.",
+            )
+        )
     elif len(data.replays) >= 2:
         blocks.append(
             Table(
@@ -810,6 +1016,7 @@ def build_document(data: ReportData) -> Document:
     sections = [
         s
         for s in (
+            _answer(data),
             _summary(data),
             _flight(data, params),
             _internals(data),

@@ -49,6 +49,8 @@ class ReportData:
             parameters, else Table 1).
         notes: Sentences shown at the top of the report (what was skipped and why).
         title: Report title (default: from the log or the results).
+        recommended_reason: Why the comparison recommends its estimator (its
+            ``recommended_reason``), when known.
     """
 
     log: FlightLog | None = None
@@ -60,6 +62,7 @@ class ReportData:
     params: Params | None = None
     notes: list[str] = field(default_factory=list)
     title: str | None = None
+    recommended_reason: str | None = None
 
     def build(self, out: str | Path) -> Path:
         """Write the report (``.html`` or ``.pdf``, see :func:`cubelog.reports.build_report`)."""
@@ -206,6 +209,7 @@ def _archive_kind(path: Path) -> str | None:
 def _load_comparison_archive(path: Path, data: ReportData) -> None:
     """A ``Comparison.save`` archive: its table and each estimator's replay result."""
     import io
+    import json
 
     import pandas as pd
 
@@ -214,6 +218,11 @@ def _load_comparison_archive(path: Path, data: ReportData) -> None:
     try:
         with zipfile.ZipFile(path) as z:
             names = z.namelist()
+            if "comparison.json" in names:
+                meta = json.loads(z.read("comparison.json"))
+                reason = meta.get("recommended_reason") if isinstance(meta, dict) else None
+                if reason:
+                    data.recommended_reason = str(reason)
             if "comparison.parquet" in names:
                 if data.comparison is not None:
                     raise ReportError(f"{path}: a second comparison table; give one")

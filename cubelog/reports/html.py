@@ -150,6 +150,13 @@ def _e(s: str) -> str:
     return html.escape(str(s), quote=False)
 
 
+def _rgba(color: str | None, alpha: float) -> str:
+    """``#rrggbb`` and an opacity as a CSS ``rgba()`` (grey for None)."""
+    c = (color or "#7f7f7f").lstrip("#")
+    r, g, b = (int(c[i : i + 2], 16) for i in (0, 2, 4))
+    return f"rgba({r},{g},{b},{alpha})"
+
+
 def _arr(a: Any) -> Any:
     """float32 arrays: plotly serialises them as compact base64."""
     return np.asarray(a, dtype=np.float32)
@@ -224,8 +231,51 @@ def time_figure(spec: TimeFigure) -> Any:
             seen.add(name)
         for m in p.hlines:
             _add_marker(fig, m, row, col, True)
+        for band in p.bands:
+            bname = _e(band.name)
+            fill = _rgba(band.color, 0.18)
+            fig.add_trace(
+                go.Scatter(
+                    x=np.concatenate([_arr(band.t), _arr(band.t)[::-1]]),
+                    y=np.concatenate([_arr(band.hi), _arr(band.lo)[::-1]]),
+                    fill="toself",
+                    fillcolor=fill,
+                    line={"width": 0},
+                    name=bname,
+                    legendgroup=bname,
+                    showlegend=bname not in seen,
+                    hoverinfo="skip",
+                ),
+                row=row,
+                col=col,
+            )
+            seen.add(bname)
         for m in p.vlines:
+            if m.legend:
+                fig.add_vline(
+                    x=m.value,
+                    line={"color": m.color, "width": 1, "dash": "dash" if m.dash else "solid"},
+                    row=row,
+                    col=col,
+                )
+                label = _e(m.label)
+                if label not in seen and not label.startswith("_"):
+                    fig.add_trace(
+                        go.Scatter(
+                            x=[None],
+                            y=[None],
+                            mode="lines",
+                            name=label,
+                            line={"color": m.color, "dash": "dash" if m.dash else "solid"},
+                        ),
+                        row=row,
+                        col=col,
+                    )
+                    seen.add(label)
+                continue
             _add_marker(fig, m, row, col, False)
+        if p.ylim is not None:
+            fig.update_yaxes(range=list(p.ylim), row=row, col=col)
         if p.shaded:
             xref, yref = _axis_ref(fig, row, col)
             for a, b in merge_intervals(p.shaded):

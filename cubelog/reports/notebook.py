@@ -204,8 +204,30 @@ def plot_log(log: FlightLog, ax: Axes | None = None) -> Figure:
     return fig
 
 
+def plot_replays(results: Sequence[ReplayResult], title: str = "") -> Figure:
+    """Plot several replays' CoM estimates (mm) on x, y and z: their 95 % intervals when the
+    traces have them, the truth when known, the convergence times in the legend, each axis
+    from when it is observable (the report's figure, see
+    :func:`cubelog.reports.content.com_figure`).
+
+    Returns:
+        The new figure.
+    """
+    from cubelog.reports.content import com_figure
+    from cubelog.reports.pdf import draw_panel
+
+    spec = com_figure(list(results))
+    fig, axes = _new_figure(3, 7.0)
+    for a, p in zip(axes, spec.panels, strict=True):
+        draw_panel(a, p)
+    axes[-1].set_xlabel(spec.xlabel)
+    fig.suptitle(title or spec.title, fontsize=10)
+    return fig
+
+
 def plot_replay(result: ReplayResult, ax: Axes | None = None) -> Figure:
-    """Plot a replay's CoM estimate (mm) against the truth, with its convergence marked.
+    """Plot a replay's CoM estimate (mm), against the truth when known, with its convergence
+    marked.
 
     Without ``ax``: a new figure with x, y and z on three axes; with ``ax``: the three
     components into that axes.
@@ -232,5 +254,6 @@ def plot_replay(result: ReplayResult, ax: Axes | None = None) -> Figure:
     for a, p in zip(axes, spec.panels, strict=True):
         draw_panel(a, p)
     axes[-1].set_xlabel(spec.xlabel)
-    fig.suptitle(f"{result.estimator}: CoM estimate against the truth", fontsize=10)
+    what = "against the truth" if result.summary.get("com_true") else "(no truth known)"
+    fig.suptitle(f"{result.estimator}: CoM estimate {what}", fontsize=10)
     return fig

@@ -23,6 +23,7 @@ from cubelog.reports.spec import (
     Heading,
     HeatFigure,
     Panel,
+    Section,
     Table,
     Text,
     TimeFigure,
@@ -261,8 +262,15 @@ def draw_panel(ax: Axes, p: Panel, legend: bool = True) -> None:
             fontsize=6,
             color=m.color,
         )
+    for band in p.bands:
+        ax.fill_between(band.t, band.lo, band.hi, color=band.color, alpha=0.18, lw=0,
+                        label=band.name)
     for m in p.vlines:
-        ax.axvline(m.value, color=m.color, ls="--" if m.dash else "-", lw=0.7)
+        ls = "--" if m.dash else "-"
+        if m.legend:
+            ax.axvline(m.value, color=m.color, ls=ls, lw=0.7, label=m.label)
+            continue
+        ax.axvline(m.value, color=m.color, ls=ls, lw=0.7)
         ax.annotate(
             m.label,
             (m.value, 1.0),
@@ -273,11 +281,13 @@ def draw_panel(ax: Axes, p: Panel, legend: bool = True) -> None:
             color=m.color,
             rotation=90,
         )
+    if p.ylim is not None:
+        ax.set_ylim(*p.ylim)
     ax.set_title(p.title, loc="left")
     ax.set_ylabel(p.ylabel)
     if legend and (p.lines or p.shaded_label):
         ax.legend(
-            loc="upper right", ncols=min(4, max(1, len(p.lines))), frameon=True, framealpha=0.8
+            loc="best", ncols=min(4, max(1, len(p.lines))), frameon=True, framealpha=0.8
         )
 
 
@@ -375,33 +385,42 @@ def _figure_op(spec: TimeFigure | BoxFigure | HeatFigure, y: float, h_in: float)
 
 
 # ---------------------------------------------------------------- document
-def paginate(doc: Document) -> list[_Page]:
-    """Lay the document out on pages (the contents page not included)."""
+def _layout(flow: _Flow, s: Section) -> None:
+    """Lay one section out through ``flow``."""
+    flow.text(s.title, size=15, weight="bold", level=0, gap=0.14)
+    heading: str | None = None
+    for b in s.blocks:
+        if isinstance(b, Heading):
+            heading = b.text
+            continue
+        if isinstance(b, TimeFigure | BoxFigure | HeatFigure):
+            flow.figure(b, heading)
+            heading = None
+            continue
+        if heading is not None:
+            flow.text(heading, size=11.5, weight="bold", level=1, gap=0.06)
+            heading = None
+        if isinstance(b, Text):
+            color = {"warn": "#9a3412", "note": "#1f5fa8"}.get(b.kind, "#000000")
+            flow.text(b.text, color=color, gap=0.1)
+        elif isinstance(b, Table):
+            flow.table(b)
+
+
+def paginate(doc: Document, skip: str = "") -> list[_Page]:
+    """Lay the document out on pages (the contents page not included; nor the section whose
+    id is ``skip``, which the first page holds)."""
     pages: list[_Page] = []
     for s in doc.sections:
-        flow = _Flow(pages, s.id)
-        flow.text(s.title, size=15, weight="bold", level=0, gap=0.14)
-        heading: str | None = None
-        for b in s.blocks:
-            if isinstance(b, Heading):
-                heading = b.text
-                continue
-            if isinstance(b, TimeFigure | BoxFigure | HeatFigure):
-                flow.figure(b, heading)
-                heading = None
-                continue
-            if heading is not None:
-                flow.text(heading, size=11.5, weight="bold", level=1, gap=0.06)
-                heading = None
-            if isinstance(b, Text):
-                color = {"warn": "#9a3412", "note": "#1f5fa8"}.get(b.kind, "#000000")
-                flow.text(b.text, color=color, gap=0.1)
-            elif isinstance(b, Table):
-                flow.table(b)
+        if s.id != skip:
+            _layout(_Flow(pages, s.id), s)
     return pages
 
 
-def _contents_page(doc: Document, pages: list[_Page]) -> _Page:
+def _first_page(doc: Document, pages: list[_Page]) -> tuple[_Page, bool]:
+    """The first page: the title, then the answer section when the document starts with one
+    and it fits (the report leads with the answer), then the contents. Returns the page and
+    whether the answer is on it (else the caller lays it out as ordinary pages)."""
     page = _Page(section="contents")
     y = 1.0
     page.ops.append(_text_op(MARGIN_X, y, doc.title, 18, "bold", "#000000", "DejaVu Sans"))
@@ -410,25 +429,39 @@ def _contents_page(doc: Document, pages: list[_Page]) -> _Page:
         page.ops.append(_text_op(MARGIN_X, y, doc.subtitle, 10, "normal", "#444444", "DejaVu Sans"))
         y += 0.25
     page.ops.append(_text_op(MARGIN_X, y, doc.generator, 8, "normal", "#666666", "DejaVu Sans"))
-    y += 0.6
+    y += 0.5
+    answer = doc.sections[0] if doc.sections and doc.sections[0].id == "answer" else None
+    on_page = False
+    if answer is not None:
+        trial = _Page(section="contents", ops=list(page.ops))
+        flow = _Flow([trial], answer.id)
+        flow.page, flow.y = trial, y
+        _layout(flow, answer)
+        if len(flow.pages) == 1 and flow.y < PAGE_H - BOTTOM - 2.5:  # room for the contents
+            page, y, on_page = trial, flow.y + 0.3, True
     page.ops.append(_text_op(MARGIN_X, y, "Contents", 14, "bold", "#000000", "DejaVu Sans"))
     y += 0.35
     n = 0
+    entries: list[tuple[int, int, str]] = []  # (page number, level, text)
+    if on_page and answer is not None:
+        entries.append((1, 0, answer.title))
     for i, p in enumerate(pages):
-        for level, text in p.entries:
-            if y > PAGE_H - BOTTOM - 0.2:
-                break
-            if level == 0:
-                n += 1
-                label = f"{n}  {text}"
-            else:
-                label = "      " + text
-            size = 10.5 if level == 0 else 9
-            weight = "bold" if level == 0 else "normal"
-            page.ops.append(_text_op(MARGIN_X, y, label, size, weight, "#000000", "DejaVu Sans"))
-            page.ops.append(_right_text_op(PAGE_W - MARGIN_X, y, str(i + 2), size, weight))
-            y += 0.24 if level == 0 else 0.2
-    return page
+        entries.extend((i + 2, level, text) for level, text in p.entries)
+    for number, level, text in entries:
+        if y > PAGE_H - BOTTOM - 0.2:
+            break
+        if level == 0:
+            n += 1
+            label = f"{n}  {text}"
+        else:
+            label = "      " + text
+        size = 10.5 if level == 0 else 9
+        weight = "bold" if level == 0 else "normal"
+        page.ops.append(_text_op(MARGIN_X, y, label, size, weight, "#000000", "DejaVu Sans"))
+        page.ops.append(_right_text_op(PAGE_W - MARGIN_X, y, str(number), size, weight))
+        y += 0.24 if level == 0 else 0.2
+    page.entries = []
+    return page, on_page
 
 
 def _right_text_op(x: float, y: float, s: str, size: float, weight: str) -> Draw:
@@ -451,8 +484,13 @@ def write_pdf(doc: Document, out: Path) -> Path:
     from matplotlib.figure import Figure
 
     with mpl.rc_context(RC):  # type: ignore[arg-type]
-        body = paginate(doc)
-        pages = [_contents_page(doc, body), *body]
+        # The first page leads with the answer (the CoM per estimator), then the contents.
+        body = paginate(doc, skip="answer")
+        first, on_page = _first_page(doc, body)
+        if not on_page and doc.sections and doc.sections[0].id == "answer":
+            body = paginate(doc)
+            first, _ = _first_page(doc, body)
+        pages = [first, *body]
         total = len(pages)
         meta = {
             "Title": doc.title,

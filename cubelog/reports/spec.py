@@ -142,12 +142,28 @@ class Line:
 
 @dataclass
 class Marker:
-    """A horizontal or vertical reference line (a limit, a truth, a convergence time)."""
+    """A horizontal or vertical reference line (a limit, a truth, a convergence time).
+
+    ``legend``: the label goes to the legend instead of beside the line (for lines that may
+    fall close together, such as the convergence times of several estimators).
+    """
 
     value: float
     label: str
     color: str = "#555555"
     dash: bool = True
+    legend: bool = False
+
+
+@dataclass
+class Band:
+    """A shaded band between two traces (an estimate's 95 % interval), already downsampled."""
+
+    name: str
+    t: FloatArray
+    lo: FloatArray
+    hi: FloatArray
+    color: str | None = None
 
 
 @dataclass
@@ -162,6 +178,8 @@ class Panel:
         vlines: Vertical reference lines (convergence times).
         shaded: Time intervals (s) to shade, for example servo saturation.
         shaded_label: Legend words for the shaded intervals.
+        bands: Shaded bands between two traces (intervals).
+        ylim: The y range to show (None: the renderer's, from every line).
     """
 
     title: str
@@ -171,6 +189,8 @@ class Panel:
     vlines: list[Marker] = field(default_factory=list)
     shaded: list[tuple[float, float]] = field(default_factory=list)
     shaded_label: str = ""
+    bands: list[Band] = field(default_factory=list)
+    ylim: tuple[float, float] | None = None
 
 
 @dataclass
