@@ -14,6 +14,7 @@ import numpy.typing as npt
 from cubelog import __version__
 from cubelog.errors import CubelogError
 from cubelog.log.mapping import CANONICAL
+from cubelog.reports.com_plot import ci_trace, dither_start_ns, observable_since, robust_range
 from cubelog.reports.data import SWEEP_RESULT_COLUMNS, ReportData
 from cubelog.reports.spec import (
     PALETTE,
@@ -157,85 +158,6 @@ def replay_missing_text(missing: Sequence[str]) -> str:
 
 
 # ---------------------------------------------------------------- sections
-def _pm(v: Any, ci: Any) -> str:
-    """``+17.54 ± 0.12`` (mm) from metres and a half-width in mm; ``–`` for no value."""
-    if v is None:
-        return "–"
-    out = f"{1000.0 * float(v):+.2f}"
-    return out if ci is None else f"{out} ± {float(ci):.2f}"
-
-
-def _answer(data: ReportData) -> Section | None:
-    """The first page: per estimator, the CoM with its interval, whether and when it converged,
-    its warnings, and which estimator is recommended and why."""
-    from cubelog.replay.estimators import RECOMMENDED
-
-    if not data.replays:
-        return None
-    sec = Section("answer", SECTION_TITLES["answer"])
-    b = sec.blocks
-    names = [r.estimator for r in data.replays]
-    reason = data.recommended_reason
-    if RECOMMENDED in names:
-        b.append(
-            Text(
-                f"Recommended estimate: {RECOMMENDED}"
-                + (f" ({reason})" if reason else "")
-                + ".",
-                "note",
-            )
-        )
-    else:
-        b.append(
-            Text(
-                f"The recommended estimator, {RECOMMENDED}, was not run for this report"
-                + (f" ({reason})" if reason else "")
-                + f"; shown: {', '.join(names)}.",
-                "note",
-            )
-        )
-    truth = next(
-        (r.summary.get("com_true") for r in data.replays if r.summary.get("com_true")), None
-    )
-    rows = []
-    for r in data.replays:
-        s = r.summary
-        com = s.get("com") or [None, None, None]
-        ci = s.get("ci95_mm")
-        cells = [r.estimator + (" (recommended)" if r.estimator == RECOMMENDED else "")]
-        cells += [_pm(com[i], None if ci is None else ci[i]) for i in range(3)]
-        cells.append("given" if ci is not None else "no interval")
-        conv = s.get("convergence_s")
-        cells.append("not converged" if conv is None else f"yes, at {float(conv):.1f} s")
-        if truth is not None:
-            err = s.get("error_mm")
-            cells.append(
-                "–" if not err else ", ".join("–" if e is None else f"{e:+.2f}" for e in err)
-            )
-        cells.append(str(len(s.get("warnings") or [])))
-        rows.append(cells)
-    cols = ["estimator", "x (mm)", "y (mm)", "z (mm)", "95 % interval", "converged"]
-    if truth is not None:
-        cols.append("error x, y, z (mm)")
-    cols.append("warnings")
-    ref = "the truth" if truth is not None else "its own final estimate"
-    b.append(
-        Table(
-            cols,
-            rows,
-            title="CoM estimate per estimator (body FRD)",
-            caption="Estimate ± the half-width of its 95 % interval when the estimator gives one. "
-            f"Converged: the estimate stays within 2 mm of {ref} on every observable axis from "
-            "then on. An axis that is not observable shows –."
-            + ("" if truth is None else f" Truth: {fmt_vec_mm(truth)}."),
-        )
-    )
-    for r in data.replays:
-        for w in r.summary.get("warnings") or []:
-            b.append(Text(f"{r.estimator}: {w}", "warn"))
-    return sec
-
-
 def _summary(data: ReportData) -> Section:
     sec = Section("summary", SECTION_TITLES["summary"])
     b = sec.blocks
@@ -554,68 +476,12 @@ def _summary_rows(replays: Sequence[ReplayResult]) -> list[list[str]]:
     return rows
 
 
-def dither_start_ns(replays: Sequence[ReplayResult], log: FlightLog | None) -> int | None:
-    """When the dither started: the log's first non-zero ``dither`` sample, else the first
-    sample where an ESC replay leaves its initial value (the ESC integrates only while it
-    dithers), else None."""
-    sig = log.signal("dither") if log is not None else None
-    if sig is not None and len(sig):
-        nz = np.flatnonzero(np.any(sig.values != 0.0, axis=1))
-        if len(nz):
-            return int(sig.time_ns[nz[0]])
-    for r in replays:
-        if r.estimator == "esc" and len(r.trace.com):
-            com = r.trace.com
-            moved = np.flatnonzero(np.any(com != com[:1], axis=1))
-            if len(moved):
-                return int(r.trace.time_ns[max(0, moved[0] - 1)])
-    return None
-
-
-def observable_since(r: ReplayResult, dither_ns: int | None = None) -> list[float | None]:
-    """Per axis, seconds since the trace's start from which the estimate means something.
-
-    The summary's ``observable_since_s`` when it has it; else, for an observable axis, the
-    dither's start ``dither_ns`` (see :func:`dither_start_ns`; the trace's start when unknown);
-    None for an axis that is not observable.
-    """
-    s = r.summary
-    obs = s.get("observable") or [True, True, True]
-    since = s.get("observable_since_s")
-    if since is not None:
-        return [None if (v is None or not obs[i]) else float(v) for i, v in enumerate(since)]
-    start = 0.0
-    if dither_ns is not None and len(r.trace.time_ns):
-        start = max(0.0, (dither_ns - int(r.trace.time_ns[0])) * 1e-9)
-    return [start if obs[i] else None for i in range(3)]
-
-
-def _ci(r: ReplayResult) -> FloatArray | None:
-    ci = r.trace.internals.get("ci95")
-    return None if ci is None else np.asarray(ci, dtype=np.float64)
-
-
-def _robust_range(values: list[FloatArray], fixed: list[float]) -> tuple[float, float] | None:
-    """The y range that matters: the 1st to 99th percentile of the (post-observable) traces,
-    widened to hold the fixed values (truth), with a margin."""
-    vals = [v[np.isfinite(v)] for v in values]
-    vals = [v for v in vals if len(v)]
-    if not vals and not fixed:
-        return None
-    both = np.concatenate(vals) if vals else np.empty(0)
-    lo_hi = [*fixed]
-    if len(both):
-        lo_hi += [float(np.percentile(both, 1)), float(np.percentile(both, 99))]
-    lo, hi = min(lo_hi), max(lo_hi)
-    pad = max(0.08 * (hi - lo), 0.5)
-    return lo - pad, hi + pad
-
-
 def com_figure(replays: Sequence[ReplayResult], log: FlightLog | None = None) -> TimeFigure:
     """The CoM estimate of each replay per axis (mm), with the truth when known, each
     estimator's 95 % interval when its trace has one (``ci95``), and its convergence time in
     the legend (the paper's Fig. 4, right). Each axis is drawn from when it is observable
-    (:func:`observable_since`) and scaled to what matters there (:func:`_robust_range`)."""
+    (:func:`~cubelog.reports.com_plot.observable_since`) and scaled to what matters there
+    (:func:`~cubelog.reports.com_plot.robust_range`)."""
     colors = _colors(replays)
     truth = next((r.summary.get("com_true") for r in replays if r.summary.get("com_true")), None)
     onboard = log.signal("com_est") if log is not None else None
@@ -636,7 +502,7 @@ def com_figure(replays: Sequence[ReplayResult], log: FlightLog | None = None) ->
             y = r.trace.com[:, ax] * 1000.0
             lines.append(Line.of(f"{r.estimator} {XYZ[ax]}", t[keep], y[keep], colors[i]))
             scale.append(y[keep])
-            ci = _ci(r)
+            ci = ci_trace(r)
             if ci is not None and len(ci) == len(y):
                 half = ci[keep, ax] * 1000.0
                 tb, lo = envelope(t[keep], y[keep] - half)
@@ -674,7 +540,7 @@ def com_figure(replays: Sequence[ReplayResult], log: FlightLog | None = None) ->
                 hlines=hl,
                 vlines=vlines,
                 bands=bands,
-                ylim=_robust_range(scale, fixed),
+                ylim=robust_range(scale, fixed),
             )
         )
     if truth is not None:
@@ -1004,6 +870,7 @@ def build_document(data: ReportData) -> Document:
     """The report's sections for ``data``, in order (empty sections are left out)."""
     from cubelog.model.params import Params
     from cubelog.replay.run import params_for_log
+    from cubelog.reports.answer import answer_section
 
     params = data.params
     if params is None:
@@ -1016,7 +883,7 @@ def build_document(data: ReportData) -> Document:
     sections = [
         s
         for s in (
-            _answer(data),
+            answer_section(data),
             _summary(data),
             _flight(data, params),
             _internals(data),

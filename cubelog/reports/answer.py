@@ -1,0 +1,91 @@
+"""The report's first section: the answer, per estimator (the CoM with its interval, whether and
+when it converged, its warnings) and which estimator is recommended and why."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+from cubelog.reports.content import SECTION_TITLES, fmt_vec_mm
+from cubelog.reports.spec import Section, Table, Text
+
+if TYPE_CHECKING:
+    from cubelog.reports.data import ReportData
+
+
+def _pm(v: Any, ci: Any) -> str:
+    """``+17.54 ± 0.12`` (mm) from metres and a half-width in mm; ``–`` for no value."""
+    if v is None:
+        return "–"
+    out = f"{1000.0 * float(v):+.2f}"
+    return out if ci is None else f"{out} ± {float(ci):.2f}"
+
+
+def answer_section(data: ReportData) -> Section | None:
+    """The first page: per estimator, the CoM with its interval, whether and when it converged,
+    its warnings, and which estimator is recommended and why."""
+    from cubelog.replay.estimators import RECOMMENDED
+
+    if not data.replays:
+        return None
+    sec = Section("answer", SECTION_TITLES["answer"])
+    b = sec.blocks
+    names = [r.estimator for r in data.replays]
+    reason = data.recommended_reason
+    if RECOMMENDED in names:
+        b.append(
+            Text(
+                f"Recommended estimate: {RECOMMENDED}"
+                + (f" ({reason})" if reason else "")
+                + ".",
+                "note",
+            )
+        )
+    else:
+        b.append(
+            Text(
+                f"The recommended estimator, {RECOMMENDED}, was not run for this report"
+                + (f" ({reason})" if reason else "")
+                + f"; shown: {', '.join(names)}.",
+                "note",
+            )
+        )
+    truth = next(
+        (r.summary.get("com_true") for r in data.replays if r.summary.get("com_true")), None
+    )
+    rows = []
+    for r in data.replays:
+        s = r.summary
+        com = s.get("com") or [None, None, None]
+        ci = s.get("ci95_mm")
+        cells = [r.estimator + (" (recommended)" if r.estimator == RECOMMENDED else "")]
+        cells += [_pm(com[i], None if ci is None else ci[i]) for i in range(3)]
+        cells.append("given" if ci is not None else "no interval")
+        conv = s.get("convergence_s")
+        cells.append("not converged" if conv is None else f"yes, at {float(conv):.1f} s")
+        if truth is not None:
+            err = s.get("error_mm")
+            cells.append(
+                "–" if not err else ", ".join("–" if e is None else f"{e:+.2f}" for e in err)
+            )
+        cells.append(str(len(s.get("warnings") or [])))
+        rows.append(cells)
+    cols = ["estimator", "x (mm)", "y (mm)", "z (mm)", "95 % interval", "converged"]
+    if truth is not None:
+        cols.append("error x, y, z (mm)")
+    cols.append("warnings")
+    ref = "the truth" if truth is not None else "its own final estimate"
+    b.append(
+        Table(
+            cols,
+            rows,
+            title="CoM estimate per estimator (body FRD)",
+            caption="Estimate ± the half-width of its 95 % interval when the estimator gives one. "
+            f"Converged: the estimate stays within 2 mm of {ref} on every observable axis from "
+            "then on. An axis that is not observable shows –."
+            + ("" if truth is None else f" Truth: {fmt_vec_mm(truth)}."),
+        )
+    )
+    for r in data.replays:
+        for w in r.summary.get("warnings") or []:
+            b.append(Text(f"{r.estimator}: {w}", "warn"))
+    return sec
