@@ -152,12 +152,16 @@ def replay(log: FlightLog | str | Path, estimator: str = "esc", **kwargs: Any) -
 def compare(
     log: FlightLog | str | Path,
     estimators: Sequence[str] = ("esc", "kf"),
-    truth: tuple[float, float, float] | None = None,
+    truth: tuple[float, float, float] | str | None = None,
+    **kwargs: Any,
 ) -> Compared:
-    """Compare estimators on one log (see :func:`cubelog.compare.compare`)."""
+    """Compare estimators on one log (see :func:`cubelog.compare.compare` for the keyword
+    arguments: ``params``, ``differentiator``, ``servo``); ``truth="none"`` ignores the log's
+    own truth."""
     from cubelog.compare.compare import compare as run
 
-    return _rewrap(run(_as_log(log), list(estimators), truth=truth), Compared)  # type: ignore[no-any-return]
+    result = run(_as_log(log), list(estimators), truth=truth, **kwargs)
+    return _rewrap(result, Compared)  # type: ignore[no-any-return]
 
 
 def report(*items: FlightLog | ReplayResult | Comparison | str | Path, out: str | Path) -> Report:
