@@ -14,9 +14,11 @@ import numpy.typing as npt
 from cubelog import __version__
 from cubelog.errors import CubelogError
 from cubelog.log.mapping import CANONICAL
+from cubelog.reports.com_plot import ci_trace, dither_start_ns, observable_since, robust_range
 from cubelog.reports.data import SWEEP_RESULT_COLUMNS, ReportData
 from cubelog.reports.spec import (
     PALETTE,
+    Band,
     Block,
     BoxFigure,
     Document,
@@ -29,6 +31,7 @@ from cubelog.reports.spec import (
     Table,
     Text,
     TimeFigure,
+    envelope,
 )
 
 if TYPE_CHECKING:
@@ -58,6 +61,7 @@ REPLAY_NEED_WORDS = {
 }
 
 SECTION_TITLES = {
+    "answer": "Answer: the centre of mass",
     "summary": "Flight summary",
     "flight": "Flight data",
     "internals": "ESC internals",
@@ -473,49 +477,84 @@ def _summary_rows(replays: Sequence[ReplayResult]) -> list[list[str]]:
 
 
 def com_figure(replays: Sequence[ReplayResult], log: FlightLog | None = None) -> TimeFigure:
-    """The CoM estimate of each replay per axis (mm) against the truth and the onboard
-    estimate, with each estimator's convergence time marked (the paper's Fig. 4, right)."""
+    """The CoM estimate of each replay per axis (mm), with the truth when known, each
+    estimator's 95 % interval when its trace has one (``ci95``), and its convergence time in
+    the legend (the paper's Fig. 4, right). Each axis is drawn from when it is observable
+    (:func:`~cubelog.reports.com_plot.observable_since`) and scaled to what matters there
+    (:func:`~cubelog.reports.com_plot.robust_range`)."""
     colors = _colors(replays)
     truth = next((r.summary.get("com_true") for r in replays if r.summary.get("com_true")), None)
     onboard = log.signal("com_est") if log is not None else None
+    dither_ns = dither_start_ns(replays, log)
     panels = []
     for ax in range(3):
         lines: list[Line] = []
+        bands: list[Band] = []
         vlines: list[Marker] = []
+        scale: list[FloatArray] = []
         for i, r in enumerate(replays):
             t0, shift = _replay_offset(r, log)
             t = (r.trace.time_ns - t0) * 1e-9
-            lines.append(
-                Line.of(f"{r.estimator} {XYZ[ax]}", t, r.trace.com[:, ax] * 1000.0, colors[i])
-            )
+            since = observable_since(r, dither_ns)[ax]
+            if since is None:
+                continue
+            keep = (r.trace.time_ns - r.trace.time_ns[0]) * 1e-9 >= since
+            y = r.trace.com[:, ax] * 1000.0
+            lines.append(Line.of(f"{r.estimator} {XYZ[ax]}", t[keep], y[keep], colors[i]))
+            scale.append(y[keep])
+            ci = ci_trace(r)
+            if ci is not None and len(ci) == len(y):
+                half = ci[keep, ax] * 1000.0
+                tb, lo = envelope(t[keep], y[keep] - half)
+                _, hi = envelope(t[keep], y[keep] + half)
+                bands.append(Band(f"{r.estimator} 95 %", tb, lo, hi, colors[i]))
+                scale.extend([y[keep] - half, y[keep] + half])
             conv = r.summary.get("convergence_s")
-            if conv is not None and ax == 0:
-                vlines.append(
-                    Marker(
-                        float(conv) + shift,
-                        f"{r.estimator} converged {float(conv):.1f} s",
-                        colors[i],
-                    )
-                )
-        if onboard is not None and len(onboard) and log is not None:
+            if conv is not None:
+                label = f"{r.estimator} converged {float(conv):.1f} s" if ax == 0 else "_nolegend_"
+                vlines.append(Marker(float(conv) + shift, label, colors[i], legend=True))
+        if onboard is not None and len(onboard) and log is not None and lines:
             t = (onboard.time_ns - log_t0(log)) * 1e-9
+            first = min(float(ln.t[0]) for ln in lines if len(ln.t))
+            keep_o = t >= first
             lines.append(
-                Line.of(f"onboard {XYZ[ax]}", t, onboard.values[:, ax] * 1000.0, "#7f7f7f", True)
+                Line.of(
+                    f"onboard {XYZ[ax]}",
+                    t[keep_o],
+                    onboard.values[keep_o, ax] * 1000.0,
+                    "#7f7f7f",
+                    True,
+                )
             )
         hl = []
+        fixed: list[float] = []
         if truth is not None:
             hl.append(Marker(float(truth[ax]) * 1000.0, f"truth {XYZ[ax]}", "#000000"))
-        panels.append(Panel(f"CoM {XYZ[ax]}", "mm", lines, hlines=hl, vlines=vlines))
-    # Convergence marks on every panel.
-    marks = panels[0].vlines
-    for p in panels[1:]:
-        p.vlines = list(marks)
-    return TimeFigure(
-        "CoM estimates against the truth (body FRD)",
-        panels,
-        caption="Dashed black: the true CoM; dashed grey: the onboard estimate logged; "
-        "vertical lines: convergence (the paper's Fig. 4, right column).",
+            fixed.append(float(truth[ax]) * 1000.0)
+        title = f"CoM {XYZ[ax]}" + ("" if lines else " (not observable)")
+        panels.append(
+            Panel(
+                title,
+                "mm",
+                lines,
+                hlines=hl,
+                vlines=vlines,
+                bands=bands,
+                ylim=robust_range(scale, fixed),
+            )
+        )
+    if truth is not None:
+        title = "CoM estimates against the truth (body FRD)"
+        cap = "Dashed black: the true CoM; "
+    else:
+        title = "CoM estimates (body FRD; no truth known)"
+        cap = ""
+    cap += (
+        "dashed grey: the onboard estimate logged; shaded: 95 % intervals where the estimator "
+        "gives them; vertical lines: convergence (in the legend). Each axis is drawn from when "
+        "it is observable and scaled to the estimates from then on."
     )
+    return TimeFigure(title, panels, caption=cap[0].upper() + cap[1:])
 
 
 def _com(data: ReportData) -> Section | None:
@@ -569,29 +608,62 @@ COMPARISON_UNITS = {
 }
 
 
+COMPARISON_COLUMNS = (
+    # (column base, header, scale, format)
+    ("com", "{a} (mm)", 1000.0, "+.2f"),
+    ("error_mm", "err {a} (mm)", 1.0, "+.2f"),
+    ("error_norm_mm", "|err| (mm)", 1.0, ".2f"),
+    ("convergence_s", "conv. (s)", 1.0, ".1f"),
+    ("rms_after_convergence_mm", "RMS (mm)", 1.0, ".2f"),
+    ("peak_error_mm", "peak (mm)", 1.0, ".1f"),
+    ("agreement_mm", "agree (mm)", 1.0, ".2f"),
+    ("us_per_sample", "µs/sample", 1.0, ".3f"),
+)
+"""The comparison table's columns: units in the headers, one number format per unit."""
+
+
 def _comparison_rows(df: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
-    """The comparison table turned so that each estimator is a column, each metric a row."""
+    """The comparison table, one row per estimator: the columns of :data:`COMPARISON_COLUMNS`
+    that hold at least one value (CoM in mm, errors in mm, times in s), consistent decimals."""
     frame = df
     if "estimator" in frame.columns:
         frame = frame.set_index("estimator")
-    names = [str(i) for i in frame.index]
+    cols: list[tuple[str, str, float, str]] = []
+    for base, header, scale, spec in COMPARISON_COLUMNS:
+        if "{a}" in header:
+            cols += [(f"{base}_{a}", header.format(a=a), scale, spec) for a in XYZ]
+        else:
+            cols.append((base, header, scale, spec))
+    present = [
+        c for c in cols if c[0] in frame.columns and frame[c[0]].astype(float).notna().any()
+    ]
     rows = []
-    for c in frame.columns:
-        col = str(c)
-        base = col.rsplit("_", 1)[0] if col.endswith(("_x", "_y", "_z")) else col
-        unit = COMPARISON_UNITS.get(base, "")
-        cells = [f"{col} ({unit})" if unit else col]
-        for v in frame[c].tolist():
-            cells.append(fmt(v, ".4g") if isinstance(v, int | float | np.number) else str(v))
+    for name, rec in frame.iterrows():
+        cells = [str(name)]
+        for col, _, scale, spec in present:
+            v = rec[col]
+            ok = v is not None and np.isfinite(float(v))
+            cells.append(format(float(v) * scale, spec) if ok else "–")
         rows.append(cells)
-    return ["metric", *names], rows
+    return ["estimator", *[c[1] for c in present]], rows
 
 
 def _comparison(data: ReportData) -> Section | None:
     blocks: list[Block] = []
     if data.comparison is not None:
         cols, rows = _comparison_rows(data.comparison)
-        blocks.append(Table(cols, rows, title="Estimators compared"))
+        blocks.append(
+            Table(
+                cols,
+                rows,
+                title="Estimators compared",
+                caption="x, y, z: the final CoM estimate; err: estimate − truth; conv.: the "
+                "time from which the error stays within 2 mm; RMS: the error's RMS after "
+                "convergence; peak: the largest error; agree: the distance to the "
+                "estimators' median (all of them); µs/sample: compute time, every "
+                "estimator warmed first.",
+            )
+        )
     elif len(data.replays) >= 2:
         blocks.append(
             Table(
@@ -798,6 +870,7 @@ def build_document(data: ReportData) -> Document:
     """The report's sections for ``data``, in order (empty sections are left out)."""
     from cubelog.model.params import Params
     from cubelog.replay.run import params_for_log
+    from cubelog.reports.answer import answer_section
 
     params = data.params
     if params is None:
@@ -810,6 +883,7 @@ def build_document(data: ReportData) -> Document:
     sections = [
         s
         for s in (
+            answer_section(data),
             _summary(data),
             _flight(data, params),
             _internals(data),
