@@ -15,7 +15,9 @@ on the same samples.
 - EKF: the 9-state augmented filter on the decimated measurement (every 10th sample), numba and
   filterpy's ``ExtendedKalmanFilter`` on the whole decimated log;
 - batch: the whole :class:`BatchEstimator` run (samples/s);
-- end to end: each registered estimator's ``run`` (measurement preparation included).
+- end to end: each registered estimator's ``run`` (measurement preparation included);
+- a 10-minute 1 kHz log (``--long-s``, hover-com simulated in memory, not timed): each
+  registered estimator's ``run`` on it, warm, best of 2 (``ident_10min_s`` beside the others).
 
 Prints a table, then one JSON line last with ``kf_speedup_vs_filterpy``, ``kf_steps_per_s`` and
 ``kf_max_abs_diff_vs_filterpy``.
@@ -68,12 +70,29 @@ def load_inputs(log_path: str | None) -> tuple[Any, Any, str]:
     return build_inputs(log, params), params, log_path
 
 
+def long_log(seconds: float) -> tuple[Any, Any]:
+    """Replay inputs of a hover-com flight of ``seconds`` at 1 kHz, simulated in memory."""
+    from cubelog.log.flightlog import FlightLog
+    from cubelog.parsers.base import ParsedLog
+    from cubelog.replay import build_inputs, params_for_log
+    from cubelog.sim.logs import sim_meta, sim_topics
+    from cubelog.sim.scenario import builtin
+    from cubelog.sim.simulate import simulate
+
+    res = simulate(dataclasses.replace(builtin("hover-com"), seed=3, duration=seconds))
+    topics = {t.name: t for t in sim_topics(res)}
+    log = FlightLog.from_parsed(ParsedLog("long", "memory", topics, sim_meta(res)))
+    params, _ = params_for_log(log)
+    return build_inputs(log, params), params
+
+
 def main() -> None:
     """Run the benchmark and print the table and the JSON line."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--log", help="a log to replay instead of a fresh hover-com simulation")
     ap.add_argument("--prefix", type=int, default=20000, help="samples for filterpy's KF")
     ap.add_argument("--repeat", type=int, default=3, help="timed calls per path (best kept)")
+    ap.add_argument("--long-s", type=float, default=600.0, help="length of the long log, s")
     args = ap.parse_args()
 
     from cubelog.replay.ekf import EkfEstimator, ekf_filterpy, ekf_numba
@@ -134,6 +153,17 @@ def main() -> None:
         t, _ = best_of(run_it, 2)
         runs[name] = t
 
+    long_inputs, long_params = long_log(args.long_s)
+    long_runs = {}
+    for name, cls in ESTIMATORS.items():
+        est = cls()
+        est.run(long_inputs.slice(0, 200), long_params)  # warm
+
+        def run_long(est: Any = est) -> Any:
+            return est.run(long_inputs, long_params)
+
+        long_runs[name], _ = best_of(run_long, 2)
+
     print(f"input: {what}: {n} samples at {1 / inputs.dt:g} Hz")
     print(f"{'path':<44} {'steps/s':>14} {'max abs diff':>14}")
     rows = [
@@ -147,6 +177,9 @@ def main() -> None:
         print(f"{label:<44} {rate:>14,.0f} {d:>14}")
     for name, t in runs.items():
         print(f"{'estimator ' + name + '.run (end to end)':<44} {n / t:>14,.0f} {t:>12.3f} s")
+    for name, t in long_runs.items():
+        label = f"estimator {name}.run, {args.long_s:g} s log"
+        print(f"{label:<44} {len(long_inputs) / t:>14,.0f} {t:>12.3f} s")
     print(f"kf speedup vs filterpy: {speedup:,.0f}x (both warm, same {npre}-sample prefix)")
     print(f"ekf speedup vs filterpy: {t_efp / t_enb:,.0f}x (both warm, whole decimated log)")
     print(
@@ -162,6 +195,9 @@ def main() -> None:
                 "ekf_max_abs_diff_vs_filterpy": ediff,
                 "ekf_speedup_vs_filterpy": round(t_efp / t_enb, 1),
                 "batch_samples_per_s": round(n / runs["batch"]),
+                "ident_10min_s": round(long_runs["ident"], 3),
+                "long_log_s": args.long_s,
+                "long_log_run_s": {k: round(v, 3) for k, v in long_runs.items()},
                 "samples": n,
             }
         )

@@ -413,6 +413,20 @@ def replay_options(
         fail(exc.one_line())
 
 
+def _fmt_com_ci(com: Any, ci: Any) -> str:
+    """``[+17.51 ±0.62, ...]``: the estimate in mm with its 95 % half-width where it has one."""
+    if com is None:
+        return "-"
+    ci = ci or [None, None, None]
+    parts = []
+    for c, h in zip(com, ci, strict=True):
+        if c is None:
+            parts.append("n/a")
+        else:
+            parts.append(f"{1000 * c:+.2f}" + ("" if h is None else f" ±{h:.2f}"))
+    return "[" + ", ".join(parts) + "]"
+
+
 def _fmt_vec_mm(v: Any) -> str:
     if v is None:
         return "-"
@@ -493,7 +507,11 @@ def replay(
             f"dithered {s['dither_s']:.1f} s",
             highlight=False,
         )
-        c.print(f"CoM estimate    {_fmt_vec_mm(s['com'])}", highlight=False)
+        c.print(f"CoM estimate    {_fmt_com_ci(s['com'], s.get('ci95_mm'))} mm", highlight=False)
+        if all(h is None for h in s.get("ci95_mm") or [None]):
+            c.print(f"interval        none: {s.get('interval', '')}", highlight=False)
+        else:
+            c.print("interval        ± is the 95 % half-width per axis", highlight=False)
         c.print(f"CoM truth       {_fmt_vec_mm(s['com_true'])}", highlight=False)
         if s["error_mm"] is not None:
             c.print(
@@ -652,7 +670,7 @@ def compare(
         )
         cols = [
             "estimator",
-            "CoM (mm)",
+            "CoM ± 95 % (mm)",
             "error (mm)",
             "|error| mm",
             "conv. s",
@@ -663,13 +681,14 @@ def compare(
         ]
         for c in cols:
             table.add_column(
-                c, justify="left" if c in ("estimator", "CoM (mm)", "error (mm)") else "right"
+                c,
+                justify="left" if c in ("estimator", "CoM ± 95 % (mm)", "error (mm)") else "right",
             )
         for name, m in comp.metrics.items():
             err = m["error_mm"]
             table.add_row(
-                name,
-                _fmt_vec_mm(m["com"]).removesuffix(" mm"),
+                name + (" *" if name == comp.recommended else ""),
+                _fmt_com_ci(m["com"], m.get("ci95_mm")),
                 "-" if err is None else "[" + ", ".join(_num(e) for e in err) + "]",
                 _num(m["error_norm_mm"]),
                 _num(m["convergence_s"], ".1f"),
@@ -679,6 +698,12 @@ def compare(
                 _num(m.get("agreement_mm")),
             )
         out_console.print(table)
+        if comp.recommended is not None:
+            out_console.print(
+                f"recommended (*): {comp.recommended}: {comp.recommended_reason}", highlight=False
+            )
+        else:
+            out_console.print(f"recommended: none ({comp.recommended_reason})", highlight=False)
         for note in comp.notes:
             out_console.print(f"note: {note}", highlight=False)
 

@@ -68,7 +68,8 @@ def test_truth_none_ignores_the_logs_truth(hover_mcap: Path) -> None:
     assert with_truth["com_true"] is not None
     r = json.loads(run_cli("replay", str(hover_mcap), "--truth", "none", "--json").stdout)
     assert r["com_true"] is None and r["error_mm"] is None
-    assert r["convergence_reference"] == "final estimate"
+    # the ESC has no interval, so without truth it cannot say it converged
+    assert r["convergence_reference"] == "none (no interval)" and r["convergence_s"] is None
     assert r["com"] == with_truth["com"]
     c = run_cli("compare", str(hover_mcap), "-e", "esc,kf", "--truth", "none")
     assert c.returncode == 0, c.stderr

@@ -117,9 +117,7 @@ def _window_sums(v: FloatArray, lo: npt.NDArray[np.int64], hi: npt.NDArray[np.in
     return c[hi] - c[lo]  # type: ignore[no-any-return]
 
 
-def _fit_axis(
-    t_s: FloatArray, f: FloatArray, w: float, a: float
-) -> tuple[float, int, int] | None:
+def _fit_axis(t_s: FloatArray, f: FloatArray, w: float, a: float) -> tuple[float, int, int] | None:
     """First and end sample of the dither ``a sin(w t + phase)`` in one force component, or None.
 
     The force is high-passed by subtracting a moving average exactly one period long (its gain
@@ -218,7 +216,7 @@ def reconstruct_dither(
     if spans:
         i0 = int(np.median([sp[1] for sp in spans]))
         i1 = int(np.median([sp[2] for sp in spans]))
-        for (axes, w, a) in groups:
+        for axes, w, a in groups:
             for ax in axes:
                 if ax in found:
                     phase = spans[found.index(ax)][0]

@@ -235,9 +235,7 @@ def sweep_rows(
         com = [float(final[i]) if obs[i] else None for i in range(3)]
         err = None
         if truth is not None:
-            err = [
-                None if c is None else float((c - truth[i]) * 1000.0) for i, c in enumerate(com)
-            ]
+            err = [None if c is None else float((c - truth[i]) * 1000.0) for i, c in enumerate(com)]
         ref = truth if truth is not None else final
         rows.append(
             {
