@@ -15,9 +15,10 @@ exactly as the MCAP writer would lay it out, and runs every estimator on it. Var
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -165,8 +166,13 @@ def bench(
     duration: float = 150.0,
     workers: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    runner: Callable[[Callable[[Any], Any], list[Any]], Iterator[Any]] | None = None,
 ) -> tuple[Any, Any]:
     """Run the Monte-Carlo benchmark.
+
+    ``runner(fn, items)`` (for example :func:`cubelog.batch.engine.map_values` bound to an
+    engine) runs the runs and yields their rows as they finish; without it, a local process
+    pool of ``workers`` does.
 
     Returns:
         (per-run table, summary table) as pandas DataFrames; the summary has, per estimator,
@@ -177,7 +183,13 @@ def bench(
     specs = draw_runs(runs, seed, vary)
     workers = workers or min(runs, os.cpu_count() or 1)
     rows: list[dict[str, Any]] = []
-    if workers <= 1:
+    if runner is not None:
+        job = functools.partial(run_one, estimators=estimators, duration=duration)
+        for done, got in enumerate(runner(job, specs), 1):
+            rows.extend(got)
+            if progress:
+                progress(done, runs)
+    elif workers <= 1:
         for i, spec in enumerate(specs):
             rows.extend(run_one(spec, estimators, duration))
             if progress:
