@@ -150,7 +150,7 @@ def _stopped(stop: threading.Event | None) -> bool:
 
 def _kill_pool(pool: ProcessPoolExecutor) -> None:
     """Cancel what is queued and stop the worker processes now (the items in flight are lost)."""
-    procs = list(getattr(pool, "_processes", {}).values())
+    procs = list((getattr(pool, "_processes", None) or {}).values())
     pool.shutdown(wait=False, cancel_futures=True)
     for p in procs:
         if p.is_alive():
