@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 LOG_SUFFIXES = frozenset({".mcap", ".bag", ".db3", ".ulg", ".ulog", ".bin", ".tlog"})
-FULL_HASH_BYTES = 64 * 1024 * 1024
+FULL_HASH_BYTES = 16 * 1024 * 1024
 EDGE_BYTES = 1024 * 1024
 SAMPLE_BLOCKS = 64
 BLOCK_BYTES = 64 * 1024
