@@ -116,7 +116,12 @@ def main() -> None:
         sampler.join()
         assert summary.processed == args.flights, summary
         assert summary.status.get("ok", 0) == args.flights, summary.status
-        children_peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
+        ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+        children_peak = ch.ru_maxrss * 1024
+        workers_cpu_s = ch.ru_utime + ch.ru_stime
+        import pandas as pd
+
+        task_s = float(pd.read_parquet(summary.table)["compute_s"].mean())
         sampled_peak = max(peaks.values()) if peaks else 0
         worker_peak = children_peak if args.engine == "local" else sampled_peak
 
@@ -134,11 +139,14 @@ def main() -> None:
             return LogTask(str(p), "x", (RECOMMENDED,), ((RECOMMENDED, ph),))
 
         process_log(task(paths[0]))  # warm: imports and compiled kernels loaded
+        me0 = resource.getrusage(resource.RUSAGE_SELF)
         t0 = time.perf_counter()
         for p in paths:
             rows = process_log(task(p))
             assert rows[0]["status"] == "ok", rows[0]["reason"]
         loop_s = time.perf_counter() - t0
+        me1 = resource.getrusage(resource.RUSAGE_SELF)
+        loop_cpu_s = me1.ru_utime + me1.ru_stime - me0.ru_utime - me0.ru_stime
 
     loop_rate = args.flights / loop_s
     batch_rate = args.flights / batch_s
@@ -154,6 +162,10 @@ def main() -> None:
         f"batch ({args.engine}, {args.workers} w) {batch_s:8.1f} s  {batch_rate:6.2f} flights/s"
         f"  = {ratio:.2f}x the loop (target >= 1.6x)"
     )
+    print(
+        f"CPU                loop {loop_cpu_s:.1f} s ({loop_s / args.flights:.3f} s wall/flight);"
+        f" workers {workers_cpu_s:.1f} s ({task_s:.3f} s wall/flight in a worker)"
+    )
     print(f"working set        {working_set / mib:8.0f} MiB (fresh process, one replay)")
     print(
         f"peak RSS / worker  {worker_peak / mib:8.0f} MiB  = {mem_ratio:.2f}x the working set "
@@ -167,6 +179,9 @@ def main() -> None:
                 "engine": args.engine,
                 "workers": args.workers,
                 "loop_s": round(loop_s, 3),
+                "loop_cpu_s": round(loop_cpu_s, 3),
+                "workers_cpu_s": round(workers_cpu_s, 3),
+                "worker_task_wall_s": round(task_s, 4),
                 "batch_s": round(batch_s, 3),
                 "loop_flights_per_s": round(loop_rate, 4),
                 "batch_flights_per_s": round(batch_rate, 4),

@@ -261,6 +261,7 @@ def test_sigint_then_rerun_finishes_the_rest(
     left = len(local_table) - n_first
     assert f"{left} processed, skipped {n_first} already done" in r.stdout, r.stdout
     _same(pd.read_parquet(out / "flights.parquet"), local_table)
+    assert (out / "fleet.html").stat().st_size > 0 and not any(parts.glob("*.parquet"))
     r = run_cli(*args)  # a third run has nothing left to do
     assert r.returncode == 0 and json.loads(r.stdout)["skipped"] == len(local_table)
 
