@@ -12,6 +12,9 @@ Usage: ``python benchmarks/bench_batch.py [--flights 200] [--duration 60] [--wor
 - batch: :func:`cubelog.batch.run_batch` over the folder on ``--workers`` workers, from the
   start of the call (pool start, discovery, hashing, table writes included) to its return;
 - working set: the peak RSS of a fresh process that imports cubelog and replays one flight;
+- CPU-time ratio: the loop's CPU seconds over the workers' CPU seconds per worker, i.e. the
+  throughput ratio if each worker had a core to itself (printed beside the load average, since a
+  machine shared with other jobs caps the wall-time ratio whatever the engine does);
 - peak RSS per worker: the largest peak RSS of any worker process (``getrusage`` of the
   finished children on the local engine; sampled every 50 ms with psutil on dask).
 
@@ -24,6 +27,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -107,11 +111,13 @@ def main() -> None:
         stop = threading.Event()
         sampler = threading.Thread(target=_sample_rss, args=(stop, peaks), daemon=True)
         sampler.start()
+        load_before_batch = os.getloadavg()[0]
         t0 = time.perf_counter()
         summary = run_batch(
             [root], Path(tmp) / "out", [RECOMMENDED], EngineSpec(args.engine, args.workers)
         )
         batch_s = time.perf_counter() - t0
+        load_batch = (load_before_batch + os.getloadavg()[0]) / 2
         stop.set()
         sampler.join()
         assert summary.processed == args.flights, summary
@@ -140,11 +146,13 @@ def main() -> None:
 
         process_log(task(paths[0]))  # warm: imports and compiled kernels loaded
         me0 = resource.getrusage(resource.RUSAGE_SELF)
+        load_before_loop = os.getloadavg()[0]
         t0 = time.perf_counter()
         for p in paths:
             rows = process_log(task(p))
             assert rows[0]["status"] == "ok", rows[0]["reason"]
         loop_s = time.perf_counter() - t0
+        load_loop = (load_before_loop + os.getloadavg()[0]) / 2
         me1 = resource.getrusage(resource.RUSAGE_SELF)
         loop_cpu_s = me1.ru_utime + me1.ru_stime - me0.ru_utime - me0.ru_stime
 
@@ -152,6 +160,9 @@ def main() -> None:
     batch_rate = args.flights / batch_s
     ratio = batch_rate / loop_rate
     mem_ratio = worker_peak / working_set
+    # Throughput if every worker had a core of its own (CPU seconds, not wall time): shows the
+    # engine's own cost when the machine is shared and wall times are not the engine's.
+    cpu_ratio = loop_cpu_s / (workers_cpu_s / args.workers)
     mib = 1024 * 1024
     print(
         f"flights            {args.flights} x {args.duration:g} s "
@@ -165,6 +176,10 @@ def main() -> None:
     print(
         f"CPU                loop {loop_cpu_s:.1f} s ({loop_s / args.flights:.3f} s wall/flight);"
         f" workers {workers_cpu_s:.1f} s ({task_s:.3f} s wall/flight in a worker)"
+    )
+    print(
+        f"load average       {load_loop:.1f} during the loop, {load_batch:.1f} during the batch "
+        f"({os.cpu_count()} cores); CPU-time ratio {cpu_ratio:.2f}x (a core per worker)"
     )
     print(f"working set        {working_set / mib:8.0f} MiB (fresh process, one replay)")
     print(
@@ -182,6 +197,9 @@ def main() -> None:
                 "loop_cpu_s": round(loop_cpu_s, 3),
                 "workers_cpu_s": round(workers_cpu_s, 3),
                 "worker_task_wall_s": round(task_s, 4),
+                "cpu_time_ratio": round(cpu_ratio, 3),
+                "load_avg_loop": round(load_loop, 2),
+                "load_avg_batch": round(load_batch, 2),
                 "batch_s": round(batch_s, 3),
                 "loop_flights_per_s": round(loop_rate, 4),
                 "batch_flights_per_s": round(batch_rate, 4),

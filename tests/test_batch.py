@@ -340,3 +340,18 @@ def test_fleet_report_in_chromium(local_table: pd.DataFrame, fleet: Path, tmp_pa
     trend = dom[dom.index('id="fleet-trend"') : dom.index('id="fleet-boxes"')]
     n_ok = int((local_table["status"] == "ok").sum())
     assert trend.count('class="point"') == 3 * n_ok  # one point per flight on each axis
+
+
+def test_bench_runs_on_the_dask_engine(cluster: Any) -> None:
+    import functools
+
+    from cubelog.batch.engine import map_values
+    from cubelog.compare.bench import bench
+
+    spec = EngineSpec("dask", scheduler=cluster.scheduler_address)
+    runner = functools.partial(map_values, spec=spec)
+    on_dask, _ = bench(2, 3, ("payload",), ["esc"], 30.0, runner=runner)
+    here, _ = bench(2, 3, ("payload",), ["esc"], 30.0, workers=1)
+    drop = ["sim_s", "us_per_sample"]
+    pd.testing.assert_frame_equal(on_dask.drop(columns=drop), here.drop(columns=drop))
+    assert len(on_dask) == 2 and on_dask["error_norm_mm"].notna().all()
