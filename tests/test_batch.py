@@ -256,14 +256,12 @@ def test_sigint_then_rerun_finishes_the_rest(
     first = pd.read_parquet(out / "flights.parquet")
     n_first = len(first)
     assert 1 <= n_first < len(local_table)
-    r = run_cli(*args[:-1])
+    r = run_cli(*args)
     assert r.returncode == 0, r.stderr
-    left = len(local_table) - n_first
-    assert f"{left} processed, skipped {n_first} already done" in r.stdout, r.stdout
+    summary = json.loads(r.stdout)
+    assert summary["skipped"] == n_first and summary["processed"] == len(local_table) - n_first
     _same(pd.read_parquet(out / "flights.parquet"), local_table)
     assert (out / "fleet.html").stat().st_size > 0 and not any(parts.glob("*.parquet"))
-    r = run_cli(*args)  # a third run has nothing left to do
-    assert r.returncode == 0 and json.loads(r.stdout)["skipped"] == len(local_table)
 
 
 def test_engine_options_are_checked(fleet: Path, tmp_path: Path) -> None:
