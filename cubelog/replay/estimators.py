@@ -130,7 +130,7 @@ def _warm(geo: FloatArray) -> None:
 ESC_NO_INTERVAL = (
     "the ESC gives no interval: replayed open loop, it settles where the recorded motion puts "
     "it, and under model error that is biased by more than its own drift and gradient noise "
-    "show (docs/estimators.md)"
+    "show (docs/identification.md)"
 )
 
 
@@ -187,7 +187,7 @@ ESTIMATORS: dict[str, Any] = {
 
 
 RECOMMENDED = "ident"
-"""The estimator that ``compare``, ``batch`` and the reports recommend (see docs/estimators.md)."""
+"""The estimator that ``compare``, ``batch`` and the reports recommend (docs/identification.md)."""
 
 
 def get_estimator(name: str) -> Estimator:
