@@ -12,7 +12,7 @@ from pathlib import Path
 from types import ModuleType
 
 from cubelog.errors import LogFormatError
-from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress
+from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, drop_end_outliers
 
 __all__ = [
     "FORMAT_MODULES",
@@ -107,6 +107,10 @@ def read_log(
         progress: Progress callback.
         fmt: Skip detection and use this format.
 
+    Every topic has passed :func:`~cubelog.parsers.base.check_times` in its reader; the log's
+    first and last stamps are then checked against the other topics
+    (:func:`~cubelog.parsers.base.drop_end_outliers`).
+
     Raises:
         LogFormatError: When the log cannot be read at all.
     """
@@ -114,4 +118,5 @@ def read_log(
     module = format_module(name)
     with module.Reader(Path(path)) as reader:
         result: ParsedLog = reader.read(topics=topics, progress=progress)
+    drop_end_outliers(result)
     return result

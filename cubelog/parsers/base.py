@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Self
 
 import numpy as np
+import numpy.typing as npt
 
 from cubelog.table import Topic
 
@@ -41,6 +42,8 @@ class Damage:
         unsorted_topics: Topics whose timestamps were not monotonic (sorted on read).
         zero_timestamps: Topic name to number of messages stamped 0.
         duplicate_timestamps: Topic name to number of repeated timestamps.
+        time_outliers: Topic name to number of samples dropped because their time disagrees
+            with their neighbours' (a bit-flipped or garbage stamp far outside the topic's span).
     """
 
     warnings: list[str] = field(default_factory=list)
@@ -50,6 +53,7 @@ class Damage:
     unsorted_topics: list[str] = field(default_factory=list)
     zero_timestamps: dict[str, int] = field(default_factory=dict)
     duplicate_timestamps: dict[str, int] = field(default_factory=dict)
+    time_outliers: dict[str, int] = field(default_factory=dict)
 
     def warn(self, message: str) -> None:
         """Record one warning."""
@@ -92,6 +96,8 @@ class ParsedLog:
         damage: What was wrong with the input.
         undecoded: Topic name to (message type, message count) for topics that exist but
             were not decoded (unknown type, or excluded by ``topics=``).
+        undecoded_spans: Topic name to (first, last) log time in ns, for undecoded topics whose
+            message times are known (an MCAP channel whose schema cannot be parsed).
     """
 
     path: str
@@ -100,13 +106,158 @@ class ParsedLog:
     meta: LogMeta = field(default_factory=LogMeta)
     damage: Damage = field(default_factory=Damage)
     undecoded: dict[str, tuple[str, int]] = field(default_factory=dict)
+    undecoded_spans: dict[str, tuple[int, int]] = field(default_factory=dict)
+
+
+# A stamp is an outlier when it is this far from both neighbours (and they agree with each other)
+OUTLIER_MIN_NS = 1_000_000_000
+# ... and at least this many times the topic's median sample interval
+OUTLIER_DT_FACTOR = 1000.0
+# A first or last stamp is an outlier when its gap to the next one is this many times the span
+# of all the others (and more than OUTLIER_MIN_NS)
+OUTLIER_END_FACTOR = 10.0
+OUTLIER_END_MIN_ROWS = 8
+
+
+def time_outliers(
+    t: npt.NDArray[np.int64], d: npt.NDArray[np.int64] | None = None
+) -> npt.NDArray[np.bool_] | None:
+    """Samples whose time disagrees with their neighbours', in the order they were logged.
+
+    A sample is an outlier when it jumps away from its predecessor and back to its successor by
+    more than ``max(OUTLIER_MIN_NS, OUTLIER_DT_FACTOR x median interval)`` each way, while the two
+    neighbours agree with each other. This only happens in a topic that is not in order, so a
+    sorted topic costs nothing more. A bad first or last stamp has one neighbour only: see
+    :func:`drop_end_outliers`, which also asks the log's other topics. Stamps of 0 are left alone
+    (they are counted as such).
+
+    Args:
+        t: int64 timestamps in logged order.
+        d: ``np.diff(t)`` when the caller has it and no stamp is 0.
+
+    Returns:
+        A boolean mask of the outliers (as long as ``t``), or None when there are none.
+    """
+    n_all = len(t)
+    if n_all < 3:
+        return None
+    nz: npt.NDArray[np.int64] | None = None
+    if d is None:
+        if not np.all(t):
+            nz = np.flatnonzero(t)
+            if len(nz) < 3:
+                return None
+            t = t[nz]
+        d = np.diff(t)
+    n = len(t)
+    mask: npt.NDArray[np.bool_] | None = None
+    if np.any(d < 0):
+        ad = np.abs(d)
+        pos = d[d > 0]
+        k = max(float(OUTLIER_MIN_NS), OUTLIER_DT_FACTOR * float(np.median(pos)) if len(pos) else 0)
+        jump = np.minimum(ad[:-1], ad[1:])  # into and out of samples 1 .. n-2
+        mid = (jump > k) & (np.sign(d[:-1]) != np.sign(d[1:]))
+        mid &= np.abs(t[2:] - t[:-2]) * 4 < jump
+        if np.any(mid):
+            mask = np.zeros(n, dtype=bool)
+            mask[1:-1] = mid
+    if mask is None or nz is None:
+        return mask
+    out = np.zeros(n_all, dtype=bool)
+    out[nz[mask]] = True
+    return out
+
+
+def _end_candidates(t: npt.NDArray[np.int64]) -> tuple[bool, bool]:
+    """Whether the first / last stamp of a sorted topic stands apart from all the others: its
+    gap to its neighbour exceeds ``OUTLIER_MIN_NS``, ``OUTLIER_END_FACTOR`` times the span of
+    the others and ``OUTLIER_DT_FACTOR`` times their median interval."""
+    n = len(t)
+    if n < OUTLIER_END_MIN_ROWS + 2:
+        return False, False
+    out = []
+    for gap, core in ((int(t[1]) - int(t[0]), t[1:]), (int(t[-1]) - int(t[-2]), t[:-1])):
+        ok = gap > OUTLIER_MIN_NS and int(core[0]) > 0
+        ok = ok and gap > OUTLIER_END_FACTOR * (int(core[-1]) - int(core[0]))
+        if ok:
+            steps = np.diff(core)
+            steps = steps[steps > 0]
+            ok = not len(steps) or gap > OUTLIER_DT_FACTOR * float(np.median(steps))
+        out.append(ok)
+    return out[0], out[1]
+
+
+def drop_end_outliers(log: ParsedLog) -> None:
+    """Drop a first or last stamp that stands apart from the rest of its topic (see
+    :func:`_end_candidates`) and lies outside the time span of the log's other topics, by more
+    than ``OUTLIER_MIN_NS`` and a tenth of that span. Counted in ``damage.time_outliers``.
+
+    A lone late message inside the log's span (a parameter echoed long after the parameter
+    burst) is kept; a bit-flipped stamp years away is not.
+    """
+    cands: dict[str, tuple[bool, bool]] = {}
+    spans: dict[str, tuple[int, int]] = {}
+    for name, topic in log.topics.items():
+        t = topic.time_ns
+        if len(t) == 0:
+            continue
+        first, last = _end_candidates(t)
+        lo = int(t[1]) if first else int(t[0])
+        hi = int(t[-2]) if last else int(t[-1])
+        if lo == 0:  # boot stamps of 0 say nothing about the clock
+            nzt = t[t != 0]
+            if len(nzt) == 0:
+                continue
+            lo = int(nzt[0])
+        spans[name] = (lo, hi)
+        if first or last:
+            cands[name] = (first, last)
+    for name, (first, last) in cands.items():
+        others = [s for k, s in spans.items() if k != name]
+        if not others:
+            continue
+        lo = min(s[0] for s in others)
+        hi = max(s[1] for s in others)
+        margin = max(OUTLIER_MIN_NS, (hi - lo) // 10)
+        topic = log.topics[name]
+        t = topic.time_ns
+        keep = np.ones(len(t), dtype=bool)
+        if first and not lo - margin <= int(t[0]) <= hi + margin:
+            keep[0] = False
+        if last and not lo - margin <= int(t[-1]) <= hi + margin:
+            keep[-1] = False
+        if keep.all():
+            continue
+        n_bad = int(len(t) - np.count_nonzero(keep))
+        log.damage.time_outliers[name] = log.damage.time_outliers.get(name, 0) + n_bad
+        log.damage.warn(
+            f"{name}: {n_bad} message(s) with a time far outside the log's span (damaged stamp); "
+            "dropped"
+        )
+        log.topics[name] = _take(topic, keep)
+
+
+def _take(topic: Topic, idx: npt.NDArray[np.int64] | npt.NDArray[np.bool_]) -> Topic:
+    return Topic(
+        topic.name,
+        topic.type,
+        topic.time_ns[idx],
+        {k: v[idx] for k, v in topic.columns.items()},
+        topic.frame_id,
+        topic.units,
+        topic.static,
+    )
 
 
 def check_times(topic: Topic, damage: Damage) -> Topic:
-    """Sort a topic by time if needed, and record zero and duplicate timestamps in ``damage``.
+    """Drop samples whose time disagrees with their neighbours (:func:`time_outliers`), sort a
+    topic by time if needed, and record outliers, zero and duplicate timestamps in ``damage``.
+
+    This is the one place every reader passes each topic through, so the time checks are the
+    same for every format.
 
     Returns:
-        The topic, sorted (stable) when its timestamps were not monotonic.
+        The topic without time outliers, sorted (stable) when its timestamps were not monotonic.
     """
     t = topic.time_ns
     if len(t) == 0:
@@ -117,19 +268,22 @@ def check_times(topic: Topic, damage: Damage) -> Topic:
         damage.warn(f"{topic.name}: {zeros} message(s) stamped 0")
     if len(t) > 1:
         d = np.diff(t)
+        bad = time_outliers(t, None if zeros else d)
+        if bad is not None:
+            n_bad = int(np.count_nonzero(bad))
+            damage.time_outliers[topic.name] = n_bad
+            damage.warn(
+                f"{topic.name}: {n_bad} message(s) with a time far from their neighbours' "
+                "(damaged stamp); dropped"
+            )
+            topic = _take(topic, ~bad)
+            t = topic.time_ns
+            d = np.diff(t)
         if np.any(d < 0):
             order = np.argsort(t, kind="stable")
             damage.unsorted_topics.append(topic.name)
             damage.warn(f"{topic.name}: timestamps not in order; sorted")
-            topic = Topic(
-                topic.name,
-                topic.type,
-                t[order],
-                {k: v[order] for k, v in topic.columns.items()},
-                topic.frame_id,
-                topic.units,
-                topic.static,
-            )
+            topic = _take(topic, order)
             d = np.diff(topic.time_ns)
         dups = int(np.count_nonzero(d == 0))
         if dups:

@@ -429,6 +429,7 @@ def _check_times(topic: Topic, damage: Damage, allow_duplicates: bool) -> Topic:
     damage.unsorted_topics.extend(sub.unsorted_topics)
     damage.zero_timestamps.update(sub.zero_timestamps)
     damage.duplicate_timestamps.update(sub.duplicate_timestamps)
+    damage.time_outliers.update(sub.time_outliers)
     return topic
 
 
