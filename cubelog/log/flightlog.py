@@ -67,6 +67,7 @@ class FlightLog:
         meta: Metadata, firmware parameters, text messages, absolute start.
         damage: What the reader found wrong.
         undecoded: Topics present but not decoded: name -> (type, count).
+        undecoded_spans: Their (first, last) log time in ns, where known.
         mapping: The mapping in force (user mapping first, then the built-in presets).
     """
 
@@ -77,6 +78,7 @@ class FlightLog:
     damage: Damage = field(default_factory=Damage)
     undecoded: dict[str, tuple[str, int]] = field(default_factory=dict)
     mapping: Mapping = field(default_factory=builtin_mapping)
+    undecoded_spans: dict[str, tuple[int, int]] = field(default_factory=dict)
     _signals: dict[str, Signal | None] = field(default_factory=dict, repr=False)
     _tried: dict[str, list[str]] = field(default_factory=dict, repr=False)
 
@@ -92,6 +94,7 @@ class FlightLog:
             parsed.damage,
             parsed.undecoded,
             m,
+            parsed.undecoded_spans,
         )
 
     # ------------------------------------------------------------ time
@@ -100,8 +103,11 @@ class FlightLog:
         """First and last timestamp over topics that advance in time (stamps of 0, topics whose
         stamps never change, and lone far-away messages, as in some PX4 logs, do not stretch it)."""
         spans = [s for t in self.topics.values() if (s := _span(t.time_ns)) and s[1] > s[0]]
+        # channels that could not be decoded still have log times
+        undecoded = [s for s in self.undecoded_spans.values() if s[0] > 0]
+        spans += [s for s in undecoded if s[1] > s[0]]
         if not spans:
-            spans = [s for t in self.topics.values() if (s := _span(t.time_ns))]
+            spans = [s for t in self.topics.values() if (s := _span(t.time_ns))] + undecoded
         if not spans:
             return None
         return min(s[0] for s in spans), max(s[1] for s in spans)
@@ -133,7 +139,12 @@ class FlightLog:
             end = (s[1] - t0) * 1e-9 if s else 0.0
             out.append(TopicStats(t.name, t.type, len(t), rate, start, end))
         for name, (typ, count) in self.undecoded.items():
-            out.append(TopicStats(name, typ, count, 0.0, 0.0, 0.0))
+            us = self.undecoded_spans.get(name)
+            if us is None or count < 1:
+                out.append(TopicStats(name, typ, count, 0.0, 0.0, 0.0))
+                continue
+            rate = (count - 1) / ((us[1] - us[0]) * 1e-9) if us[1] > us[0] else 0.0
+            out.append(TopicStats(name, typ, count, rate, (us[0] - t0) * 1e-9, (us[1] - t0) * 1e-9))
         return out
 
     # ------------------------------------------------------------ signals
@@ -148,7 +159,10 @@ class FlightLog:
                 name, f"unknown signal (known: {', '.join(CANONICAL)})", path=self.path
             )
         if name not in self._signals:
-            sig, tried = resolve(self.mapping, name, self.topics)
+            notes: list[str] = []
+            sig, tried = resolve(self.mapping, name, self.topics, notes)
+            for note in notes:
+                self.damage.warn(note)
             self._signals[name] = sig
             self._tried[name] = tried
         sig = self._signals[name]

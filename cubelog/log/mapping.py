@@ -111,9 +111,21 @@ class Signal:
     values: FloatArray
     topic: str
     source: str
+    rejected: int = 0
 
     def __len__(self) -> int:
         return len(self.time_ns)
+
+
+# Quaternion signals, and how far from unit norm a logged quaternion may be and still be used
+QUATERNION_SIGNALS = frozenset({"attitude", "attitude_sp"})
+QUAT_NORM_TOL = 0.01
+
+
+def unit_quaternions(vals: FloatArray) -> npt.NDArray[np.bool_]:
+    """Rows of (N, 4) quaternions whose norm is within ``QUAT_NORM_TOL`` of 1 (NaN rows fail)."""
+    norm = np.sqrt(np.einsum("ij,ij->i", vals, vals))
+    return np.abs(norm - 1.0) <= QUAT_NORM_TOL
 
 
 @dataclass
@@ -312,8 +324,14 @@ def _candidates(src: Source, topics: dict[str, Topic]) -> Iterable[Topic]:
                 yield topics[name]
 
 
-def resolve_source(src: Source, name: str, topics: dict[str, Topic]) -> Signal | None:
-    """Build signal ``name`` from ``src`` if the log has what it names, else None."""
+def resolve_source(
+    src: Source, name: str, topics: dict[str, Topic], notes: list[str] | None = None
+) -> Signal | None:
+    """Build signal ``name`` from ``src`` if the log has what it names, else None.
+
+    Quaternion signals drop samples that are not unit quaternions (``QUAT_NORM_TOL``); a topic
+    with none left is passed over. Either way one sentence goes to ``notes``.
+    """
     for topic in _candidates(src, topics):
         if src.frame_id is not None and topic.frame_id != src.frame_id:
             continue
@@ -331,27 +349,42 @@ def resolve_source(src: Source, name: str, topics: dict[str, Topic]) -> Signal |
         )
         vals = vals * np.asarray(src.scale) + np.asarray(src.offset)
         vals = convert_values(vals, src.convert)
-        return Signal(
-            name,
-            np.asarray(topic.time_ns)[mask],
-            np.ascontiguousarray(vals),
-            topic.name,
-            src.describe(),
-        )
+        t = np.asarray(topic.time_ns)[mask]
+        rejected = 0
+        if name in QUATERNION_SIGNALS and vals.shape[1] == 4:
+            good = unit_quaternions(vals)
+            rejected = int(len(good) - np.count_nonzero(good))
+            if rejected:
+                if notes is not None:
+                    notes.append(
+                        f"{name} from {topic.name}: {rejected} of {len(good)} quaternion(s) are "
+                        f"not unit (norm off by more than {QUAT_NORM_TOL:g}, e.g. all zero); "
+                        "dropped"
+                    )
+                if rejected == len(good):
+                    continue
+                t, vals = t[good], vals[good]
+        return Signal(name, t, np.ascontiguousarray(vals), topic.name, src.describe(), rejected)
     return None
 
 
 def resolve(
-    mapping: Mapping, name: str, topics: dict[str, Topic]
+    mapping: Mapping, name: str, topics: dict[str, Topic], notes: list[str] | None = None
 ) -> tuple[Signal | None, list[str]]:
     """The first source of ``name`` in ``mapping`` that the topics satisfy.
+
+    Args:
+        mapping: Sources in order.
+        name: Canonical signal.
+        topics: The log's topics.
+        notes: Receives one sentence per source whose samples were dropped (bad quaternions).
 
     Returns:
         (the signal or None, descriptions of the sources tried).
     """
     tried: list[str] = []
     for src in mapping.signals.get(name, []):
-        sig = resolve_source(src, name, topics)
+        sig = resolve_source(src, name, topics, notes)
         if sig is not None:
             return sig, tried
         tried.append(src.describe())

@@ -372,6 +372,7 @@ def write(
 # Reader
 
 _MAX_CHUNK = 4 * 2**30
+_FOOTER_LEN = 1 + 8 + 20  # opcode, record length, summary_start, summary_offset_start, crc
 _PARTS: dict[int, str] = {
     0x01: "header",
     0x02: "footer",
@@ -764,6 +765,11 @@ class Reader(ReaderBase):
         want = set(topics) if topics is not None else None
         st = _State(want)
         summary = None
+        crc_note = self._summary_crc_problem()
+        if crc_note:
+            damage.warn(f"{crc_note}; the summary is not trusted, read the file linearly")
+            self._read_linear(st, meta, damage, progress)
+            return self._finish(st, meta, damage)
         try:
             self._f.seek(0)
             bounded: Any = _BoundedFile(self._f, self._size)
@@ -794,6 +800,33 @@ class Reader(ReaderBase):
         else:
             self._read_linear(st, meta, damage, progress)
         return self._finish(st, meta, damage)
+
+    def _summary_crc_problem(self) -> str:
+        """Why the summary section fails its CRC (empty when it passes or has none).
+
+        The footer's ``summary_crc`` covers the bytes from ``summary_start`` through the footer's
+        ``summary_offset_start`` field; 0 means not computed.
+        """
+        assert self._f is not None
+        tail = _FOOTER_LEN + len(MAGIC)
+        if self._size < len(MAGIC) + tail:
+            return ""
+        self._f.seek(self._size - tail)
+        foot = self._f.read(tail)
+        if foot[-len(MAGIC) :] != MAGIC or foot[0] != 0x02:
+            return ""
+        length, start, offset_start, crc = struct.unpack_from("<QQQI", foot, 1)
+        footer_at = self._size - tail
+        if length != 20 or crc == 0 or start == 0:
+            return ""
+        if not len(MAGIC) <= start <= footer_at or not (offset_start == 0 or start <= offset_start):
+            return f"the footer points at a summary outside the file (byte {start})"
+        self._f.seek(start)
+        body = self._f.read(footer_at - start)
+        got = zlib.crc32(foot[:_FOOTER_LEN - 4], zlib.crc32(body))
+        if got != crc:
+            return f"the summary section (bytes {start}-{footer_at}) fails its CRC"
+        return ""
 
     def _read_indexed(
         self,
@@ -1071,6 +1104,7 @@ class Reader(ReaderBase):
             except _Undecodable as exc:
                 ch.blocks = []
                 result.undecoded[ch.topic] = (mtype, ch.count)
+                result.undecoded_spans[ch.topic] = (int(log.min()), int(log.max()))
                 damage.warn(
                     f"{ch.topic}: {ch.count} message(s) of {mtype or '?'} not decoded: {exc}"
                 )

@@ -414,6 +414,9 @@ class Reader(ReaderBase):
             for name, (mt, n) in part.undecoded.items():
                 prev = out.undecoded.get(name, (mt, 0))
                 out.undecoded[name] = (mt, prev[1] + n)
+            for name, (a, b) in part.undecoded_spans.items():
+                pa, pb = out.undecoded_spans.get(name, (a, b))
+                out.undecoded_spans[name] = (min(a, pa), max(b, pb))
             for name, t in part.topics.items():
                 if name in out.topics:
                     out.topics[name] = _concat(out.topics[name], t, damage)

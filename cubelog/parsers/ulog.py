@@ -243,6 +243,12 @@ class Reader(ReaderBase):
             cols = {k: np.ascontiguousarray(v) for k, v in ds.data.items() if k != "timestamp"}
             topic = Topic(name, ds.name, time_ns, cols)
             result[name] = check_times(topic, damage)
+        if not result and not undecoded:
+            damage.truncated = True
+            damage.warn(
+                f"no logged data after the header and definitions ({total} bytes): "
+                "the file is cut or empty"
+            )
         if cubelog_written and result:
             meta.start_ns = min(int(t.time_ns[0]) for t in result.values() if len(t))
         if progress:
