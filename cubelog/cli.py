@@ -322,40 +322,67 @@ def info(
 
 
 class ConvertTo(StrEnum):
+    mcap = "mcap"
+    ros2 = "ros2"
+    ros1 = "ros1"
+    ulog = "ulog"
+    tlog = "tlog"
+    bin = "bin"
     parquet = "parquet"
     csv = "csv"
-    mcap = "mcap"
 
 
 @app.command()
 def convert(
     log_path: Annotated[Path, typer.Argument(metavar="LOG", help="Log file or bag folder.")],
-    out: Annotated[Path, typer.Argument(metavar="OUT", help="Output file (mcap) or folder.")],
+    out: Annotated[
+        Path,
+        typer.Argument(
+            metavar="OUT", help="Output file (mcap, ros1, ulog, tlog, bin) or folder (ros2, "
+            "parquet, csv)."
+        ),
+    ],
     to: Annotated[ConvertTo, typer.Option("--to", help="Output format.")],
     mapping: MappingOpt = None,
     quiet: QuietOpt = False,
 ) -> None:
-    """Convert a log to cubelog's Parquet/CSV export or to MCAP."""
-    from cubelog.parsers import export
-    from cubelog.parsers import mcap as mcap_format
+    """Convert a log to any format cubelog writes. Topics the target cannot carry are named
+    in one warning line; the rest is written."""
+    from cubelog.parsers import convert as conv
+    from cubelog.parsers.base import ParsedLog
 
     log = load_log(log_path, mapping, quiet)
-    topics = list(log.topics.values())
+    target = to.value
+    if target in conv.FOLDER_TARGETS:
+        if out.exists() and not out.is_dir():
+            fail(f"{out}: exists and is not a folder")
+        if target == "ros2" and out.exists():
+            fail(f"{out}: exists; a ROS 2 bag is written to a new folder")
+    else:
+        _check_writable(out)
+    parsed = ParsedLog(
+        log.path,
+        log.format,
+        log.topics,
+        log.meta,
+        log.damage,
+        log.undecoded,
+        log.undecoded_spans,
+        log.source_format,
+    )
     try:
-        if to == ConvertTo.mcap:
-            _check_writable(out)
-            mcap_format.write(out, topics, log.meta)
-        else:
-            if out.exists() and not out.is_dir():
-                fail(f"{out}: exists and is not a folder")
-            export.write(out, topics, log.meta, kind=to.value, source_format=log.format)
+        done = conv.convert_log(parsed, out, target)
     except CubelogError as exc:
         fail(exc.one_line())
     except OSError as exc:
         fail(f"{out}: cannot write ({exc.strerror or exc})")
     for w in log.damage.warnings:
         sys.stderr.write(f"cubelog: warning: {' '.join(w.split())}\n")
-    out_console.print(f"wrote {out} ({len(topics)} topics, {to.value})", highlight=False)
+    if done.dropped:
+        sys.stderr.write(f"cubelog: warning: {done.dropped_line()}\n")
+    out_console.print(
+        f"wrote {out} ({len(done.written)} topics, {target})", highlight=False, soft_wrap=True
+    )
 
 
 def parse_truth(text: str | None) -> tuple[float, float, float] | None:

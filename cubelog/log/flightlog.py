@@ -68,6 +68,7 @@ class FlightLog:
         damage: What the reader found wrong.
         undecoded: Topics present but not decoded: name -> (type, count).
         undecoded_spans: Their (first, last) log time in ns, where known.
+        source_format: For a cubelog export, the format it was made from.
         mapping: The mapping in force (user mapping first, then the built-in presets).
     """
 
@@ -79,6 +80,7 @@ class FlightLog:
     undecoded: dict[str, tuple[str, int]] = field(default_factory=dict)
     mapping: Mapping = field(default_factory=builtin_mapping)
     undecoded_spans: dict[str, tuple[int, int]] = field(default_factory=dict)
+    source_format: str = ""
     _signals: dict[str, Signal | None] = field(default_factory=dict, repr=False)
     _tried: dict[str, list[str]] = field(default_factory=dict, repr=False)
 
@@ -95,6 +97,7 @@ class FlightLog:
             parsed.undecoded,
             m,
             parsed.undecoded_spans,
+            parsed.source_format,
         )
 
     # ------------------------------------------------------------ time

@@ -98,6 +98,7 @@ class ParsedLog:
             were not decoded (unknown type, or excluded by ``topics=``).
         undecoded_spans: Topic name to (first, last) log time in ns, for undecoded topics whose
             message times are known (an MCAP channel whose schema cannot be parsed).
+        source_format: For a cubelog export, the format its topics were read from.
     """
 
     path: str
@@ -107,6 +108,7 @@ class ParsedLog:
     damage: Damage = field(default_factory=Damage)
     undecoded: dict[str, tuple[str, int]] = field(default_factory=dict)
     undecoded_spans: dict[str, tuple[int, int]] = field(default_factory=dict)
+    source_format: str = ""
 
 
 # A stamp is an outlier when it is this far from both neighbours (and they agree with each other)
@@ -249,12 +251,18 @@ def _take(topic: Topic, idx: npt.NDArray[np.int64] | npt.NDArray[np.bool_]) -> T
     )
 
 
-def check_times(topic: Topic, damage: Damage) -> Topic:
+def check_times(topic: Topic, damage: Damage, allow_duplicates: bool = False) -> Topic:
     """Drop samples whose time disagrees with their neighbours (:func:`time_outliers`), sort a
     topic by time if needed, and record outliers, zero and duplicate timestamps in ``damage``.
 
     This is the one place every reader passes each topic through, so the time checks are the
     same for every format.
+
+    Args:
+        topic: The topic as read.
+        damage: Where to count what was wrong.
+        allow_duplicates: Repeated stamps are normal for this topic (MAVLink PARAM_VALUE,
+            DataFlash FMT records): not counted.
 
     Returns:
         The topic without time outliers, sorted (stable) when its timestamps were not monotonic.
@@ -285,7 +293,7 @@ def check_times(topic: Topic, damage: Damage) -> Topic:
             damage.warn(f"{topic.name}: timestamps not in order; sorted")
             topic = _take(topic, order)
             d = np.diff(topic.time_ns)
-        dups = int(np.count_nonzero(d == 0))
+        dups = 0 if allow_duplicates else int(np.count_nonzero(d == 0))
         if dups:
             damage.duplicate_timestamps[topic.name] = dups
             damage.warn(f"{topic.name}: {dups} duplicate timestamp(s)")

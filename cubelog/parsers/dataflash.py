@@ -101,6 +101,8 @@ FORMAT_CHARS: dict[str, tuple[str, int, float | None]] = {
     "Q": ("<u8", 1, None),
 }
 _HEADER_TYPES = frozenset({"FMT", "FMTU", "UNIT", "MULT", "PARM", "MSG", "CTIM", "CMTA"})
+# for the export: message types whose repeated stamps are no damage (they borrow their times)
+REPEATED_STAMPS_OK = _HEADER_TYPES
 MULT_PREFIX = {0.0: "", 1.0: "", 1e-1: "d", 1e-2: "c", 1e-3: "m", 1e-6: "µ", 1e-9: "n"}
 
 

@@ -3,7 +3,8 @@
 Layout of ``OUT/``::
 
     cubelog-export.json     format marker, source format, metadata, and per topic: file, name,
-                            type, frame_id, units, static fields
+                            type, frame_id, units, static fields, and whether repeated stamps
+                            are normal for it in the source format (``repeated_stamps_ok``)
     topics/0000.parquet     one table per topic: column ``time_ns`` (int64) then the fields
     ...
 
@@ -36,9 +37,19 @@ def detect(path: Path, head: bytes) -> bool:
     return path.name == MANIFEST
 
 
+def _repeated_ok(source_format: str) -> frozenset[str]:
+    """Message types whose repeated stamps the source format's reader does not count."""
+    from cubelog.parsers import FORMAT_MODULES, format_module
+
+    if source_format not in FORMAT_MODULES or source_format == FORMAT:
+        return frozenset()
+    return frozenset(getattr(format_module(source_format), "REPEATED_STAMPS_OK", frozenset()))
+
+
 def _manifest_for(
     topics: Sequence[Topic], meta: LogMeta, kind: str, source_format: str
 ) -> dict[str, Any]:
+    repeated_ok = _repeated_ok(source_format)
     return {
         "format": MARKER,
         "version": 1,
@@ -57,6 +68,7 @@ def _manifest_for(
                 "units": dict(t.units),
                 "static": {k: v for k, v in t.static.items()},
                 "count": len(t),
+                "repeated_stamps_ok": t.type in repeated_ok,
             }
             for i, t in enumerate(topics)
         ],
@@ -103,6 +115,13 @@ def write(
 def write_csv(path: Path, topics: Sequence[Topic], meta: LogMeta, source_format: str = "") -> None:
     """Write topics as a CSV export folder."""
     write(path, topics, meta, kind="csv", source_format=source_format)
+
+
+def _read_csv(pacsv: Any, f: Path) -> Any:
+    """A CSV table with ``nan``/``inf`` read as floats (pyarrow's default reads ``nan`` as a
+    null, and an all-NaN column as type null, which comes back as objects)."""
+    opts = pacsv.ConvertOptions(null_values=[], strings_can_be_null=False)
+    return pacsv.read_csv(f, convert_options=opts)
 
 
 class Reader(ReaderBase):
@@ -167,6 +186,7 @@ class Reader(ReaderBase):
                 mpath, f"malformed manifest ({type(exc).__name__}: {exc})"
             ) from None
         result = ParsedLog(str(self.path), str(m.get("table_format", "parquet")), {}, meta)
+        result.source_format = str(m.get("source_format") or "")
         root = self.path.resolve()
         for i, e in enumerate(entries):
             try:
@@ -182,7 +202,7 @@ class Reader(ReaderBase):
                 result.damage.warn(f"{name}: table {file!r} is outside the export; skipped")
                 continue
             try:  # pyarrow raises many types, also lazily (a damaged column name on access)
-                table = pq.read_table(f) if f.suffix == ".parquet" else pacsv.read_csv(f)
+                table = pq.read_table(f) if f.suffix == ".parquet" else _read_csv(pacsv, f)
                 names = list(table.column_names)
                 if "time_ns" not in names:
                     result.damage.warn(f"{name}: table {f.name} has no time_ns column; skipped")
@@ -202,7 +222,8 @@ class Reader(ReaderBase):
                     f"{name}: table {f.name} unreadable ({type(exc).__name__}: {exc}); skipped"
                 )
                 continue
-            result.topics[topic.name] = check_times(topic, result.damage)
+            allow = bool(e.get("repeated_stamps_ok", False))
+            result.topics[topic.name] = check_times(topic, result.damage, allow)
             if progress is not None:
                 progress(i + 1, len(entries))
         return result

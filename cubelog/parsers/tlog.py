@@ -79,6 +79,8 @@ MULTIPLEXED = frozenset(
         "MISSION_ITEM_INT",
     }
 )
+# for the export: message types whose repeated stamps are no damage
+REPEATED_STAMPS_OK = MULTIPLEXED
 # payload offset of a good frame in the second record at the latest: 2 x (8 + 10 + 13) + 255 + 2
 _SECOND_RECORD_MAX = 2 * (8 + 10 + 13) + 255 + 2
 

@@ -519,7 +519,9 @@ def write(path: str | Path, topics: Sequence[Topic], meta: LogMeta | None = None
         n = len(topic)
         if n == 0:
             continue
-        dt: list[Any] = [("size", "<u2"), ("type", "u1"), ("msg_id", "<u2"), ("timestamp", "<u8")]
+        # record header names that no field can take (field names are [A-Za-z0-9_])
+        dt: list[Any] = [("@size", "<u2"), ("@type", "u1"), ("@msg_id", "<u2")]
+        dt.append(("timestamp", "<u8"))
         for _ut, fn, arr, _cols, code in fields:
             dt.append((fn, code, (arr,)) if arr else (fn, code))
         dtype = np.dtype(dt)
@@ -529,9 +531,9 @@ def write(path: str | Path, topics: Sequence[Topic], meta: LogMeta | None = None
         if np.any(t_ns < 0):
             raise ValueError(f"topic {topic.name}: negative timestamps cannot be written")
         rec: np.ndarray = np.zeros(n, dtype=dtype)
-        rec["size"] = dtype.itemsize - 3
-        rec["type"] = ord("D")
-        rec["msg_id"] = msg_id
+        rec["@size"] = dtype.itemsize - 3
+        rec["@type"] = ord("D")
+        rec["@msg_id"] = msg_id
         t_us = (t_ns // 1000).astype(np.uint64)
         rec["timestamp"] = t_us
         for _ut, fn, arr, cols, _code in fields:
