@@ -338,8 +338,8 @@ def convert(
     out: Annotated[
         Path,
         typer.Argument(
-            metavar="OUT", help="Output file (mcap, ros1, ulog, tlog, bin) or folder (ros2, "
-            "parquet, csv)."
+            metavar="OUT",
+            help="Output file (mcap, ros1, ulog, tlog, bin) or folder (ros2, parquet, csv).",
         ),
     ],
     to: Annotated[ConvertTo, typer.Option("--to", help="Output format.")],

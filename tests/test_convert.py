@@ -130,7 +130,9 @@ def test_cli_names_what_cannot_be_carried(real_dir: Path, tmp_path: Path) -> Non
         ("tlog/vtol.tlog", "bin"),
     ],
 )
-def test_cli_nothing_to_carry_is_one_line(real_dir: Path, tmp_path: Path, log: str, to: str) -> None:
+def test_cli_nothing_to_carry_is_one_line(
+    real_dir: Path, tmp_path: Path, log: str, to: str
+) -> None:
     r = _cli("convert", str(real_dir / log), str(tmp_path / f"out.{to}"), "--to", to, "-q")
     assert r.returncode == 2
     assert "Traceback" not in r.stderr
