@@ -49,13 +49,20 @@ def mutations(
 
 
 def schema_topics(n: int, seed: int = 0, t0: int = 1_760_000_000_123_456_789) -> list[Topic]:
-    """Every cubelog-schema topic with random values: ``n`` IMU messages, n/5 of the others."""
+    """Every cubelog-schema topic with random values (quaternions of unit norm): ``n`` IMU
+    messages, n/5 of the others."""
     rng = np.random.default_rng(seed)
     out = []
     for k, spec in enumerate(schema.TOPICS):
         m = n if spec.name == "/imu" else max(1, n // 5)
         t = t0 + np.cumsum(rng.integers(1_000, 3_000_000, m)) + k
         cols = {f: rng.normal(scale=3.0, size=m) for f in spec.fields}
+        quat = [f for f in spec.fields if f.rsplit(".", 1)[-1] in "xyzw" and "orient" in f]
+        quat = quat or [f for f in spec.fields if f.startswith("quaternion.")]
+        if len(quat) == 4:  # attitudes are unit quaternions (cubelog rejects others)
+            norm = np.sqrt(sum(cols[f] ** 2 for f in quat))
+            for f in quat:
+                cols[f] = cols[f] / norm
         out.append(Topic(spec.name, spec.type, t.astype(np.int64), cols, spec.frame_id))
     return out
 

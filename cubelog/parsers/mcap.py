@@ -135,6 +135,16 @@ def _compressor(compression: str) -> tuple[str, Callable[[bytes], bytes]]:
     raise ValueError(f"unknown MCAP compression {compression!r} (zstd, lz4 or none)")
 
 
+# What ``ros2 bag record`` stores for a reliable, volatile publisher (rosbag2's YAML list of QoS
+# profile dicts; the MCAP ros2 profile requires the key on every channel).
+OFFERED_QOS = (
+    "- history: 3\n  depth: 0\n  reliability: 1\n  durability: 2\n  deadline:\n    sec: 0\n"
+    "    nsec: 0\n  lifespan:\n    sec: 0\n    nsec: 0\n  liveliness: 1\n"
+    "  liveliness_lease_duration:\n    sec: 0\n    nsec: 0\n"
+    "  avoid_ros_namespace_conventions: false"
+)
+
+
 def write(
     path: str | Path,
     topics: Sequence[Topic],
@@ -145,10 +155,11 @@ def write(
 ) -> None:
     """Write topics as an MCAP file (ros2 profile, CDR messages, ``ros2msg`` schemas).
 
-    One channel per topic, one schema per message type (the concatenated definition text that
-    ``ros2 bag`` writes), messages interleaved in log-time order across topics (ties in topic
-    order) with ``log_time = publish_time = time_ns`` and ``sequence`` = row number. Each
-    ``meta.metadata`` entry becomes a Metadata record. The output depends only on the input.
+    One channel per topic (with the ``offered_qos_profiles`` metadata of ``OFFERED_QOS``), one
+    schema per message type (the concatenated definition text that ``ros2 bag`` writes),
+    messages interleaved in log-time order across topics (ties in topic order) with
+    ``log_time = publish_time = time_ns`` and ``sequence`` = row number. Each ``meta.metadata``
+    entry becomes a Metadata record. The output depends only on the input.
 
     Args:
         path: Output file (overwritten).
@@ -196,7 +207,7 @@ def write(
                 id=cid,
                 topic=topic.name,
                 message_encoding="cdr",
-                metadata={},
+                metadata={"offered_qos_profiles": OFFERED_QOS},
                 schema_id=schemas[topic.type].id,
             )
         )

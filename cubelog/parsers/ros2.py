@@ -864,6 +864,26 @@ def write(path: str | Path, topics: Sequence[Topic], meta: LogMeta | None = None
             i = int(tid[k])
             j = int(idx[k])
             w(conns[i], int(allt[k]), encoded[i][j])
+    _quote_custom_data(path / "metadata.yaml")
+
+
+def _quote_custom_data(path: Path) -> None:
+    """Rewrite ``custom_data`` values of a written metadata.yaml in double quotes, so that a
+    YAML 1.1 reader does not take ``on``, ``no`` or ``1.0`` for a boolean or a number."""
+    from ruamel.yaml import YAML
+    from ruamel.yaml.scalarstring import DoubleQuotedScalarString
+
+    yaml = YAML(typ="rt")
+    yaml.width = 4096
+    doc = yaml.load(path.read_text(encoding="utf-8"))
+    info = doc.get("rosbag2_bagfile_information", doc) if isinstance(doc, dict) else None
+    custom = info.get("custom_data") if isinstance(info, dict) else None
+    if not isinstance(custom, dict) or not custom:
+        return
+    for key in list(custom):
+        custom[key] = DoubleQuotedScalarString(str(custom[key]))
+    with path.open("w", encoding="utf-8") as f:
+        yaml.dump(doc, f)
 
 
 # ---------------------------------------------------------------- direct page reading (fast path)

@@ -535,9 +535,12 @@ def _builders(topic: Topic, t0_us: int) -> tuple[Any, list[Any]]:
     return cls, args
 
 
-def _text_msgs(meta: LogMeta) -> list[tuple[int, int, bytes]]:
-    """(severity, id, text) STATUSTEXT chunks holding the metadata TOML texts."""
-    out: list[tuple[int, int, bytes]] = []
+def _text_msgs(meta: LogMeta) -> list[tuple[int, int, bytes, int]]:
+    """(severity, id, text, chunk_seq) STATUSTEXT chunks holding the metadata TOML texts.
+
+    The chunks of one text share an ``id`` and number ``chunk_seq`` 0, 1, 2 ... (MAVLink keeps
+    it in a uint8: it counts on modulo 256 for a text of more than 256 chunks)."""
+    out: list[tuple[int, int, bytes, int]] = []
     for k, (key, rec) in enumerate(sorted(meta.metadata.items()), start=1):
         body = rec.get("toml")
         if body is None:
@@ -546,7 +549,7 @@ def _text_msgs(meta: LogMeta) -> list[tuple[int, int, bytes]]:
         chunks = [raw[i : i + 50] for i in range(0, len(raw), 50)]
         if len(chunks[-1]) == 50:
             chunks.append(b"")
-        out.extend((7, k, c) for c in chunks)
+        out.extend((7, k, c, seq & 0xFF) for seq, c in enumerate(chunks))
     return out
 
 
@@ -610,8 +613,8 @@ def _head_frames(meta: LogMeta, mav: Any) -> list[bytes]:
         )
         mav.seq = len(frames) & 0xFF
         frames.append(msg.pack(mav))
-    for sev, tid, txt in _text_msgs(meta):
-        msg = mod.MAVLink_statustext_message(sev, txt, tid, 0)
+    for sev, tid, txt, seq in _text_msgs(meta):
+        msg = mod.MAVLink_statustext_message(sev, txt, tid, seq)
         mav.seq = len(frames) & 0xFF
         frames.append(msg.pack(mav))
     return frames
