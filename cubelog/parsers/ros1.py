@@ -325,12 +325,63 @@ def _read_indexed(
 
 # ---------------------------------------------------------------- recovery scan
 
+_OP_FIELD = b"\x04\x00\x00\x00op="
+_NEEDS = {_OP_MSG: ("conn", "time"), _OP_CONN: ("conn", "topic"), _OP_CHUNK: ("size",)}
+_MAX_HEADER = 1 << 16
+
+
+def _record_ok(buf: bytes, p: int) -> bool:
+    """Whether a well-formed record (header fields, op, required fields, lengths) starts at p."""
+    n = len(buf)
+    if p < 0 or p + 8 > n:
+        return False
+    (hlen,) = struct.unpack_from("<I", buf, p)
+    if not 6 <= hlen <= _MAX_HEADER or p + 8 + hlen > n:
+        return False
+    try:
+        h = _fields(buf[p + 4 : p + 4 + hlen])
+    except ValueError:
+        return False
+    op = h.get("op", b"")
+    if len(op) != 1 or op[0] not in (_OP_MSG, _OP_BAGHEADER, _OP_IDX, _OP_CHUNK, 6, _OP_CONN):
+        return False
+    if not all(k in h for k in _NEEDS.get(op[0], ())):
+        return False
+    (dlen,) = struct.unpack_from("<I", buf, p + 4 + hlen)
+    return p + 8 + hlen + dlen <= n
+
+
+def _resync(buf: bytes, start: int) -> int:
+    """The start of the next well-formed record at or after ``start`` (``len(buf)`` if none).
+
+    Every record header holds an ``op`` field (``04 00 00 00 'op='``); the record starts at most
+    a few fields before it.
+    """
+    q = buf.find(_OP_FIELD, start)
+    while q >= 0:
+        for p in range(max(start, q - 4 - 256), q - 3):
+            if _record_ok(buf, p):
+                return p
+        q = buf.find(_OP_FIELD, q + 1)
+    return len(buf)
+
 
 def _scan(data: bytes, damage: Damage) -> tuple[list[_Conn], dict[int, _Msgs]]:
     """Walk the records of a (damaged) bag from the start, keeping all that can be read."""
     conns: dict[int, _Conn] = {}
     msgs: dict[int, _Msgs] = {}
     times: dict[int, list[int]] = {}
+
+    def skip_bad(buf: bytes, pos: int, top: bool) -> int:
+        """Resynchronise after a damaged record at ``pos``; return where to go on (or -1)."""
+        nxt = _resync(buf, pos + 1)
+        if nxt >= len(buf):
+            return -1
+        damage.bad_frames += 1
+        damage.bytes_skipped += nxt - pos
+        where = f"byte {pos}" if top else f"byte {pos} of a chunk"
+        damage.warn(f"damaged record at {where}; {nxt - pos} bytes skipped to the next record")
+        return nxt
 
     def walk(buf: bytes, start: int, top: bool) -> int:
         pos, n = start, len(buf)
@@ -340,16 +391,29 @@ def _scan(data: bytes, damage: Damage) -> tuple[list[_Conn], dict[int, _Msgs]]:
                     damage.truncated = True
                 return pos
             (hlen,) = struct.unpack_from("<I", buf, pos)
-            if pos + 8 + hlen > n:
-                if top:
-                    damage.truncated = True
-                return pos
+            if pos + 8 + hlen > n or hlen > _MAX_HEADER:
+                nxt = skip_bad(buf, pos, top)
+                if nxt < 0:
+                    if top:
+                        damage.truncated = True
+                    return pos
+                pos = nxt
+                continue
             try:
                 h = _fields(buf[pos + 4 : pos + 4 + hlen])
             except ValueError:
-                return pos
+                nxt = skip_bad(buf, pos, top)
+                if nxt < 0:
+                    return pos
+                pos = nxt
+                continue
             (dlen,) = struct.unpack_from("<I", buf, pos + 4 + hlen)
             dstart = pos + 8 + hlen
+            if dstart + dlen > n and not (top and h.get("op") == bytes([_OP_CHUNK])):
+                nxt = skip_bad(buf, pos, top)
+                if nxt >= 0:
+                    pos = nxt
+                    continue
             if dstart + dlen > n:
                 if top:
                     damage.truncated = True

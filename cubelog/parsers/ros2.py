@@ -402,8 +402,15 @@ class Reader(ReaderBase):
             with mcap.Reader(f) as r:
                 parts.append(r.read(topics=topics, progress=progress))
         out = ParsedLog(str(self.path), FORMAT, {}, meta, damage)
-        for part in parts:
-            damage.warnings.extend(part.damage.warnings)
+        several = len(parts) > 1
+        pieces: dict[str, list[Topic]] = {}
+        for f, part in zip(bag.files, parts, strict=True):
+            for w in part.damage.warnings:
+                if several and w.endswith(_TIME_CHECKS):
+                    continue  # counted once below, over the whole topic
+                damage.warn(f"{f.name}: {w}" if several else w)
+            for name, n in part.damage.time_outliers.items():
+                damage.time_outliers[name] = damage.time_outliers.get(name, 0) + n
             damage.bad_frames += part.damage.bad_frames
             damage.bytes_skipped += part.damage.bytes_skipped
             damage.truncated |= part.damage.truncated
@@ -418,10 +425,13 @@ class Reader(ReaderBase):
                 pa, pb = out.undecoded_spans.get(name, (a, b))
                 out.undecoded_spans[name] = (min(a, pa), max(b, pb))
             for name, t in part.topics.items():
-                if name in out.topics:
-                    out.topics[name] = _concat(out.topics[name], t, damage)
-                else:
-                    out.topics[name] = t
+                pieces.setdefault(name, []).append(t)
+        if not several and parts:
+            damage.unsorted_topics.extend(parts[0].damage.unsorted_topics)
+            damage.zero_timestamps.update(parts[0].damage.zero_timestamps)
+            damage.duplicate_timestamps.update(parts[0].damage.duplicate_timestamps)
+        for name, got in pieces.items():
+            out.topics[name] = _concat(got, damage) if several else got[0]
         starts = [p.meta.start_ns for p in parts if p.meta.start_ns is not None]
         meta.start_ns = min(starts) if starts else None
         return out
@@ -735,13 +745,19 @@ def _custom_data(custom: object, meta: LogMeta) -> None:
             meta.metadata.setdefault("rosbag2.custom_data", {})[str(key)] = str(value)
 
 
-def _concat(a: Topic, b: Topic, damage: Damage) -> Topic:
-    keys = [k for k in a.columns if k in b.columns]
+# warnings of check_times that a merge of split files counts again over the whole topic
+_TIME_CHECKS = ("timestamps not in order; sorted", "duplicate timestamp(s)", "stamped 0")
+
+
+def _concat(parts: list[Topic], damage: Damage) -> Topic:
+    """One topic from its pieces in the files of a split bag, time-checked once."""
+    a = parts[0]
+    keys = [k for k in a.columns if all(k in p.columns for p in parts[1:])]
     t = Topic(
         a.name,
         a.type,
-        np.concatenate([a.time_ns, b.time_ns]),
-        {k: np.concatenate([a.columns[k], b.columns[k]]) for k in keys},
+        np.concatenate([p.time_ns for p in parts]),
+        {k: np.concatenate([p.columns[k] for p in parts]) for k in keys},
         a.frame_id,
         a.units,
         a.static,

@@ -60,6 +60,9 @@ from cubelog.table import Topic
 
 FORMAT = "tlog"
 DETECT_BYTES = 4096
+# console text before the first frame: how far detection looks, and how many records in a row
+PREFIX_BYTES = 65536
+PREFIX_RUN = 4
 _MIN_US = 0
 _MAX_US = 4_102_444_800_000_000  # 2100-01-01 in µs
 _SEVERITY = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
@@ -235,10 +238,11 @@ def scan(data: npt.NDArray[np.uint8]) -> _Frames:
 def detect(path: Path, head: bytes) -> bool:
     """Whether a file is a MAVLink tlog, by content.
 
-    The file must start with an 8-byte big-endian timestamp between 1970 and 2100 followed by a
-    MAVLink magic byte, and the framing scan of its first 4 KiB must find good frames (known
+    Either the file starts with an 8-byte big-endian timestamp between 1970 and 2100 followed
+    by a MAVLink magic byte, and the framing scan of its first 4 KiB finds good frames (known
     message, good CRC) from the first or second record on: at least two, or one in a file that
-    small.
+    small; or, after other bytes (console text), a run of good records starts within the first
+    64 KiB (:func:`first_frame`).
 
     Args:
         path: The file (up to 4 KiB are read).
@@ -247,21 +251,73 @@ def detect(path: Path, head: bytes) -> bool:
     Returns:
         True when the content is a tlog.
     """
-    if len(head) < 9 or head[8] not in (mf.MAGIC_V1, mf.MAGIC_V2):
-        return False
-    if not (_MIN_US <= int.from_bytes(head[:8], "big") < _MAX_US):
-        return False
+    framed = len(head) >= 9 and head[8] in (mf.MAGIC_V1, mf.MAGIC_V2)
+    if framed and _MIN_US <= int.from_bytes(head[:8], "big") < _MAX_US:
+        try:
+            if path.is_dir():
+                return False
+            with path.open("rb") as f:
+                buf = f.read(DETECT_BYTES)
+        except OSError:
+            return False
+        fr = scan(np.frombuffer(buf, dtype=np.uint8).copy())
+        early = bool(fr.pos.size) and fr.pos[0] <= _SECOND_RECORD_MAX
+        if early and (fr.pos.size >= 2 or len(buf) < DETECT_BYTES):
+            return True
+    return first_frame(path) is not None
+
+
+def first_frame(path: Path) -> int | None:
+    """Where the first run of tlog records starts within the first ``PREFIX_BYTES`` of a file
+    whose first bytes are not MAVLink (MAVProxy writes console text before the first frame).
+
+    A run is ``PREFIX_RUN`` records back to back, each a timestamp between 1970 and 2100 and a
+    frame of a known message with a good CRC; a shorter file qualifies with two.
+
+    Returns:
+        The byte offset of the first record of the run, or None.
+    """
     try:
         if path.is_dir():
-            return False
+            return None
         with path.open("rb") as f:
-            buf = f.read(DETECT_BYTES)
+            buf = f.read(PREFIX_BYTES + DETECT_BYTES)
     except OSError:
-        return False
+        return None
+    if not buf:
+        return None
     fr = scan(np.frombuffer(buf, dtype=np.uint8).copy())
-    if fr.pos.size == 0 or fr.pos[0] > _SECOND_RECORD_MAX:
-        return False
-    return fr.pos.size >= 2 or len(buf) < DETECT_BYTES
+    if fr.pos.size < 2:
+        return None
+    # a record is 8 bytes of time plus the frame; back to back = the next record starts where
+    # this frame ends (payload offset + payload + CRC (+ signature), header before the payload)
+    good_t = (fr.ts >= _MIN_US) & (fr.ts < _MAX_US)
+    starts = _record_starts(np.frombuffer(buf, dtype=np.uint8), fr)
+    ends = _record_ends(np.frombuffer(buf, dtype=np.uint8), fr)
+    adjacent = np.zeros(fr.pos.size, dtype=bool)
+    adjacent[:-1] = ends[:-1] == starts[1:]
+    need = PREFIX_RUN if len(buf) >= PREFIX_BYTES else 2
+    run = 0
+    for i in np.flatnonzero(good_t).tolist():
+        if starts[i] > PREFIX_BYTES:
+            break
+        run = run + 1 if run and adjacent[i - 1] and good_t[i - 1] else 1
+        if run >= need:
+            return int(starts[i - run + 1])
+    return None
+
+
+def _record_starts(data: npt.NDArray[np.uint8], fr: _Frames) -> npt.NDArray[np.int64]:
+    """Byte offset of each record (its 8-byte timestamp) from the payload offsets."""
+    v2 = data[np.maximum(fr.pos - 10, 0)] == mf.MAGIC_V2
+    return fr.pos - np.where(v2, 10, 6) - 8
+
+
+def _record_ends(data: npt.NDArray[np.uint8], fr: _Frames) -> npt.NDArray[np.int64]:
+    """Byte offset just past each record."""
+    hdr = np.where(data[np.maximum(fr.pos - 10, 0)] == mf.MAGIC_V2, 10, 6)
+    signed = (hdr == 10) & ((data[np.maximum(fr.pos - 8, 0)] & 1) == 1)
+    return fr.pos + fr.plen.astype(np.int64) + 2 + np.where(signed, 13, 0)
 
 
 def _fill_times(t: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
@@ -323,8 +379,15 @@ class Reader(BytesReader):
         )
         if fr.bad_frames:
             damage.warn(f"{fr.bad_frames} frame(s) with a bad CRC or unknown message id skipped")
-        if fr.bytes_skipped:
-            damage.warn(f"{fr.bytes_skipped} byte(s) of garbage skipped while resynchronising")
+        lead = int(_record_starts(data, fr)[0]) if fr.pos.size else 0
+        if lead > 0:
+            damage.warn(
+                f"the first {lead} byte(s) are not MAVLink records (console text?); skipped"
+            )
+        if fr.bytes_skipped > lead:
+            damage.warn(
+                f"{fr.bytes_skipped - lead} byte(s) of garbage skipped while resynchronising"
+            )
         if fr.truncated:
             damage.warn(f"the file ends inside a record at byte {fr.end} (truncated)")
         odd = (fr.ts < _MIN_US) | (fr.ts >= _MAX_US)
