@@ -268,6 +268,7 @@ def info_dict(log: Any) -> dict[str, Any]:
             "bad_frames": log.damage.bad_frames,
             "bytes_skipped": log.damage.bytes_skipped,
             "truncated": log.damage.truncated,
+            "time_outliers": dict(log.damage.time_outliers),
         },
         "params": len(log.meta.params),
         "text_messages": len(log.meta.text),

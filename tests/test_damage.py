@@ -196,6 +196,8 @@ def test_bit_flipped_stamp_in_a_real_log(
     rate_ref = {t["name"]: t["rate_hz"] for t in ref["topics"]}[topic]
     assert rate == pytest.approx(rate_ref, rel=0.02)
     assert any(w.startswith(f"{topic}: 1 message(s) with a time far") for w in got["warnings"])
+    assert got["damage"]["time_outliers"] == {topic: 1}
+    assert ref["damage"]["time_outliers"] == {}
 
 
 WRITERS = {

@@ -122,7 +122,9 @@ OUTLIER_END_MIN_ROWS = 8
 
 
 def time_outliers(
-    t: npt.NDArray[np.int64], d: npt.NDArray[np.int64] | None = None
+    t: npt.NDArray[np.int64],
+    d: npt.NDArray[np.int64] | None = None,
+    unsorted: bool | None = None,
 ) -> npt.NDArray[np.bool_] | None:
     """Samples whose time disagrees with their neighbours', in the order they were logged.
 
@@ -136,12 +138,13 @@ def time_outliers(
     Args:
         t: int64 timestamps in logged order.
         d: ``np.diff(t)`` when the caller has it and no stamp is 0.
+        unsorted: ``np.any(d < 0)`` when the caller has it (with ``d``).
 
     Returns:
         A boolean mask of the outliers (as long as ``t``), or None when there are none.
     """
     n_all = len(t)
-    if n_all < 3:
+    if n_all < 3 or (d is not None and unsorted is False):
         return None
     nz: npt.NDArray[np.int64] | None = None
     if d is None:
@@ -276,7 +279,10 @@ def check_times(topic: Topic, damage: Damage, allow_duplicates: bool = False) ->
         damage.warn(f"{topic.name}: {zeros} message(s) stamped 0")
     if len(t) > 1:
         d = np.diff(t)
-        bad = time_outliers(t, None if zeros else d)
+        unsorted = bool(np.any(d < 0))
+        bad = None
+        if unsorted:  # outliers make a topic unsorted; stamps of 0 are set aside first
+            bad = time_outliers(t) if zeros else time_outliers(t, d, True)
         if bad is not None:
             n_bad = int(np.count_nonzero(bad))
             damage.time_outliers[topic.name] = n_bad
@@ -287,7 +293,8 @@ def check_times(topic: Topic, damage: Damage, allow_duplicates: bool = False) ->
             topic = _take(topic, ~bad)
             t = topic.time_ns
             d = np.diff(t)
-        if np.any(d < 0):
+            unsorted = bool(np.any(d < 0))
+        if unsorted:
             order = np.argsort(t, kind="stable")
             damage.unsorted_topics.append(topic.name)
             damage.warn(f"{topic.name}: timestamps not in order; sorted")

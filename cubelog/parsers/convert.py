@@ -165,8 +165,12 @@ def plan(log: ParsedLog, target: str) -> tuple[list[Topic], dict[str, str]]:
     if module_name in ("tlog", "dataflash"):
         for t in candidates:
             spec = schema.BY_NAME.get(t.name)
-            if spec is None or not all(f in t.columns for f in spec.fields):
-                dropped[t.name] = f"the {target} writer carries only cubelog-schema topics"
+            fits = spec is not None and t.frame_id == spec.frame_id
+            if spec is None or not fits or not all(f in t.columns for f in spec.fields):
+                dropped[t.name] = (
+                    f"the {target} writer carries only cubelog-schema topics (name, fields and "
+                    "frame of docs/log-schema.md)"
+                )
             else:
                 keep.append(t)
         return keep, dropped
