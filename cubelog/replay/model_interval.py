@@ -24,7 +24,7 @@ import numpy as np
 import numpy.typing as npt
 
 from cubelog.model.params import Params
-from cubelog.replay.ident import Preparer, _cross
+from cubelog.replay.ident_data import Preparer, cross_rows
 from cubelog.replay.inputs import ReplayInputs
 from cubelog.replay.intervals import (
     BLOCK_S,
@@ -88,7 +88,7 @@ def fixed_model_ci(
     f = reg.force.sum(axis=1)
     tg = reg.moment.sum(axis=1)
     y = j_hat * reg.dgyro - tg
-    h = _cross(f)  # y = F x p = [F]x p
+    h = cross_rows(f)  # y = F x p = [F]x p
     n = len(y)
     block = reg.block
     nb = (n + block - 1) // block

@@ -1,0 +1,264 @@
+"""The identification estimator's data: regressors at the identification rate, and the two
+steps' designs (see :mod:`cubelog.replay.ident` for the model).
+
+:class:`Preparer` averages the 1 kHz inputs to about 100 Hz, filters them with one zero-phase
+low-pass, differentiates the gyro, finds the airborne rows, and builds the lag-dependent
+per-thruster force and moment regressors on demand (compiled: :mod:`cubelog.replay.ident_kernel`),
+for a rotor lag, a window of rows and an IMU delay. :func:`gains_design` and
+:func:`torque_design` turn them into the two least-squares problems.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from cubelog.model.geometry import geo_array
+from cubelog.model.params import Params
+from cubelog.replay.ident_kernel import filtfilt_rows, thruster_regressors, torque_rows
+from cubelog.replay.inputs import ReplayInputs
+from cubelog.replay.intervals import BLOCK_S
+
+FloatArray = npt.NDArray[np.float64]
+
+IDENT_RATE_HZ = 100.0
+"""Rate the regressors are averaged to."""
+LOWPASS_HZ = 8.0
+"""Corner of the zero-phase Butterworth low-pass."""
+EDGE_S = 1.0
+"""Trimmed at each end of the airborne part (the filters' edge transients), s."""
+WARMUP_S = 2.0
+"""Margin before and after a window of rows, for the lag and low-pass filters to settle, s."""
+
+# Parameter layout of step 2.
+P_COM, P_J, P_JP, P_B = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
+P_SERVO = slice(12, 14)
+N2 = 14
+N1 = 9  # step 1: four gains, three accelerometer biases, two servo offsets
+
+
+@dataclass
+class Regressors:
+    """The identification data at the identification rate over the usable rows.
+
+    Attributes:
+        time_ns: (n,) time of each row (the end of its averaging block).
+        force: (n, 4, 3) filtered u_i F_i, N.
+        moment: (n, 4, 3) filtered M_i F_i, N m.
+        dforce, dmoment: (n, 2, 3) their derivatives by each servo angle (per radian).
+        gyro: (n, 3) filtered gyro, rad/s.
+        dgyro: (n, 3) its derivative, rad/s^2.
+        accel: (n, 3) filtered specific force, m/s^2, or None.
+        block: Rows per score block (one second).
+    """
+
+    time_ns: npt.NDArray[np.int64]
+    force: FloatArray
+    moment: FloatArray
+    dforce: FloatArray
+    dmoment: FloatArray
+    gyro: FloatArray
+    dgyro: FloatArray
+    accel: FloatArray | None
+    block: int
+
+
+def _lowpass(x: FloatArray, fs: float) -> FloatArray:
+    """The zero-phase 2nd-order Butterworth low-pass of each column of ``x`` ((n, channels)),
+    as ``scipy.signal.sosfiltfilt`` computes it (compiled: :func:`filtfilt_rows`)."""
+    from scipy.signal import butter, sosfilt_zi
+
+    fc = min(LOWPASS_HZ, 0.3 * fs)
+    sos = butter(2, fc, fs=fs, output="sos")
+    c = np.array([sos[0, 0], sos[0, 1], sos[0, 2], sos[0, 4], sos[0, 5]], dtype=np.float64)
+    zi = np.ascontiguousarray(sosfilt_zi(sos)[0], dtype=np.float64)
+    padlen = min(3 * 6, x.shape[0] - 1)
+    out = filtfilt_rows(np.ascontiguousarray(x.T, dtype=np.float64), c, zi, padlen)
+    return np.ascontiguousarray(out.T)
+
+
+class Preparer:
+    """Averages and filters the inputs once; builds the lag-dependent regressors on demand."""
+
+    def __init__(self, inputs: ReplayInputs, params: Params) -> None:
+        self.inputs = inputs
+        self.params = params
+        self.geo = geo_array(params.vehicle)
+        self.dec = max(1, round(1.0 / (IDENT_RATE_HZ * inputs.dt)))
+        self.fs = 1.0 / (self.dec * inputs.dt)
+        n = len(inputs) // self.dec
+        self.n = n
+        cut = n * self.dec
+        self.time_ns = np.ascontiguousarray(inputs.time_ns[self.dec - 1 : cut : self.dec])
+
+        def mean(x: FloatArray) -> FloatArray:
+            return np.asarray(x[:cut].reshape(n, self.dec, -1).mean(axis=1), dtype=np.float64)
+
+        self.gyro = _lowpass(mean(inputs.gyro), self.fs) if n > 8 else mean(inputs.gyro)
+        self.dgyro = np.gradient(self.gyro, self.dec * inputs.dt, axis=0) if n > 2 else self.gyro
+        acc = inputs.accel
+        self.accel = None if acc is None or n <= 8 else _lowpass(mean(acc), self.fs)
+        self.rows = self._usable_rows()
+        self._cache: dict[tuple[float, int, int], tuple[FloatArray, ...]] = {}
+
+    def _usable_rows(self) -> slice:
+        """The airborne rows (total thrust at least half the weight), less the filter edges."""
+        if self.n < 16:
+            return slice(0, 0)
+        total = (
+            self.inputs.thrust[: self.n * self.dec].reshape(self.n, self.dec, 4).sum(axis=(1, 2))
+        )
+        total = total / self.dec
+        weight = self.params.vehicle.mass * self.params.vehicle.g
+        up = np.flatnonzero(total >= 0.5 * weight)
+        if len(up) == 0:
+            return slice(0, 0)
+        edge = round(EDGE_S * self.fs)
+        lo, hi = int(up[0]) + edge, int(up[-1]) + 1 - edge
+        return slice(lo, max(lo, hi))
+
+    def window(self, seconds: float) -> slice:
+        """At most ``seconds`` of the usable rows, from the middle of the flight."""
+        r = self.rows
+        want = round(seconds * self.fs)
+        if r.stop - r.start <= want:
+            return r
+        mid = (r.start + r.stop) // 2
+        return slice(mid - want // 2, mid - want // 2 + want)
+
+    def imu(self, delay_s: float, r: slice) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+        """Filtered gyro, its derivative and the accelerometer over rows ``r``, for IMU stamps
+        that are late by ``delay_s`` against the actuators (the sample stamped t + delay
+        was taken at t), linearly interpolated."""
+        if delay_s == 0.0:
+            acc = None if self.accel is None else self.accel[r]
+            return self.gyro[r], self.dgyro[r], acc
+        x = np.arange(r.start, r.stop) + delay_s * self.fs
+        idx = np.arange(self.n)
+
+        def at(v: FloatArray) -> FloatArray:
+            return np.column_stack([np.interp(x, idx, v[:, j]) for j in range(v.shape[1])])
+
+        acc = None if self.accel is None else at(self.accel)
+        return at(self.gyro), at(self.dgyro), acc
+
+    def _actuators(
+        self, lag_s: float, r: slice
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """The filtered actuator regressors over rows ``r`` (computed with a filter margin)."""
+        margin = round(WARMUP_S * self.fs)
+        lo, hi = max(0, r.start - margin), min(self.n, r.stop + margin)
+        nw = hi - lo
+        alpha = 1.0 if lag_s <= 0.0 else 1.0 - math.exp(-self.inputs.dt / lag_s)
+        fo = np.empty((nw, 4, 3))
+        mo = np.empty((nw, 4, 3))
+        dfo = np.empty((nw, 2, 3))
+        dmo = np.empty((nw, 2, 3))
+        raw = slice(lo * self.dec, hi * self.dec)
+        thruster_regressors(
+            np.ascontiguousarray(self.inputs.thrust[raw]),
+            np.ascontiguousarray(self.inputs.servo[raw]),
+            self.geo,
+            alpha,
+            self.dec,
+            fo,
+            mo,
+            dfo,
+            dmo,
+        )
+        both = _lowpass(
+            np.concatenate(
+                [fo.reshape(nw, 12), mo.reshape(nw, 12), dfo.reshape(nw, 6), dmo.reshape(nw, 6)], 1
+            ),
+            self.fs,
+        )
+        k = slice(r.start - lo, r.stop - lo)
+        return (
+            np.ascontiguousarray(both[k, :12].reshape(-1, 4, 3)),
+            np.ascontiguousarray(both[k, 12:24].reshape(-1, 4, 3)),
+            np.ascontiguousarray(both[k, 24:30].reshape(-1, 2, 3)),
+            np.ascontiguousarray(both[k, 30:36].reshape(-1, 2, 3)),
+        )
+
+    def regressors(
+        self, lag_s: float, rows: slice | None = None, delay_s: float = 0.0
+    ) -> Regressors:
+        """The regressors for a rotor lag of ``lag_s`` seconds, over ``rows`` (default: all
+        usable rows; a window computes only what it needs, with a filter margin)."""
+        r = self.rows if rows is None else rows
+        key = (lag_s, r.start, r.stop)
+        if key not in self._cache:
+            if len(self._cache) > 24:
+                self._cache.clear()
+            self._cache[key] = self._actuators(lag_s, r)
+        fo, mo, dfo, dmo = self._cache[key]
+        gyro, dgyro, acc = self.imu(delay_s, r)
+        return Regressors(
+            self.time_ns[r],
+            fo,
+            mo,
+            dfo,
+            dmo,
+            gyro,
+            dgyro,
+            acc,
+            max(1, round(BLOCK_S * self.fs)),
+        )
+
+
+def cross_rows(v: FloatArray) -> FloatArray:
+    """[v]x for every row: (n, 3) -> (n, 3, 3)."""
+    h = np.zeros((v.shape[0], 3, 3))
+    h[:, 0, 1], h[:, 0, 2] = -v[:, 2], v[:, 1]
+    h[:, 1, 0], h[:, 1, 2] = v[:, 2], -v[:, 0]
+    h[:, 2, 0], h[:, 2, 1] = -v[:, 1], v[:, 0]
+    return h
+
+
+def gains_design(reg: Regressors, mass: float, lever: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Step 1: Phi (n, 3, 9) and y (n, 3) of m (f - a_lever) = sum s_i u_i F_i + m b_a + dF d.
+
+    d are the servos' zero offsets (true tilt = logged angle + d), to first order.
+
+    The accelerometer sits at ``lever`` from the CoM (body, m): it measures the extra
+    acceleration dw x r + w x (w x r) = ([dw]x + [w]x [w]x) r, removed from f.
+    """
+    assert reg.accel is not None
+    n = reg.force.shape[0]
+    phi = np.zeros((n, 3, N1))
+    phi[:, :, :4] = np.transpose(reg.force, (0, 2, 1))
+    for j in range(3):
+        phi[:, j, 4 + j] = mass
+    phi[:, :, 7:9] = np.transpose(reg.dforce, (0, 2, 1))
+    w = cross_rows(reg.gyro)
+    a_lever = np.einsum("kij,j->ki", cross_rows(reg.dgyro) + w @ w, lever)
+    return phi, mass * (reg.accel - a_lever)
+
+
+def torque_design(
+    reg: Regressors, q: FloatArray, j_hat: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Step 2: Phi (n, 3, 14) and y (n, 3) of the torque balance (module docstring).
+
+    ``q`` holds step 1's nuisances: the four thrust gains and the two servo offsets (applied to
+    first order to the moment and the force).
+    """
+    n = reg.force.shape[0]
+    phi = np.empty((n, 3, N2))
+    y = np.empty((n, 3))
+    torque_rows(
+        reg.force,
+        reg.moment,
+        reg.dforce,
+        reg.dmoment,
+        np.ascontiguousarray(reg.gyro),
+        np.ascontiguousarray(reg.dgyro),
+        np.ascontiguousarray(q, dtype=np.float64),
+        np.ascontiguousarray(j_hat, dtype=np.float64),
+        phi,
+        y,
+    )
+    return phi, y
