@@ -70,6 +70,18 @@ def load_inputs(log_path: str | None) -> tuple[Any, Any, str]:
     return build_inputs(log, params), params, log_path
 
 
+def time_estimators(inputs: Any, params: Any) -> dict[str, float]:
+    """Each registered estimator's ``run`` on ``inputs``: warmed on a slice, best of 2, s."""
+    from cubelog.replay.estimators import ESTIMATORS, get_estimator, warm
+
+    out = {}
+    for name in ESTIMATORS:
+        est = get_estimator(name)
+        warm(est, inputs, params)
+        out[name], _ = best_of(lambda est=est: est.run(inputs, params), 2)
+    return out
+
+
 def long_log(seconds: float) -> tuple[Any, Any]:
     """Replay inputs of a hover-com flight of ``seconds`` at 1 kHz, simulated in memory."""
     from cubelog.log.flightlog import FlightLog
@@ -96,7 +108,6 @@ def main() -> None:
     args = ap.parse_args()
 
     from cubelog.replay.ekf import EkfEstimator, ekf_filterpy, ekf_numba
-    from cubelog.replay.estimators import ESTIMATORS
     from cubelog.replay.kf import (
         DEFAULT_Q_DENSITY,
         DEFAULT_SIGMA0,
@@ -142,27 +153,9 @@ def main() -> None:
     t_enb, efast = best_of(lambda: ekf_numba(ex0, ep0, eq, er, dw, fo, tg), rep)
     ediff = max(float(np.max(np.abs(a - b))) for a, b in zip(efast, eref, strict=True))
 
-    runs = {}
-    for name, cls in ESTIMATORS.items():
-        est = cls()
-        est.run(inputs.slice(0, 200), params)  # warm
-
-        def run_it(est: Any = est) -> Any:
-            return est.run(inputs, params)
-
-        t, _ = best_of(run_it, 2)
-        runs[name] = t
-
+    runs = time_estimators(inputs, params)
     long_inputs, long_params = long_log(args.long_s)
-    long_runs = {}
-    for name, cls in ESTIMATORS.items():
-        est = cls()
-        est.run(long_inputs.slice(0, 200), long_params)  # warm
-
-        def run_long(est: Any = est) -> Any:
-            return est.run(long_inputs, long_params)
-
-        long_runs[name], _ = best_of(run_long, 2)
+    long_runs = time_estimators(long_inputs, long_params)
 
     print(f"input: {what}: {n} samples at {1 / inputs.dt:g} Hz")
     print(f"{'path':<44} {'steps/s':>14} {'max abs diff':>14}")
