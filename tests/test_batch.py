@@ -231,7 +231,7 @@ def test_sigint_then_rerun_finishes_the_rest(
     fleet: Path, local_table: pd.DataFrame, tmp_path: Path
 ) -> None:
     out = tmp_path / "out"
-    args = ["batch", str(fleet), "--out", str(out), "--workers", "2", "--json"]
+    args = ["batch", str(fleet), "--out", str(out), "--workers", "2", "--json", "-e", "batch"]
     env = {**os.environ, "CUBELOG_NO_PROGRESS": "1"}
     proc = subprocess.Popen(
         [sys.executable, "-m", "cubelog.cli", *args],

@@ -21,7 +21,7 @@ from cubelog.reports.content import build_document, com_figure
 @pytest.fixture(scope="module")
 def compared(hover_mcap: Path):  # type: ignore[no-untyped-def]
     log = load(hover_mcap)
-    return log, compare(log, ["esc", "kf", "batch"])
+    return log, compare(log, ["esc", "kf", "batch", "ident"])
 
 
 @pytest.fixture(scope="module")
@@ -42,12 +42,16 @@ def test_first_section_is_the_answer(compared) -> None:  # type: ignore[no-untyp
     texts = [b.text for b in first.blocks if hasattr(b, "text")]
     assert any(f"Recommended estimate: {RECOMMENDED}" in t for t in texts)
     table = next(b for b in first.blocks if hasattr(b, "rows"))
-    assert [r[0].split()[0] for r in table.rows] == ["esc", "kf", "batch"]
+    assert [r[0].split()[0] for r in table.rows] == ["esc", "kf", "batch", "ident"]
     for row, (name, res) in zip(table.rows, cmp.results.items(), strict=True):
         s = res.summary
         for i in range(3):  # the estimate in mm with fixed decimals, as in the summary
             assert float(row[1 + i].split()[0]) == pytest.approx(1000 * s["com"][i], abs=0.006)
-        assert row[4] == ("no interval" if s.get("ci95_mm") is None else "given"), name
+        has_ci = any(c is not None for c in s["ci95_mm"])
+        assert row[4] == ("95 %" if has_ci else "no interval"), name
+        assert has_ci == (name != "esc")  # every estimator but the ESC gives one
+        if has_ci:  # the ± is the summary's half-width
+            assert float(row[1].split("±")[1]) == pytest.approx(s["ci95_mm"][0], abs=0.006)
         conv = s["convergence_s"]
         assert row[5] == ("not converged" if conv is None else f"yes, at {conv:.1f} s")
 

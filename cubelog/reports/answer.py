@@ -59,7 +59,8 @@ def answer_section(data: ReportData) -> Section | None:
         ci = s.get("ci95_mm")
         cells = [r.estimator + (" (recommended)" if r.estimator == RECOMMENDED else "")]
         cells += [_pm(com[i], None if ci is None else ci[i]) for i in range(3)]
-        cells.append("given" if ci is not None else "no interval")
+        has_ci = ci is not None and any(c is not None for c in ci)
+        cells.append("95 %" if has_ci else "no interval")
         conv = s.get("convergence_s")
         cells.append("not converged" if conv is None else f"yes, at {float(conv):.1f} s")
         if truth is not None:
@@ -73,15 +74,19 @@ def answer_section(data: ReportData) -> Section | None:
     if truth is not None:
         cols.append("error x, y, z (mm)")
     cols.append("warnings")
-    ref = "the truth" if truth is not None else "its own final estimate"
+    conv_rule = (
+        "the estimate stays within 2 mm of the truth on every observable axis from then on"
+        if truth is not None
+        else "from then on its 95 % interval stays within 2 mm and the estimate inside its final "
+        "interval on every observable axis (without an interval, never)"
+    )
     b.append(
         Table(
             cols,
             rows,
             title="CoM estimate per estimator (body FRD)",
             caption="Estimate ± the half-width of its 95 % interval when the estimator gives one. "
-            f"Converged: the estimate stays within 2 mm of {ref} on every observable axis from "
-            "then on. An axis that is not observable shows –."
+            f"Converged: {conv_rule}. An axis that is not observable shows –."
             + ("" if truth is None else f" Truth: {fmt_vec_mm(truth)}."),
         )
     )

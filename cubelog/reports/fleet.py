@@ -126,6 +126,7 @@ def _time_figure(ok: Any, flags: Any, estimator: str, use_time: bool) -> Any:
                     "array": np.where(np.isfinite(ci), ci, 0.0)[keep].tolist(),
                     "visible": True,
                     "thickness": 1,
+                    "color": color,  # one colour: error bars cannot follow a per-point array
                 }
             text = [
                 html.escape(f"{Path(p).name} ({vehicle})") for p in grp["path"].to_numpy()[keep]
