@@ -188,3 +188,21 @@ def test_hac_meat_counts_correlated_blocks() -> None:
     smooth = np.convolve(white[:, 0], np.ones(3), mode="same")[:, None]
     assert hac_meat(smooth)[0, 0] > 1.8 * (smooth.T @ smooth)[0, 0]
     assert abs(hac_meat(white)[0, 0] / (white.T @ white)[0, 0] - 1.0) < 0.1
+
+
+def test_log_without_dither_topics_still_replays() -> None:
+    """A log with neither the dither nor the force command: ident still estimates (here from a
+    dithered flight whose dither topics were left out), the ESC says why it cannot."""
+    sc = dataclasses.replace(builtin("hover-com"), duration=40.0, seed=3)
+    res = simulate(sc)
+    gone = ("/esc/dither", "/control/wrench_desired")
+    topics = {t.name: t for t in sim_topics(res) if t.name not in gone}
+    log = FlightLog.from_parsed(ParsedLog("sim", "memory", topics, sim_meta(res)))
+    assert log.signal("dither") is None and log.signal("wrench_des") is None
+    assert log.missing_for_replay() == []
+    s = replay(log, "ident", truth="none").summary
+    err = np.abs(np.array(s["com"]) - np.asarray(res.mass.com)) * 1000.0
+    assert np.all(err <= np.array(s["ci95_mm"])), (err, s["ci95_mm"])
+    esc = replay(log, "esc", truth="none").summary
+    assert esc["observable"] == [False, False, False]
+    assert any("no dither and no force command" in w for w in esc["warnings"])

@@ -23,8 +23,9 @@ REPLAY_NEEDS: dict[str, tuple[str, ...]] = {
     "gyro": ("gyro",),
     "thrust_cmd": ("thrust_cmd",),
     "servo_meas": ("servo_meas", "servo_cmd"),
-    "dither": ("dither", "wrench_des"),
 }
+"""What every replay needs. The dither (or the force command it is reconstructed from) only the
+ESC needs: without it the ESC reports no axis, the other estimators run."""
 
 
 @dataclass(frozen=True)
@@ -188,7 +189,7 @@ class FlightLog:
         return {n: s for n in CANONICAL if (s := self.signal(n)) is not None}
 
     def missing_for_replay(self) -> list[str]:
-        """Canonical signals the ESC replay needs that the log lacks (none means replay works)."""
+        """Canonical signals every replay needs that the log lacks (none means replay works)."""
         missing = []
         for need, alternatives in REPLAY_NEEDS.items():
             if not any(self.signal(a) is not None for a in alternatives):

@@ -27,7 +27,11 @@ through the regressors' derivatives by the servo angle.
 
 Intervals (:mod:`cubelog.replay.intervals`): HAC sandwich covariances from block scores, plus
 the propagated uncertainty of the gains (step 1's covariance, or the documented gain spread
-when the log has no accelerometer) and of the lag (from the residual's curvature). Priors: the
+when the log has no accelerometer) and of the lag (from the residual's curvature), plus a
+model-error term of ``UNMODELLED.ident_com`` per axis for what the identification cannot see in
+its residuals: differential thrust gains that the accelerometer separates only weakly from a CoM
+offset (their estimate can be a few per cent off with a consistent residual), the accelerometer's
+unknown position, unmodelled aerodynamics. Priors: the
 torque bias N(0, (10 mN m)^2) per axis (the documented size of the unmodelled torque), J around
 J_hat within 30 %, products within 10 g m^2, the CoM within 0.1 m of ``esc.p0``: all weak against
 a dithered flight, and what keeps x and y honest in a flight with no excitation.
@@ -366,6 +370,10 @@ class IdentEstimator:
             jac[:, i] = (th - best.step2.theta) / (g[i] - best.gains[i])
         cov_gain_term = jac @ best.cov_gains @ jac.T
         lag_term = np.outer(dp_dlag, dp_dlag) * lag_var * inflation
+        # what the identification cannot see in its residuals (module docstring)
+        floor = np.zeros((N2, N2))
+        floor[P_COM, P_COM] = np.eye(3) * UNMODELLED.ident_com**2
+        cov_gain_term = cov_gain_term + floor
         cov = cov_stat + cov_gain_term + lag_term
         if self._hover_only:
             phi2, y2 = torque_design(best.reg, best.gains, j_hat)

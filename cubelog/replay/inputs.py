@@ -291,6 +291,13 @@ def build_inputs(
         inputs_sources["servo"] = "servo model on servo_cmd"
     if log.signal("dither") is not None:
         dither = aligned("dither")
+    elif log.signal("wrench_des") is None:
+        dither = np.zeros((len(t), 3))
+        inputs_sources["dither"] = "none (the log has neither the dither nor the force command)"
+        warnings.append(
+            "no dither and no force command in the log: the ESC has nothing to demodulate and "
+            "reports no axis; ident, kf, ekf and batch do not need the dither"
+        )
     else:
         force = aligned("wrench_des")[:, 3:6]
         dither, note = reconstruct_dither((t - t[0]) * 1e-9, force, params.esc)

@@ -48,12 +48,16 @@ class Unmodelled:
         inertia_rel: Relative error of each diagonal inertia entry.
         thrust_gain_rel: Relative error of each thruster's gain (command to thrust).
         lag_s: Error of the rotor lag and IMU-to-actuator delay together, s.
+        ident_com: What the identification estimator cannot see in its residuals, m per axis
+            (docs/identification.md: measured on the bench, where without it its interval held
+            the truth in 77 % of the flight-axes).
     """
 
     torque_bias: float = 0.01
     inertia_rel: float = 0.15
     thrust_gain_rel: float = 0.03
     lag_s: float = 0.006
+    ident_com: float = 0.0004
 
 
 UNMODELLED = Unmodelled()
