@@ -549,9 +549,12 @@ def replay(
                 highlight=False,
             )
         conv = s["convergence_s"]
+        rule = {
+            "truth": "within 2 mm of the truth",
+            "own interval": "95 % interval within 2 mm, estimate inside its final interval",
+        }.get(s["convergence_reference"], "no truth, and this estimator gives no interval")
         c.print(
-            f"convergence     {'not converged' if conv is None else f'{conv:.1f} s'} "
-            f"(2 mm of the {s['convergence_reference']})",
+            f"convergence     {'not converged' if conv is None else f'{conv:.1f} s'} ({rule})",
             highlight=False,
         )
         if check:

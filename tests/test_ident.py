@@ -143,9 +143,10 @@ def test_truth_none_esc_not_converged_on_short_hover() -> None:
     assert esc["convergence_s"] is None and esc["com_true"] is None and esc["error_mm"] is None
     assert any(w.startswith("not converged") for w in esc["warnings"])
     idt = replay(log, "ident", truth="none").summary
-    if idt["convergence_s"] is not None:
-        err = np.abs(np.array(idt["com"]) - truth) * 1000
-        assert np.all(err <= 2.0), err
+    assert idt["convergence_s"] is not None and idt["convergence_reference"] == "own interval"
+    assert idt["convergence_s"] >= max(idt["observable_since_s"])
+    err = np.abs(np.array(idt["com"]) - truth) * 1000
+    assert np.all(err <= 2.0), err
     with_truth = replay(log, "esc").summary
     assert with_truth["com_true"] is not None  # the log's own truth is used unless told not to
 

@@ -84,6 +84,8 @@ IMPORTS_FIRST = (
     "import cubelog.api",
     "import cubelog.reports",
     "from cubelog import replay, compare",
+    "import cubelog.replay.run as run_module",
+    "import cubelog.compare.metrics as metrics_module",
 )
 
 
@@ -114,6 +116,10 @@ def test_api_works_whatever_was_imported_first(first: str, short_log: Path) -> N
             "from cubelog.replay import replay as lib_replay",
             "assert lib_replay.__module__ == 'cubelog.replay.run'",
             "assert cubelog.replay.__module__ == 'cubelog.api'",
+            # and the subpackages' members stay reachable through the same names
+            "import cubelog.replay.run as rr, cubelog.compare.metrics as mm",
+            "assert rr.NO_TRUTH == 'none' and callable(mm.estimator_metrics)",
+            "assert cubelog.replay.run is rr and cubelog.compare.metrics is mm",
             "print('ok')",
         ]
     )

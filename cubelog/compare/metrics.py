@@ -4,8 +4,9 @@ With truth (per estimator):
 
 - ``com``: final estimate (None on axes that are not observable);
 - ``error_mm`` per axis and ``error_norm_mm`` (over observable axes);
-- ``convergence_s``: the first time after which the error norm stays <= 2 mm *and* <= 10 % of
-  the initial error (None when it never does);
+- ``convergence_s``: as the replay summary's (:func:`cubelog.replay.run.convergence_time`): the
+  first time (s since the log's first replayed sample) after which the error stays within 2 mm
+  on every observable axis, and not before the axes are declared observable (None when never);
 - ``rms_after_convergence_mm``: RMS of the error norm after convergence;
 - ``peak_error_mm``: largest error norm from when the estimator declares its axes observable
   (``observable_since_s``; estimates from before that are not estimates yet);
@@ -29,12 +30,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from cubelog.replay.run import ReplayResult
+from cubelog.replay.run import ReplayResult, convergence_time
 
 FloatArray = npt.NDArray[np.float64]
 
 CONVERGED_MM = 2.0
-CONVERGED_FRACTION = 0.1
 METRIC_KEYS = (
     "com",
     "ci95_mm",
@@ -87,23 +87,22 @@ def estimator_metrics(
     final = norm[-1]
     out["error_mm"] = [float(err[-1, i]) if obs[i] else None for i in range(3)]
     out["error_norm_mm"] = float(final)
-    tol = min(CONVERGED_MM, CONVERGED_FRACTION * float(norm[0])) if norm[0] > 0 else CONVERGED_MM
-    bad = np.flatnonzero(norm > tol)
-    conv_idx: int | None
-    if len(bad) == 0:
-        conv_idx = 0
-    elif bad[-1] == len(norm) - 1:
-        conv_idx = None
-    else:
-        conv_idx = int(bad[-1] + 1)
-    if conv_idx is not None:
-        out["convergence_s"] = float(t[conv_idx])
-        out["rms_after_convergence_mm"] = float(np.sqrt(np.mean(norm[conv_idx:] ** 2)))
-    since = [v for v, o in zip(out["observable_since_s"], obs, strict=True) if o and v is not None]
-    if since:
-        # observable_since_s counts from the replay inputs' first sample, t from the trace's
-        offset = float(s.get("duration_s", t[-1])) - float(t[-1])
-        start = int(np.searchsorted(t, max(since) - offset))
+    # the same rule and the same clock as the replay summary (cubelog.replay.run): seconds since
+    # the replay inputs' first sample, within 2 mm on every observable axis, not before the
+    # estimator declares its axes observable
+    offset = float(s.get("duration_s", t[-1])) - float(t[-1])
+    conv = convergence_time(t + offset, tr.com, truth, obs, CONVERGED_MM / 1000.0)
+    since_obs = [
+        v for v, o in zip(out["observable_since_s"], obs, strict=True) if o and v is not None
+    ]
+    if conv is not None and since_obs:
+        conv = max(conv, max(since_obs))
+    if conv is not None:
+        out["convergence_s"] = conv
+        after = (t + offset) >= conv
+        out["rms_after_convergence_mm"] = float(np.sqrt(np.mean(norm[after] ** 2)))
+    if since_obs:
+        start = int(np.searchsorted(t + offset, max(since_obs)))
     else:
         moved = np.flatnonzero(np.any(np.abs(np.diff(tr.com, axis=0)) > 0, axis=1))
         start = int(moved[0]) if len(moved) else 0

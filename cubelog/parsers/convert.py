@@ -206,10 +206,9 @@ def convert_log(log: ParsedLog, out: str | Path, target: str) -> Conversion:
     module_name, kwargs = TARGETS[target]
     topics, dropped = plan(log, target)
     result = Conversion(target, [t.name for t in topics], dropped)
-    if not topics and log.topics:
-        raise LogFormatError(
-            log.path, f"nothing can be converted to {target}; {result.dropped_line()}"
-        )
+    if not topics:
+        why = result.dropped_line() if log.topics else "the log has no readable message"
+        raise LogFormatError(log.path, f"nothing can be converted to {target}; {why}")
     meta = log.meta
     writer = format_module(module_name).write
     if module_name == "parquet":

@@ -262,6 +262,9 @@ def replay(
     else:
         conv = convergence_without_truth(t_s, out.trace.com, ci_trace, obs)
         conv_ref = "own interval" if ci_trace is not None else "none (no interval)"
+    since_obs = [v for v, o in zip(since, obs, strict=True) if o and v is not None]
+    if conv is not None and since_obs:  # not before the estimator declares its axes observable
+        conv = max(conv, max(since_obs))
     if conv is None:
         warnings.append(
             "not converged"

@@ -196,7 +196,8 @@ def sweep_rows(
         grid: Parameter name to values (see :func:`parse_sweep`).
         params: The parameters the combinations change.
         inputs: The replay inputs (see :func:`cubelog.replay.inputs.build_inputs`).
-        truth: The true CoM (m), or None (convergence to each combination's final estimate).
+        truth: The true CoM (m), or None: the ESC gives no interval, so without a truth no
+            convergence time is reported (as a single replay).
 
     Returns:
         The rows, with the observability of each axis and the notes.
@@ -236,18 +237,11 @@ def sweep_rows(
         err = None
         if truth is not None:
             err = [None if c is None else float((c - truth[i]) * 1000.0) for i, c in enumerate(com)]
-        ref = truth if truth is not None else final
-        rows.append(
-            {
-                **combo,
-                "com": com,
-                "error_mm": err,
-                "convergence_s": convergence_time(t_s, tr, ref, obs),
-            }
-        )
+        conv = None if truth is None else convergence_time(t_s, tr, truth, obs)
+        rows.append({**combo, "com": com, "error_mm": err, "convergence_s": conv})
     return SweepRows(
         rows,
         (bool(obs[0]), bool(obs[1]), bool(obs[2])),
         notes,
-        "truth" if truth is not None else "final estimate",
+        "truth" if truth is not None else "none (no truth, and the ESC gives no interval)",
     )
