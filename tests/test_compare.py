@@ -153,7 +153,9 @@ def test_estimation_while_moving(tmp_path: Path) -> None:
     assert set(d) == {"esc", "kf", "ekf", "batch"}
     for name in ("kf", "batch"):
         assert d[name]["error_norm_mm"] < 1.0, (name, d[name])
-        assert d[name]["convergence_s"] < 20.0
+        # within 2 mm after a few seconds, but converged only once declared observable, i.e.
+        # once its 95 % interval (which holds the unmodelled errors) is within 5 mm
+        assert max(d[name]["observable_since_s"]) <= d[name]["convergence_s"] < 30.0
     # The ESC needs about 75 s to converge (docs/model.md): after 60 s of moving it has not,
     # but it reproduces the onboard ESC exactly and has covered most of the initial error.
     esc = d["esc"]
