@@ -180,6 +180,9 @@ def test_convergence_without_truth_rule() -> None:
     wide[-1, 1] = 0.0025
     assert convergence_without_truth(t, com, wide, axes) is None
     assert observable_since(t, ci, 0.002) == [2.0, 2.0, 2.0]
+    late = ci.copy()
+    late[:, 2] = 0.003
+    assert observable_since(t, late, 0.002)[2] is None
 
 
 def test_hac_meat_counts_correlated_blocks() -> None:

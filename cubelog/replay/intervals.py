@@ -115,16 +115,12 @@ def half_width(cov: FloatArray, dof: int) -> FloatArray:
 def observable_since(
     t_s: FloatArray, ci95: FloatArray, limit: float = OBSERVABLE_CI95_M
 ) -> list[float | None]:
-    """Per axis, the first time after which the 95 % half-width stays at most ``limit``."""
+    """Per axis, when the estimator first declares it observable: the first time its 95 %
+    half-width is at most ``limit`` (None when never)."""
     out: list[float | None] = []
     for i in range(ci95.shape[1]):
-        bad = np.flatnonzero(~(ci95[:, i] <= limit))
-        if len(bad) == 0:
-            out.append(float(t_s[0]) if len(t_s) else None)
-        elif bad[-1] == len(t_s) - 1:
-            out.append(None)
-        else:
-            out.append(float(t_s[bad[-1] + 1]))
+        ok = np.flatnonzero(ci95[:, i] <= limit)
+        out.append(float(t_s[ok[0]]) if len(ok) else None)
     return out
 
 
