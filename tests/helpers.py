@@ -120,3 +120,19 @@ def apply_ops(
         else:
             b[a:a] = junk(a, c)
     return bytes(b)
+
+
+ROUNDTRIP_SIGNALS = (
+    "gyro",
+    "accel",
+    "attitude",
+    "position",
+    "thrust_cmd",
+    "servo_cmd",
+    "servo_meas",
+    "wrench_des",
+    "dither",
+    "com_est",
+    "com_true",
+)
+"""The canonical signals a cubelog log carries, compared after a conversion or a round trip."""

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import ROUNDTRIP_SIGNALS
 
 from cubelog.log import load
 from cubelog.log.flightlog import FlightLog
@@ -27,19 +28,7 @@ EXT = {
     "csv": "",
 }
 SIM_NAME = {"bin": "dataflash"}
-SIGNALS = (
-    "gyro",
-    "accel",
-    "attitude",
-    "position",
-    "thrust_cmd",
-    "servo_cmd",
-    "servo_meas",
-    "wrench_des",
-    "dither",
-    "com_est",
-    "com_true",
-)
+SIGNALS = ROUNDTRIP_SIGNALS
 PAIRS = [(a, b) for a in TARGETS for b in TARGETS if a != b]
 
 

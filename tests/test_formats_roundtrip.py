@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import ROUNDTRIP_SIGNALS
 
 from cubelog.log import load
 from cubelog.replay import replay
@@ -26,19 +27,7 @@ FORMATS = {
     "tlog": (".tlog", 1e-6, 1e-6),  # MAVLink carries float32
 }
 
-SIGNALS = (
-    "gyro",
-    "accel",
-    "attitude",
-    "position",
-    "thrust_cmd",
-    "servo_cmd",
-    "servo_meas",
-    "wrench_des",
-    "dither",
-    "com_est",
-    "com_true",
-)
+SIGNALS = ROUNDTRIP_SIGNALS
 
 
 @pytest.fixture(scope="module")

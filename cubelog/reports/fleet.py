@@ -273,12 +273,11 @@ def fleet_html(table: Any, out: Path, estimators: list[str] | None = None) -> Pa
         OSError: When the file cannot be written.
     """
     import jinja2
-    import plotly.io as pio
     from markupsafe import Markup
     from plotly.offline import get_plotlyjs
 
     from cubelog import __version__
-    from cubelog.reports.html import CSS, PLOTLY_CONFIG
+    from cubelog.reports.html import CSS, plotly_div
 
     table = table.reset_index(drop=True)
     names = estimators or list(dict.fromkeys(table["estimator"].astype(str)))
@@ -292,17 +291,7 @@ def fleet_html(table: Any, out: Path, estimators: list[str] | None = None) -> Pa
     use_time = bool(len(ok)) and bool(ok["start_ns"].notna().all())
 
     def fig_html(fig: Any, div_id: str) -> Markup:
-        return Markup(
-            pio.to_html(
-                fig,
-                include_plotlyjs=False,
-                full_html=False,
-                div_id=div_id,
-                config=PLOTLY_CONFIG,
-                default_width="100%",
-                default_height=f"{fig.layout.height}px",
-            )
-        )
+        return Markup(plotly_div(fig, div_id))
 
     trend = boxes = None
     n_first = int((ok["estimator"] == first).sum())

@@ -390,14 +390,20 @@ def heat_figure(spec: HeatFigure) -> Any:
 
 def figure_html(spec: TimeFigure | BoxFigure | HeatFigure, div_id: str) -> str:
     """The ``<div>`` and ``<script>`` of one figure (plotly.js not included)."""
-    import plotly.io as pio
-
     if isinstance(spec, TimeFigure):
         fig = time_figure(spec)
     elif isinstance(spec, BoxFigure):
         fig = box_figure(spec)
     else:
         fig = heat_figure(spec)
+    return plotly_div(fig, div_id)
+
+
+def plotly_div(fig: Any, div_id: str) -> str:
+    """A plotly figure as a ``<div>`` for a self-contained page (plotly.js inlined once by the
+    page, not by each figure)."""
+    import plotly.io as pio
+
     out: str = pio.to_html(
         fig,
         include_plotlyjs=False,
