@@ -29,7 +29,6 @@ from cubelog.model.geometry import geo_array
 from cubelog.model.params import Params
 from cubelog.replay.inputs import ReplayInputs
 from cubelog.replay.kf import (
-    DEFAULT_MAX_SIGMA_M,
     DEFAULT_MIN_EXCITATION_N,
     DEFAULT_SIGMA0,
     cross_matrices,
@@ -125,7 +124,7 @@ class BatchEstimator:
     Args:
         huber_iterations: IRLS rounds after the first weighted fit (0: plain weighted LS).
         sigma0: Prior std around ``params.esc.p0``, m (a weak regulariser).
-        min_excitation, max_sigma: Observability thresholds, as :class:`KfEstimator`.
+        min_excitation: Observability threshold, as :class:`KfEstimator`.
     """
 
     name = "batch"
@@ -135,12 +134,10 @@ class BatchEstimator:
         huber_iterations: int = 3,
         sigma0: float = DEFAULT_SIGMA0,
         min_excitation: float = DEFAULT_MIN_EXCITATION_N,
-        max_sigma: float = DEFAULT_MAX_SIGMA_M,
     ) -> None:
         self.huber_iterations = huber_iterations
         self.sigma0 = sigma0
         self.min_excitation = min_excitation
-        self.max_sigma = max_sigma
 
     def run(self, inputs: ReplayInputs, params: Params, stride: int = 1) -> EstimatorOutput:
         """Solve the batch problem and build the growing-window trace.

@@ -34,7 +34,6 @@ import numpy.typing as npt
 from cubelog.model.params import Params
 from cubelog.replay.inputs import ReplayInputs
 from cubelog.replay.kf import (
-    DEFAULT_MAX_SIGMA_M,
     DEFAULT_MIN_EXCITATION_N,
     DEFAULT_Q_DENSITY,
     DEFAULT_SIGMA0,
@@ -188,7 +187,7 @@ class EkfEstimator:
         r: Measurement noise variances (3,), (N m)^2; None: the robust std of the residual of
             the CoM-only least-squares fit on the decimated data (an upper bound: the augmented
             model fits at least as well).
-        min_excitation, max_sigma: Observability thresholds (as :class:`KfEstimator`); the
+        min_excitation: Observability threshold (as :class:`KfEstimator`); the
             excitation is that of the full 9-state information matrix, so that it accounts for
             what b and J can explain.
 
@@ -211,7 +210,6 @@ class EkfEstimator:
         bias_sigma0: float = 0.05,
         r: tuple[float, float, float] | None = None,
         min_excitation: float = DEFAULT_MIN_EXCITATION_N,
-        max_sigma: float = DEFAULT_MAX_SIGMA_M,
     ) -> None:
         if backend not in ("numba", "filterpy"):
             raise ValueError(f"unknown backend {backend!r}, expected numba or filterpy")
@@ -228,7 +226,6 @@ class EkfEstimator:
         self.bias_sigma0 = bias_sigma0
         self.r = r
         self.min_excitation = min_excitation
-        self.max_sigma = max_sigma
 
     def prepare(
         self, inputs: ReplayInputs, params: Params

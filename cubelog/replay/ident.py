@@ -178,11 +178,6 @@ IMU_POSITION = (0.0, 0.0, 0.0)
 """Where the accelerometer sits in the body frame, m (the body origin, as cubelog's logs)."""
 
 
-def params_imu(params: Params) -> tuple[float, float, float]:
-    """The accelerometer's position in the body frame (m)."""
-    return IMU_POSITION
-
-
 class IdentEstimator:
     """The identification estimator (module docstring).
 
@@ -235,7 +230,7 @@ class IdentEstimator:
             # uncertainty run() adds to the interval
             sd[P_J] = sd[P_JP] = sd[P_B] = 1e-9
         if reg.accel is not None and not self._hover_only:
-            lever = np.asarray(params_imu(params), dtype=np.float64) - com
+            lever = np.asarray(IMU_POSITION, dtype=np.float64) - com
             phi1, y1 = gains_design(reg, params.vehicle.mass, lever)
             m1 = np.concatenate([np.ones(4), np.zeros(5)])
             sd1 = np.concatenate(
@@ -358,7 +353,7 @@ class IdentEstimator:
         w1, w2 = weights(it)
         best = self._evaluate(prep, lag, w1, w2, com, None, delay)
         cov_stat = _hac_cov(best.step2)
-        inflation = _inflation(best.step2)
+        inflation = _inflation(best.step2, cov_stat)
         # propagate the gains' and the lag's uncertainty to the CoM
         j_hat = np.asarray(params.esc.j_hat, dtype=np.float64)
         jac = np.zeros((N2, 6))
@@ -550,11 +545,10 @@ def _hac_cov(fit: Fit) -> FloatArray:
     return sandwich(a_inv, hac_meat(_scores(fit, fit.theta)))
 
 
-def _inflation(fit: Fit) -> float:
-    """How much larger the HAC variance of the CoM is than the white-noise one (>= 1)."""
-    a_inv = np.linalg.inv(fit.a_blocks.sum(axis=0) + fit.prior_prec)
-    hac = sandwich(a_inv, hac_meat(_scores(fit, fit.theta)))
-    white = a_inv  # weights are 1 / residual variance
+def _inflation(fit: Fit, hac: FloatArray) -> float:
+    """How much larger the HAC variance ``hac`` (:func:`_hac_cov`) of the CoM is than the
+    white-noise one (>= 1)."""
+    white = np.linalg.inv(fit.a_blocks.sum(axis=0) + fit.prior_prec)  # weights: 1 / variance
     ratio = np.diag(hac)[P_COM] / np.maximum(np.diag(white)[P_COM], 1e-300)
     return float(max(1.0, np.median(ratio)))
 

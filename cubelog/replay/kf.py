@@ -47,8 +47,6 @@ DEFAULT_MIN_EXCITATION_N = 0.05
 """An axis is observable only if the force seen by it (RMS, after removing what the other axes
 explain) is at least this, N. Hover without dither gives about 0.01 N laterally, the dither
 about 0.4 N."""
-DEFAULT_MAX_SIGMA_M = 0.002
-"""An axis is observable only if the filter's own final standard deviation is at most this, m."""
 MAD_TO_STD = 1.482602218505602
 
 
@@ -280,34 +278,6 @@ def kf_filterpy(
     return com, sig, inn, np.asarray(kf.x[:, 0], dtype=np.float64), np.asarray(kf.P)
 
 
-def axis_flags(
-    exc: FloatArray, sigma: FloatArray, min_excitation: float, max_sigma: float
-) -> tuple[tuple[bool, bool, bool], list[str]]:
-    """Observability flags from the excitation and the final standard deviation per axis.
-
-    Args:
-        exc: (3,) excitation per axis, N (:func:`excitation`).
-        sigma: (3,) standard deviation per axis, m.
-        min_excitation: Least excitation, N.
-        max_sigma: Largest standard deviation, m.
-
-    Returns:
-        The flags and a note per unobservable axis.
-    """
-    flags = []
-    notes = []
-    for i, a in enumerate("xyz"):
-        ok = bool(exc[i] >= min_excitation and sigma[i] <= max_sigma)
-        flags.append(ok)
-        if not ok:
-            notes.append(
-                f"{a} of the CoM is not observable: excitation {exc[i]:.3g} N "
-                f"(needs >= {min_excitation:g}), sigma {1000 * sigma[i]:.3g} mm "
-                f"(needs <= {1000 * max_sigma:g})"
-            )
-    return (flags[0], flags[1], flags[2]), notes
-
-
 class KfEstimator:
     """The linear CoM Kalman filter (state p_c, random walk, H = [F]x).
 
@@ -317,8 +287,8 @@ class KfEstimator:
         r: Measurement noise variances (3,), (N m)^2; None derives them from the data: the robust
             std of y - [F]x p_ls over the whole log, p_ls the least-squares fit.
         sigma0: Prior standard deviation around ``params.esc.p0``, m.
-        min_excitation: Least excitation for an observable axis, N.
-        max_sigma: Largest final standard deviation for an observable axis, m.
+        min_excitation: Least excitation for an observable axis, N (the final 95 % interval
+            must also be within 5 mm: :func:`cubelog.replay.model_interval.interval_gate`).
 
     Raises:
         ValueError: For an unknown backend.
@@ -333,7 +303,6 @@ class KfEstimator:
         r: tuple[float, float, float] | None = None,
         sigma0: float = DEFAULT_SIGMA0,
         min_excitation: float = DEFAULT_MIN_EXCITATION_N,
-        max_sigma: float = DEFAULT_MAX_SIGMA_M,
     ) -> None:
         if backend not in ("numba", "filterpy"):
             raise ValueError(f"unknown backend {backend!r}, expected numba or filterpy")
@@ -342,7 +311,6 @@ class KfEstimator:
         self.r = r
         self.sigma0 = sigma0
         self.min_excitation = min_excitation
-        self.max_sigma = max_sigma
 
     def run(self, inputs: ReplayInputs, params: Params, stride: int = 1) -> EstimatorOutput:
         """Run the filter over every sample of the inputs.
