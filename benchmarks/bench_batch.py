@@ -40,7 +40,7 @@ from typing import Any
 WORKING_SET = """
 import resource, sys
 from cubelog.batch.task import LogTask, params_hash, process_log
-from cubelog.replay.estimators import RECOMMENDED
+from cubelog.replay.registry import RECOMMENDED
 path = sys.argv[1]
 ph = params_hash(RECOMMENDED, None, "causal")
 rows = process_log(LogTask(path, "x", (RECOMMENDED,), ((RECOMMENDED, ph),)))
@@ -96,7 +96,7 @@ def main() -> None:
 
     from cubelog.batch import EngineSpec, run_batch
     from cubelog.batch.task import LogTask, params_hash, process_log
-    from cubelog.replay.estimators import RECOMMENDED
+    from cubelog.replay.registry import RECOMMENDED
 
     with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
         root = Path(tmp) / "fleet"

@@ -72,7 +72,8 @@ def load_inputs(log_path: str | None) -> tuple[Any, Any, str]:
 
 def time_estimators(inputs: Any, params: Any) -> dict[str, float]:
     """Each registered estimator's ``run`` on ``inputs``: warmed on a slice, best of 2, s."""
-    from cubelog.replay.estimators import ESTIMATORS, get_estimator, warm
+    from cubelog.replay.protocol import warm
+    from cubelog.replay.registry import ESTIMATORS, get_estimator
 
     out = {}
     for name in ESTIMATORS:

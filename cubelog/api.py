@@ -102,7 +102,7 @@ class Report:
 
 def estimators() -> list[str]:
     """The names of the registered estimators (for ``replay`` and ``compare``)."""
-    from cubelog.replay.estimators import ESTIMATORS
+    from cubelog.replay.registry import ESTIMATORS
 
     return list(ESTIMATORS)
 

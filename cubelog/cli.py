@@ -783,7 +783,7 @@ def bench(
     from cubelog.compare.bench import parse_vary, write_tables
     from cubelog.compare.bench_scores import aggregate_scores
     from cubelog.compare.disturbances import parse_disturbances
-    from cubelog.replay.estimators import ESTIMATORS
+    from cubelog.replay.registry import ESTIMATORS
 
     if runs < 1:
         fail(f"--runs must be at least 1, got {runs}")
@@ -952,7 +952,7 @@ def batch(
     from cubelog.batch import EngineSpec, run_batch
     from cubelog.batch.engine import run_map
     from cubelog.compare import parse_estimators
-    from cubelog.replay.estimators import RECOMMENDED
+    from cubelog.replay.registry import RECOMMENDED
     from cubelog.reports.fleet import build_flight_report, fleet_html, flight_report_path
 
     spec = EngineSpec(engine.value, workers, scheduler)

@@ -13,7 +13,7 @@ import pytest
 
 from cubelog.compare import compare
 from cubelog.log import load
-from cubelog.replay.estimators import RECOMMENDED
+from cubelog.replay.registry import RECOMMENDED
 from cubelog.reports import ReportData, build_report
 from cubelog.reports.content import build_document, com_figure
 

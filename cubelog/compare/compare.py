@@ -14,8 +14,9 @@ from cubelog.compare.metrics import agreement, estimator_metrics
 from cubelog.errors import ReplayError
 from cubelog.log.flightlog import FlightLog
 from cubelog.model.params import Params
-from cubelog.replay.estimators import ESTIMATORS, RECOMMENDED, get_estimator, warm
 from cubelog.replay.inputs import build_inputs
+from cubelog.replay.protocol import warm
+from cubelog.replay.registry import ESTIMATORS, RECOMMENDED, get_estimator
 from cubelog.replay.run import ReplayResult, TruthArg, params_for_log, replay, truth_of
 
 
@@ -136,7 +137,7 @@ def compare(
 
     Args:
         log: The log.
-        estimators: Estimator names (see :data:`cubelog.replay.estimators.ESTIMATORS`).
+        estimators: Estimator names (see :data:`cubelog.replay.registry.ESTIMATORS`).
         params: Parameters (default: the log's onboard parameters or Table 1).
         truth: The true CoM (m), ``"none"`` to ignore the log's own, or None (the log's).
         differentiator: ``causal`` (onboard) or ``smooth`` (offline).

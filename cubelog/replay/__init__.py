@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from cubelog.replay.estimators import ESTIMATORS, Estimator, EstimatorOutput, Trace
 from cubelog.replay.inputs import ReplayInputs, build_inputs
+from cubelog.replay.protocol import Estimator, EstimatorOutput, Trace
+from cubelog.replay.registry import ESTIMATORS
 from cubelog.replay.run import ReplayResult, params_for_log, replay
 
 __all__ = [

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import math
 import time
-from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -38,9 +37,7 @@ from cubelog.replay.kf import (
     solve_symmetric,
 )
 from cubelog.replay.model_interval import interval_gate
-
-if TYPE_CHECKING:
-    from cubelog.replay.estimators import EstimatorOutput
+from cubelog.replay.protocol import EstimatorOutput, Trace
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -152,7 +149,6 @@ class BatchEstimator:
             ``sigma`` (m, from the information matrix) and ``residual`` (N m, of the final
             solution)) and the observability from the information matrix.
         """
-        from cubelog.replay.estimators import EstimatorOutput, Trace
 
         t0 = time.perf_counter()
         fo, y, how = batch_measurements(inputs, params)

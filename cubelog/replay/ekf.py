@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import math
 import time
-from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -43,9 +42,7 @@ from cubelog.replay.kf import (
 )
 from cubelog.replay.kf_kernel import augmented_h, lkf_run
 from cubelog.replay.model_interval import interval_gate
-
-if TYPE_CHECKING:
-    from cubelog.replay.estimators import EstimatorOutput
+from cubelog.replay.protocol import EstimatorOutput, Trace
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -263,7 +260,6 @@ class EkfEstimator:
             The trace (com; internals ``inertia`` (diag J, kg m^2), ``bias`` (N m), ``sigma``
             (sqrt(diag P) of p_c, m) and ``innovation`` (N m)) and the CoM observability.
         """
-        from cubelog.replay.estimators import EstimatorOutput, Trace
 
         t0 = time.perf_counter()
         idx, dw, fo, tg = self.prepare(inputs, params)

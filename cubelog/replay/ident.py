@@ -47,7 +47,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -84,9 +84,7 @@ from cubelog.replay.intervals import (
     sandwich,
     t_quantile95,
 )
-
-if TYPE_CHECKING:
-    from cubelog.replay.estimators import EstimatorOutput
+from cubelog.replay.protocol import EstimatorOutput, Trace
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -263,7 +261,6 @@ class IdentEstimator:
             The growing-window trace (internals ``ci95``, m, and ``torque_bias``, N m), the
             observability from the final interval, and the nuisance estimates in ``details``.
         """
-        from cubelog.replay.estimators import EstimatorOutput, Trace
 
         _warm_kernels()
         t0 = time.perf_counter()

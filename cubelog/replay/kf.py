@@ -21,7 +21,6 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -32,9 +31,7 @@ from cubelog.model.params import Params
 from cubelog.replay.inputs import ReplayInputs
 from cubelog.replay.kf_kernel import kf_run, lowpass_measurements
 from cubelog.replay.model_interval import interval_gate
-
-if TYPE_CHECKING:
-    from cubelog.replay.estimators import EstimatorOutput
+from cubelog.replay.protocol import EstimatorOutput, Trace
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -324,7 +321,6 @@ class KfEstimator:
             The trace (internals ``sigma`` = sqrt(diag P), m, and ``innovation``, N m) and the
             observability from the excitation and the final sigma.
         """
-        from cubelog.replay.estimators import EstimatorOutput, Trace
 
         t0 = time.perf_counter()
         meas = kf_measurements(inputs, params)

@@ -22,9 +22,10 @@ from cubelog.model.params import (
     read_toml_text,
     update_dataclass,
 )
-from cubelog.replay.estimators import ESTIMATORS, EstimatorOutput, Trace, get_estimator
 from cubelog.replay.inputs import ReplayInputs, build_inputs
 from cubelog.replay.intervals import convergence_without_truth, observable_since
+from cubelog.replay.protocol import EstimatorOutput, Trace
+from cubelog.replay.registry import ESTIMATORS, get_estimator
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -209,7 +210,7 @@ def replay(
 
     Args:
         log: The log.
-        estimator: A name from :data:`cubelog.replay.estimators.ESTIMATORS`.
+        estimator: A name from :data:`cubelog.replay.registry.ESTIMATORS`.
         params: Parameters (default: the log's onboard parameters or Table 1).
         servo: ``measured`` or ``model`` servo angles.
         differentiator: ``causal`` (onboard) or ``smooth`` (offline).

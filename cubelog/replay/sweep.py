@@ -204,7 +204,7 @@ def sweep_rows(
     """
     from cubelog.model.esc import geometry_terms_all
     from cubelog.model.geometry import geo_array
-    from cubelog.replay.estimators import observability
+    from cubelog.replay.protocol import observability
     from cubelog.replay.run import MIN_DITHER_S, convergence_time
 
     combos = combinations(grid)

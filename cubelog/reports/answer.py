@@ -23,7 +23,7 @@ def _pm(v: Any, ci: Any) -> str:
 def answer_section(data: ReportData) -> Section | None:
     """The first page: per estimator, the CoM with its interval, whether and when it converged,
     its warnings, and which estimator is recommended and why."""
-    from cubelog.replay.estimators import RECOMMENDED
+    from cubelog.replay.registry import RECOMMENDED
 
     if not data.replays:
         return None
