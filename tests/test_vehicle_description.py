@@ -48,3 +48,20 @@ def test_parallel_fixed_thrusters_have_a_common_axis() -> None:
     cmd = pwm.command(np.linspace(0.0, 1.0, 11))
     np.testing.assert_allclose(pwm.thrust(cmd), np.linspace(0.0, 1.0, 11), atol=1e-12)
     assert pwm.thrust(1100.0) == 0.0 and math.isclose(float(pwm.thrust(1950.0)), 1.0)
+
+
+def test_standard_frames_balance_yaw_and_sit_on_their_arms() -> None:
+    from cubelog.vehicle.frames import FRAMES, standard
+
+    for name in FRAMES:
+        veh = standard(name, arm_length=0.2, km=0.02)
+        n = veh.n_thrusters
+        # equal thrust: no torque at all (arms balanced, spins alternate), force straight up
+        force, tq = veh.force_torque(np.full((1, n), 5.0))
+        np.testing.assert_allclose(tq, 0.0, atol=1e-12)
+        np.testing.assert_allclose(force, [[0.0, 0.0, -5.0 * n]], atol=1e-12)
+        np.testing.assert_allclose(np.linalg.norm(veh.positions()[:, :2], axis=1), 0.2)
+    quad = standard("quad-x")
+    # motor 1 is front right: more thrust on it rolls left (-x torque) and pitches nose up (+y)
+    _, tq = quad.force_torque(np.array([[6.0, 5.0, 5.0, 5.0]]))
+    assert tq[0, 0] < 0 and tq[0, 1] > 0
