@@ -538,8 +538,15 @@ def _scores(fit: Fit, theta: FloatArray) -> FloatArray:
 
 
 def _hac_cov(fit: Fit) -> FloatArray:
+    """The HAC sandwich (A + P)^-1 (S + P) (A + P)^-1 of a fit with prior precision P.
+
+    S is the data's block-score meat. P in the meat is the prior's part: where the data say
+    little, the estimate is pulled toward the prior mean, and its error is then the prior's
+    (the regularisation bias (A + P)^-1 P (theta - mu), of covariance (A + P)^-1 P (A + P)^-1
+    over the prior), which the data's scores cannot show.
+    """
     a_inv = np.linalg.inv(fit.a_blocks.sum(axis=0) + fit.prior_prec)
-    return sandwich(a_inv, hac_meat(_scores(fit, fit.theta)))
+    return sandwich(a_inv, hac_meat(_scores(fit, fit.theta)) + fit.prior_prec)
 
 
 def _inflation(fit: Fit, hac: FloatArray) -> float:
@@ -560,7 +567,7 @@ def _trace(
     cum_b = np.cumsum(fit.b_blocks, axis=0) + fit.prior_rhs
     theta = np.linalg.solve(cum_a, cum_b[:, :, None])[:, :, 0]
     a_inv = np.linalg.inv(cum_a)
-    meat = cumulative_hac_meat(_scores(fit, fit.theta))
+    meat = cumulative_hac_meat(_scores(fit, fit.theta)) + fit.prior_prec[None]
     cov = np.asarray(a_inv @ meat @ a_inv)
     scale = nb / np.arange(1, nb + 1)
     cov = cov + gain_term[None] * scale[:, None, None] + lag_term[None] * scale[:, None, None]
