@@ -141,6 +141,16 @@ def _print_json(obj: Any) -> None:
     sys.stdout.write(json.dumps(obj, indent=None, allow_nan=False) + "\n")
 
 
+VehicleOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--vehicle",
+        help="Vehicle file (TOML, docs/vehicle.md) or name: cube (default), quad-x, quad-plus, "
+        "hexa-x, hexa-plus, octa-x, octa-plus.",
+    ),
+]
+
+
 @app.command()
 def simulate(
     out: Annotated[Path, typer.Option("--out", "-o", help="Output log (.mcap).")],
@@ -156,10 +166,12 @@ def simulate(
     fmt: Annotated[
         SimFormat, typer.Option("--format", help="Log format to write.")
     ] = SimFormat.mcap,
+    vehicle: VehicleOpt = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
-    """Fly the bundled plant model and write a synthetic log."""
+    """Fly the bundled plant model (or, with --vehicle, a standard multirotor) and write a
+    synthetic log."""
     import dataclasses
 
     from cubelog.sim.logs import write_sim_log
@@ -181,6 +193,15 @@ def simulate(
             sc = dataclasses.replace(sc, seed=seed)
         sc.validate()
         _check_writable(out)
+        if vehicle is not None and vehicle != "cube":
+            from cubelog.sim.multirotor import fly_and_write
+
+            lines, summary = fly_and_write(sc, vehicle, out, SIM_FORMATS[fmt.value])
+            if as_json:
+                _print_json(summary)
+            for line in [] if as_json else lines:
+                out_console.print(line, highlight=False)
+            return
         with progress_bar("simulating", quiet or as_json) as cb:
             result = run_sim(sc, progress=cb)
         write_sim_log(result, out, SIM_FORMATS[fmt.value])
@@ -279,6 +300,7 @@ def info_dict(log: Any) -> dict[str, Any]:
 def info(
     log_path: Annotated[Path, typer.Argument(metavar="LOG", help="Log file or bag folder.")],
     mapping: MappingOpt = None,
+    vehicle: VehicleOpt = None,
     as_json: JsonOpt = False,
     quiet: QuietOpt = False,
 ) -> None:
@@ -286,8 +308,17 @@ def info(
     from rich.markup import escape
     from rich.table import Table
 
+    from cubelog.replay.inputs import missing_for
+    from cubelog.vehicle.file import vehicle_for_log, vehicle_lines, vehicle_summary
+
     log = load_log(log_path, mapping, quiet or as_json)
     d = info_dict(log)
+    try:
+        veh = vehicle_for_log(log, vehicle)
+    except CubelogError as exc:
+        fail(exc.one_line())
+    d["vehicle"] = vehicle_summary(veh)
+    d["missing_for_replay"] = missing_for(log, veh)
     if as_json:
         _print_json(d)
         return
@@ -314,6 +345,8 @@ def info(
     for n, src in d["signal_sources"].items():
         sig.add_row(n, escape(src))
     c.print(sig)
+    for line in vehicle_lines(veh):
+        c.print(escape(line), highlight=False)
     if d["missing_for_replay"]:
         c.print("replay needs, missing: " + ", ".join(d["missing_for_replay"]))
     else:
@@ -406,9 +439,7 @@ SetOpt = Annotated[
     list[str] | None,
     typer.Option("--set", help="Override a parameter, applied last (repeatable): esc.g1=2.0."),
 ]
-ServoOpt = Annotated[
-    ServoSource, typer.Option("--servo", help="Servo angles: measured or model.")
-]
+ServoOpt = Annotated[ServoSource, typer.Option("--servo", help="Servo angles: measured or model.")]
 DiffOpt = Annotated[
     Differentiator,
     typer.Option("--diff", help="Angular acceleration: causal (onboard) or smooth (offline)."),
@@ -428,14 +459,23 @@ def replay_options(
     servo: ServoSource,
     diff: Differentiator,
     truth: str | None,
+    vehicle: str | None = None,
 ) -> Any:
     """The shared replay options as the library's ``ReplayOptions``; a bad one is one line
     on stderr and exit 2."""
     from cubelog.compare.options import ReplayOptions, parse_truth
+    from cubelog.vehicle.file import check_vehicle_spec
 
     try:
+        if vehicle is not None:
+            check_vehicle_spec(vehicle)
         return ReplayOptions(
-            params_file, tuple(set_ or ()), servo.value, diff.value, parse_truth(truth)
+            params_file,
+            tuple(set_ or ()),
+            servo.value,
+            diff.value,
+            parse_truth(truth),
+            vehicle,
         )
     except CubelogError as exc:
         fail(exc.one_line())
@@ -484,6 +524,7 @@ def replay(
     servo: ServoOpt = ServoSource.measured,
     diff: DiffOpt = Differentiator.causal,
     truth: TruthOpt = None,
+    vehicle: VehicleOpt = None,
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="Save the result archive.")
     ] = None,
@@ -492,11 +533,11 @@ def replay(
     quiet: QuietOpt = False,
 ) -> None:
     """Rerun the CoM estimator (and the allocation) on a log's recorded data."""
-    from cubelog.replay import ESTIMATORS, build_inputs
+    from cubelog.replay import ESTIMATORS
 
     if estimator not in ESTIMATORS:
         fail(f"unknown estimator {estimator!r} (known: {', '.join(ESTIMATORS)})")
-    opts = replay_options(params_file, set_, servo, diff, truth)
+    opts = replay_options(params_file, set_, servo, diff, truth, vehicle)
     if sweep:
         from cubelog.replay.sweep import parse_sweep
 
@@ -513,9 +554,7 @@ def replay(
     log = load_log(log_path, mapping, quiet or as_json, for_replay=True)
     try:
         params, origin = opts.params_for(log)
-        inputs = build_inputs(
-            log, params, servo=opts.servo, differentiator=opts.differentiator
-        )
+        inputs = opts.inputs(log, params)
         if sweep:
             _run_sweep(log, inputs, params, grid, opts.truth, as_json, out)
             return
@@ -562,6 +601,11 @@ def replay(
                 f"check           max |replay - onboard| = {s['check_max_diff_m']:.3g} m",
                 highlight=False,
             )
+        if "balance" in s:
+            from cubelog.replay.balance import balance_line
+
+            c.print(f"vehicle         {s['vehicle']}", highlight=False)
+            c.print(f"balance         {balance_line(s['balance'])}", highlight=False)
         for w in s["warnings"]:
             sys.stderr.write(f"cubelog: warning: {' '.join(w.split())}\n")
         if out is not None:
@@ -657,6 +701,7 @@ def compare(
     servo: ServoOpt = ServoSource.measured,
     diff: DiffOpt = Differentiator.causal,
     truth: TruthOpt = None,
+    vehicle: VehicleOpt = None,
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="Save the comparison archive (one log).")
     ] = None,
@@ -673,7 +718,7 @@ def compare(
         names = parse_estimators(estimators)
     except CubelogError as exc:
         fail(exc.one_line())
-    opts = replay_options(params_file, set_, servo, diff, truth)
+    opts = replay_options(params_file, set_, servo, diff, truth, vehicle)
     if out is not None:
         if len(logs) != 1:
             fail("--out saves the comparison of one log; give one LOG")
@@ -882,6 +927,7 @@ def report(
     servo: ServoOpt = ServoSource.measured,
     diff: DiffOpt = Differentiator.causal,
     truth: TruthOpt = None,
+    vehicle: VehicleOpt = None,
     mapping: MappingOpt = None,
     quiet: QuietOpt = False,
 ) -> None:
@@ -896,16 +942,14 @@ def report(
         names = parse_estimators(estimators)
     except (CubelogError, ValueError) as exc:
         fail(str(exc) if not isinstance(exc, CubelogError) else exc.one_line())
-    opts = replay_options(params_file, set_, servo, diff, truth)
+    opts = replay_options(params_file, set_, servo, diff, truth, vehicle)
     _check_writable(out)
     for p in inputs:
         if not p.exists():
             fail(f"{p}: no such file or folder")
     try:
         with progress_bar("report", quiet):
-            path = report_from_paths(
-                inputs, out, estimators=names, options=opts, mapping=mapping
-            )
+            path = report_from_paths(inputs, out, estimators=names, options=opts, mapping=mapping)
     except CubelogError as exc:
         fail(exc.one_line())
     except OSError as exc:

@@ -18,6 +18,8 @@ from cubelog.replay.inputs import build_inputs
 from cubelog.replay.protocol import warm
 from cubelog.replay.registry import ESTIMATORS, RECOMMENDED, get_estimator
 from cubelog.replay.run import ReplayResult, TruthArg, params_for_log, replay, truth_of
+from cubelog.vehicle.description import Vehicle
+from cubelog.vehicle.file import vehicle_from_log
 
 
 def parse_estimators(text: str) -> list[str]:
@@ -132,6 +134,7 @@ def compare(
     differentiator: str = "causal",
     servo: str = "measured",
     params_origin: str = "given",
+    vehicle: Vehicle | None = None,
 ) -> Comparison:
     """Run each estimator on the same inputs and compute the metrics.
 
@@ -143,6 +146,7 @@ def compare(
         differentiator: ``causal`` (onboard) or ``smooth`` (offline).
         servo: ``measured`` or ``model`` servo angles.
         params_origin: Where ``params`` came from (kept in each result's details).
+        vehicle: The vehicle (None: the log's own description, else the paper's cube).
 
     Raises:
         MappingError: When the log lacks a signal the estimators need.
@@ -152,9 +156,11 @@ def compare(
         if name not in ESTIMATORS:
             raise ReplayError(f"unknown estimator {name!r} (known: {', '.join(ESTIMATORS)})")
     origin = params_origin
+    if vehicle is None:
+        vehicle = vehicle_from_log(log)
     if params is None:
-        params, origin = params_for_log(log)
-    inputs = build_inputs(log, params, servo=servo, differentiator=differentiator)
+        params, origin = params_for_log(log, vehicle=vehicle)
+    inputs = build_inputs(log, params, servo=servo, differentiator=differentiator, vehicle=vehicle)
     ref = truth_of(log, truth)
     notes: list[str] = []
     if ref is None:

@@ -1,7 +1,7 @@
 """The options every replaying command shares, and the library calls they turn into.
 
 ``cubelog replay``, ``compare`` and ``report`` (when it replays a log) take the same
-``--params/--set/--mapping/--servo/--diff/--truth``; the CLI turns them into one
+``--params/--set/--mapping/--servo/--diff/--truth/--vehicle``; the CLI turns them into one
 :class:`ReplayOptions` and calls :meth:`ReplayOptions.replay` or :meth:`ReplayOptions.compare`
 (the reports call :meth:`ReplayOptions.params_for` and pass the rest to ``replay``).
 ``--mapping`` is applied when the log is read, so it is not part of these options.
@@ -18,6 +18,8 @@ from cubelog.log.flightlog import FlightLog
 from cubelog.model.params import Params
 from cubelog.replay.inputs import ReplayInputs
 from cubelog.replay.run import NO_TRUTH, ReplayResult, TruthArg, params_for_log, replay
+from cubelog.vehicle.description import Vehicle
+from cubelog.vehicle.file import replay_vehicle
 
 SERVO_SOURCES = ("measured", "model")
 DIFFERENTIATORS = ("causal", "smooth")
@@ -59,6 +61,8 @@ class ReplayOptions:
         differentiator: ``causal`` (onboard) or ``smooth`` (offline) (``--diff``).
         truth: The true CoM (m), :data:`NO_TRUTH` to ignore the log's own, or None
             (``--truth``).
+        vehicle: A vehicle name or file (``--vehicle``); None: the log's own description,
+            else the paper's cube.
     """
 
     params_file: Path | None = None
@@ -66,6 +70,7 @@ class ReplayOptions:
     servo: str = "measured"
     differentiator: str = "causal"
     truth: TruthArg = None
+    vehicle: str | None = None
 
     def __post_init__(self) -> None:
         if self.servo not in SERVO_SOURCES:
@@ -80,7 +85,32 @@ class ReplayOptions:
             ConfigError: For a bad parameter file or override.
             LogFormatError: For unusable onboard parameters in the log.
         """
-        return params_for_log(log, self.params_file, list(self.overrides))
+        return params_for_log(log, self.params_file, list(self.overrides), self.vehicle_for(log))
+
+    def vehicle_for(self, log: FlightLog) -> Vehicle | None:
+        """The vehicle for ``log`` (None: the paper's cube; see
+        :func:`cubelog.vehicle.file.replay_vehicle`).
+
+        Raises:
+            ConfigError: For an unknown vehicle name or a bad vehicle file.
+        """
+        return replay_vehicle(log, self.vehicle)
+
+    def inputs(self, log: FlightLog, params: Params) -> ReplayInputs:
+        """The replay inputs of ``log`` with these options and the vehicle.
+
+        Raises:
+            CubelogError: What :func:`cubelog.replay.inputs.build_inputs` raises.
+        """
+        from cubelog.replay.inputs import build_inputs
+
+        return build_inputs(
+            log,
+            params,
+            servo=self.servo,
+            differentiator=self.differentiator,
+            vehicle=self.vehicle_for(log),
+        )
 
     def replay(
         self,
@@ -113,6 +143,7 @@ class ReplayOptions:
             self.truth,
             inputs,
             origin,
+            self.vehicle_for(log),
         )
 
     def compare(self, log: FlightLog, estimators: list[str]) -> Comparison:
@@ -130,4 +161,5 @@ class ReplayOptions:
             differentiator=self.differentiator,
             servo=self.servo,
             params_origin=origin,
+            vehicle=self.vehicle_for(log),
         )

@@ -111,7 +111,9 @@ def geometry_terms(
     tgeom[0] = -l * s1 * f1 + (r * c2_ + xi * s2) * f2 - l * s1 * f3 + (-r * c2_ + xi * s2) * f4
     tgeom[1] = (r * c1_ + xi * s1) * f1 + l * s2 * f2 + (-r * c1_ + xi * s1) * f3 + l * s2 * f4
     tgeom[2] = (
-        (r * s1 - xi * c1_) * f1 + (-r * s2 + xi * c2_) * f2 + (-r * s1 - xi * c1_) * f3
+        (r * s1 - xi * c1_) * f1
+        + (-r * s2 + xi * c2_) * f2
+        + (-r * s1 - xi * c1_) * f3
         + (r * s2 + xi * c2_) * f4
     )
     fa1 = f1 + f3

@@ -834,7 +834,7 @@ class Reader(ReaderBase):
             return f"the footer points at a summary outside the file (byte {start})"
         self._f.seek(start)
         body = self._f.read(footer_at - start)
-        got = zlib.crc32(foot[:_FOOTER_LEN - 4], zlib.crc32(body))
+        got = zlib.crc32(foot[: _FOOTER_LEN - 4], zlib.crc32(body))
         if got != crc:
             return f"the summary section (bytes {start}-{footer_at}) fails its CRC"
         return ""

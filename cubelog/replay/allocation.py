@@ -10,11 +10,14 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
+from cubelog.errors import ReplayError
 from cubelog.log.flightlog import FlightLog, hold
 from cubelog.model.allocation import SERVO_SAT, THRUST_SAT, allocate, limits_array
 from cubelog.model.esc import geometry_terms_all
 from cubelog.model.geometry import geo_array
 from cubelog.model.params import Params
+from cubelog.replay.actuators import is_cube, structure_note
+from cubelog.vehicle.description import Vehicle
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -88,12 +91,21 @@ class AllocationReplay:
         }
 
 
-def replay_allocation(log: FlightLog, params: Params) -> AllocationReplay | None:
+def replay_allocation(
+    log: FlightLog, params: Params, vehicle: Vehicle | None = None
+) -> AllocationReplay | None:
     """Rerun the allocation on a log's desired wrench (None when the log lacks the inputs).
 
     The CoM estimate the allocation used is the logged onboard estimate (``com_est``), else the
     parameters' initial estimate; the servo angles are the measured ones held on the wrench clock.
+
+    Raises:
+        ReplayError: For a vehicle without the paper's structure (the two-step allocation of
+            Eqs. 7-11 is the cube's), in one line saying so.
     """
+    if not is_cube(vehicle, params.vehicle):
+        assert vehicle is not None
+        raise ReplayError(structure_note(vehicle, "the allocation replay", "not replayed"))
     w = log.signal("wrench_des")
     c1 = log.signal("thrust_cmd")
     sv = log.signal("servo_meas") or log.signal("servo_cmd")

@@ -23,9 +23,8 @@ import time
 import numpy as np
 import numpy.typing as npt
 
-from cubelog.model.esc import geometry_terms_all
-from cubelog.model.geometry import geo_array
 from cubelog.model.params import Params
+from cubelog.replay.actuators import actuator_terms
 from cubelog.replay.inputs import ReplayInputs
 from cubelog.replay.kf import (
     DEFAULT_MIN_EXCITATION_N,
@@ -61,8 +60,7 @@ def batch_measurements(inputs: ReplayInputs, params: Params) -> tuple[FloatArray
     """
     from scipy.signal import savgol_filter  # imported here: scipy.signal takes ~1 s to import
 
-    geo = geo_array(params.vehicle)
-    tg, fo = geometry_terms_all(inputs.thrust, inputs.servo, geo)
+    tg, fo = actuator_terms(inputs.thrust, inputs.servo, params, inputs.vehicle)
     win = savgol_window(inputs.dt)
     n = len(inputs)
     if win >= n:  # short input: the largest odd window that fits

@@ -10,6 +10,7 @@ import numpy.typing as npt
 from cubelog.model.esc import coefficients, esc_run, geometry_terms_all, initial_state
 from cubelog.model.geometry import geo_array
 from cubelog.model.params import EscParams, Params
+from cubelog.replay.actuators import is_cube, structure_note
 from cubelog.replay.inputs import ReplayInputs
 from cubelog.replay.protocol import EstimatorOutput, Trace, observability
 
@@ -50,7 +51,19 @@ class EscEstimator:
     name = "esc"
 
     def run(self, inputs: ReplayInputs, params: Params, stride: int = 1) -> EstimatorOutput:
-        """Run the ESC on the inputs."""
+        """Run the ESC on the inputs (on a vehicle without the paper's structure: no estimate,
+        one warning saying so)."""
+        if not is_cube(inputs.vehicle, params.vehicle):
+            assert inputs.vehicle is not None
+            empty = Trace(inputs.time_ns[-1:], np.full((1, 3), np.nan))
+            return EstimatorOutput(
+                self.name,
+                empty,
+                (False, False, False),
+                0.0,
+                warnings=[structure_note(inputs.vehicle, "the ESC")],
+                interval_note=ESC_NO_INTERVAL,
+            )
         geo = geo_array(params.vehicle)
         _warm(geo)
         t0 = time.perf_counter()
@@ -85,5 +98,3 @@ class EscEstimator:
             warnings=notes,
             interval_note=ESC_NO_INTERVAL,
         )
-
-

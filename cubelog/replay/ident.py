@@ -60,10 +60,10 @@ from cubelog.replay.ident_data import (
     P_COM,
     P_J,
     P_JP,
-    P_SERVO,
     Preparer,
     Regressors,
     gains_design,
+    p_servo,
     torque_design,
 )
 from cubelog.replay.ident_kernel import (
@@ -189,10 +189,10 @@ class IdentEstimator:
         self.lag_grid = lag_grid
         self._hover_only = False
 
-    def _priors(self, params: Params) -> tuple[FloatArray, FloatArray]:
+    def _priors(self, params: Params, ns: int = 2) -> tuple[FloatArray, FloatArray]:
         j_hat = np.asarray(params.esc.j_hat, dtype=np.float64)
         mean = np.concatenate(
-            [np.asarray(params.esc.p0, float), j_hat, np.zeros(3), np.zeros(3), np.zeros(2)]
+            [np.asarray(params.esc.p0, float), j_hat, np.zeros(3), np.zeros(3), np.zeros(ns)]
         )
         sd = np.concatenate(
             [
@@ -200,7 +200,7 @@ class IdentEstimator:
                 0.3 * j_hat,
                 np.full(3, 0.01),
                 np.full(3, UNMODELLED.torque_bias),
-                np.full(2, SERVO_OFFSET_SD),
+                np.full(ns, SERVO_OFFSET_SD),
             ]
         )
         return mean, sd
@@ -219,9 +219,11 @@ class IdentEstimator:
         reg = prep.regressors(lag, rows, delay)
         j_hat = np.asarray(params.esc.j_hat, dtype=np.float64)
         step1 = None
-        q = np.concatenate([np.ones(4), np.zeros(2)])
-        cov_q = np.diag(np.concatenate([np.full(4, UNMODELLED.thrust_gain_rel**2), np.zeros(2)]))
-        mean, sd = self._priors(params)
+        nt, ns = prep.nt, prep.ns  # thrusters, servos (the cube: 4, 2)
+        p_sv = p_servo(ns)
+        q = np.concatenate([np.ones(nt), np.zeros(ns)])
+        cov_q = np.diag(np.concatenate([np.full(nt, UNMODELLED.thrust_gain_rel**2), np.zeros(ns)]))
+        mean, sd = self._priors(params, ns)
         if self._hover_only:
             # no exogenous vertical force variation: what the data say about J, b and the gains
             # is the closed loop's reaction, not the vehicle; they stay at their priors, whose
@@ -230,21 +232,30 @@ class IdentEstimator:
         if reg.accel is not None and not self._hover_only:
             lever = np.asarray(IMU_POSITION, dtype=np.float64) - com
             phi1, y1 = gains_design(reg, params.vehicle.mass, lever)
-            m1 = np.concatenate([np.ones(4), np.zeros(5)])
+            m1 = np.concatenate([np.ones(nt), np.zeros(3 + ns)])
             sd1 = np.concatenate(
                 [
-                    np.full(4, UNMODELLED.thrust_gain_rel),
+                    np.full(nt, UNMODELLED.thrust_gain_rel),
                     np.full(3, 0.5),
-                    np.full(2, SERVO_OFFSET_SD),
+                    np.full(ns, SERVO_OFFSET_SD),
                 ]
             )
+            if prep.parallel:  # one thrust scale: see Preparer.parallel
+                phi1 = np.concatenate(
+                    [phi1[:, :, :nt].sum(axis=2, keepdims=True), phi1[:, :, nt:]], 2
+                )
+                m1, sd1 = m1[nt - 1 :], sd1[nt - 1 :]
             step1 = _fit(phi1, y1, np.ones(3) if w1 is None else w1, reg.block, m1, sd1)
-            pick = np.r_[0:4, 7:9]
-            q = step1.theta[pick]
-            cov_q = _hac_cov(step1)[np.ix_(pick, pick)]
-            sd[P_SERVO] = 1e-9  # known from step 1
+            if prep.parallel:
+                q = np.full(nt, step1.theta[0])
+                cov_q = np.full((nt, nt), _hac_cov(step1)[0, 0])
+            else:
+                pick = np.r_[0:nt, nt + 3 : nt + 3 + ns]
+                q = step1.theta[pick]
+                cov_q = _hac_cov(step1)[np.ix_(pick, pick)]
+            sd[p_sv] = 1e-9  # known from step 1
         elif self._hover_only:
-            sd[P_SERVO] = 1e-9
+            sd[p_sv] = 1e-9
         phi2, y2 = torque_design(reg, q, j_hat)
         step2 = _fit(phi2, y2, np.ones(3) if w2 is None else w2, reg.block, mean, sd)
         return IdentResult(reg, step1, step2, q, cov_q)
@@ -353,17 +364,19 @@ class IdentEstimator:
         inflation = _inflation(best.step2, cov_stat)
         # propagate the gains' and the lag's uncertainty to the CoM
         j_hat = np.asarray(params.esc.j_hat, dtype=np.float64)
-        jac = np.zeros((N2, 6))
-        for i in range(6):
+        nt, ns = prep.nt, prep.ns
+        n2 = N2 - 2 + ns  # step 2's parameters (the cube: N2)
+        jac = np.zeros((n2, nt + ns))
+        for i in range(nt + ns):
             g = best.gains.copy()
-            g[i] += 0.01 if i < 4 else 0.001
+            g[i] += 0.01 if i < nt else 0.001
             phi2, y2 = torque_design(best.reg, g, j_hat)
             th = _solve(best.step2, phi2, y2, w2, best.reg.block)
             jac[:, i] = (th - best.step2.theta) / (g[i] - best.gains[i])
         cov_gain_term = jac @ best.cov_gains @ jac.T
         lag_term = np.outer(dp_dlag, dp_dlag) * lag_var * inflation
         # what the identification cannot see in its residuals (module docstring)
-        floor = np.zeros((N2, N2))
+        floor = np.zeros((n2, n2))
         floor[P_COM, P_COM] = np.eye(3) * UNMODELLED.ident_com**2
         cov_gain_term = cov_gain_term + floor
         cov = cov_stat + cov_gain_term + lag_term
@@ -413,18 +426,22 @@ class IdentEstimator:
         th = best.step2.theta
         tb_trace = np.repeat(th[P_B][None, :], len(t_rows), axis=0)
         details: dict[str, Any] = {
-            "thrust_gains": [float(v) for v in best.gains[:4]],
-            "thrust_gains_sd": [float(math.sqrt(max(best.cov_gains[i, i], 0.0))) for i in range(4)],
+            "thrust_gains": [float(v) for v in best.gains[:nt]],
+            "thrust_gains_sd": [
+                float(math.sqrt(max(best.cov_gains[i, i], 0.0))) for i in range(nt)
+            ],
             "inertia_diag": [float(v) for v in th[P_J]],
             "inertia_products": [float(v) for v in th[P_JP]],
             "torque_bias": [float(v) for v in th[P_B]],
             "servo_offset": [
-                float(v) for v in (th[P_SERVO] if best.step1 is None else best.gains[4:6])
+                float(v) for v in (th[p_servo(ns)] if best.step1 is None else best.gains[nt:])
             ],
             "lag_s": float(lag),
             "lag_sd_s": float(math.sqrt(lag_var)),
             "imu_delay_s": delay,
-            "accel_bias": None if best.step1 is None else [float(v) for v in best.step1.theta[4:7]],
+            "accel_bias": None
+            if best.step1 is None
+            else [float(v) for v in best.step1.theta[nt : nt + 3]],
             "hac_inflation": float(inflation),
             "blocks": int(nb),
         }
@@ -433,7 +450,7 @@ class IdentEstimator:
             f"({nb} blocks of {BLOCK_S:g} s), "
             f"low-pass {min(LOWPASS_HZ, 0.3 * prep.fs):g} Hz zero phase; lag {1000 * lag:.1f} ms "
             f"(grid {', '.join(f'{1000 * v:g}' for v in self.lag_grid)} ms); gains ["
-            + ", ".join(f"{v:.4f}" for v in best.gains[:4])
+            + ", ".join(f"{v:.4f}" for v in best.gains[:nt])
             + "]; J diag ["
             + ", ".join(f"{v:.4g}" for v in th[P_J])
             + "] kg m^2; torque bias ["
@@ -468,7 +485,8 @@ class IdentEstimator:
         dp/dlag."""
         k = int(np.argmin(costs))
         if len(grid) < 3:
-            return float(grid[k]), evals[k], UNMODELLED.lag_s**2, np.zeros(N2)
+            n2 = len(evals[k].step2.theta)
+            return float(grid[k]), evals[k], UNMODELLED.lag_s**2, np.zeros(n2)
         c2, c1, _ = np.polyfit(grid, costs, 2)
         lag = float(grid[k])
         if c2 > 0:

@@ -18,6 +18,7 @@ import numpy.typing as npt
 
 from cubelog.model.geometry import geo_array
 from cubelog.model.params import Params
+from cubelog.replay.actuators import is_cube, thruster_regressors_vehicle
 from cubelog.replay.ident_kernel import filtfilt_rows, thruster_regressors, torque_rows
 from cubelog.replay.inputs import ReplayInputs
 from cubelog.replay.intervals import BLOCK_S
@@ -38,6 +39,13 @@ P_COM, P_J, P_JP, P_B = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 P_SERVO = slice(12, 14)
 N2 = 14
 N1 = 9  # step 1: four gains, three accelerometer biases, two servo offsets
+# Any vehicle (N thrusters, S servos): step 2 has 12 + S parameters (the servo offsets from 12),
+# step 1 N + 3 + S (N gains, three accelerometer biases, S servo offsets); the cube's are above.
+
+
+def p_servo(n_servos: int) -> slice:
+    """The servo offsets' slice of step 2 for ``n_servos`` servos."""
+    return slice(12, 12 + n_servos)
 
 
 @dataclass
@@ -46,9 +54,10 @@ class Regressors:
 
     Attributes:
         time_ns: (n,) time of each row (the end of its averaging block).
-        force: (n, 4, 3) filtered u_i F_i, N.
-        moment: (n, 4, 3) filtered M_i F_i, N m.
-        dforce, dmoment: (n, 2, 3) their derivatives by each servo angle (per radian).
+        force: (n, N, 3) filtered u_i F_i, N (N thrusters; the cube: 4).
+        moment: (n, N, 3) filtered M_i F_i, N m.
+        dforce, dmoment: (n, S, 3) their derivatives by each servo angle (per radian; S
+            servos, the cube: 2).
         gyro: (n, 3) filtered gyro, rad/s.
         dgyro: (n, 3) its derivative, rad/s^2.
         accel: (n, 3) filtered specific force, m/s^2, or None.
@@ -87,6 +96,14 @@ class Preparer:
         self.inputs = inputs
         self.params = params
         self.geo = geo_array(params.vehicle)
+        self.vehicle = None if is_cube(inputs.vehicle, params.vehicle) else inputs.vehicle
+        self.nt = inputs.thrust.shape[1]
+        self.ns = inputs.servo.shape[1]
+        # Parallel thrusts (a standard multirotor): the accelerometer sees only their sum, and a
+        # pattern of per-motor gains moves it exactly as the accelerometer's lever arm to the
+        # CoM does (both follow the angular acceleration), so step 1 identifies one thrust
+        # scale; the motors' ratios are taken as commanded (replay's thrust-ratio caveat).
+        self.parallel = self.vehicle is not None and self.vehicle.common_axis() is not None
         self.dec = max(1, round(1.0 / (IDENT_RATE_HZ * inputs.dt)))
         self.fs = 1.0 / (self.dec * inputs.dt)
         n = len(inputs) // self.dec
@@ -109,7 +126,9 @@ class Preparer:
         if self.n < 16:
             return slice(0, 0)
         total = (
-            self.inputs.thrust[: self.n * self.dec].reshape(self.n, self.dec, 4).sum(axis=(1, 2))
+            self.inputs.thrust[: self.n * self.dec]
+            .reshape(self.n, self.dec, self.nt)
+            .sum(axis=(1, 2))
         )
         total = total / self.dec
         weight = self.params.vehicle.mass * self.params.vehicle.g
@@ -153,34 +172,42 @@ class Preparer:
         lo, hi = max(0, r.start - margin), min(self.n, r.stop + margin)
         nw = hi - lo
         alpha = 1.0 if lag_s <= 0.0 else 1.0 - math.exp(-self.inputs.dt / lag_s)
-        fo = np.empty((nw, 4, 3))
-        mo = np.empty((nw, 4, 3))
-        dfo = np.empty((nw, 2, 3))
-        dmo = np.empty((nw, 2, 3))
         raw = slice(lo * self.dec, hi * self.dec)
-        thruster_regressors(
-            np.ascontiguousarray(self.inputs.thrust[raw]),
-            np.ascontiguousarray(self.inputs.servo[raw]),
-            self.geo,
-            alpha,
-            self.dec,
-            fo,
-            mo,
-            dfo,
-            dmo,
-        )
+        nt, ns = self.nt, self.ns
+        if self.vehicle is None:  # the cube: the compiled kernel
+            fo = np.empty((nw, 4, 3))
+            mo = np.empty((nw, 4, 3))
+            dfo = np.empty((nw, 2, 3))
+            dmo = np.empty((nw, 2, 3))
+            thruster_regressors(
+                np.ascontiguousarray(self.inputs.thrust[raw]),
+                np.ascontiguousarray(self.inputs.servo[raw]),
+                self.geo,
+                alpha,
+                self.dec,
+                fo,
+                mo,
+                dfo,
+                dmo,
+            )
+        else:
+            fo, mo, dfo, dmo = thruster_regressors_vehicle(
+                self.inputs.thrust[raw], self.inputs.servo[raw], self.vehicle, alpha, self.dec
+            )
+        a, b = 3 * nt, 3 * ns
         both = _lowpass(
             np.concatenate(
-                [fo.reshape(nw, 12), mo.reshape(nw, 12), dfo.reshape(nw, 6), dmo.reshape(nw, 6)], 1
+                [fo.reshape(nw, a), mo.reshape(nw, a), dfo.reshape(nw, b), dmo.reshape(nw, b)], 1
             ),
             self.fs,
         )
         k = slice(r.start - lo, r.stop - lo)
+        nk = r.stop - r.start
         return (
-            np.ascontiguousarray(both[k, :12].reshape(-1, 4, 3)),
-            np.ascontiguousarray(both[k, 12:24].reshape(-1, 4, 3)),
-            np.ascontiguousarray(both[k, 24:30].reshape(-1, 2, 3)),
-            np.ascontiguousarray(both[k, 30:36].reshape(-1, 2, 3)),
+            np.ascontiguousarray(both[k, :a].reshape(nk, nt, 3)),
+            np.ascontiguousarray(both[k, a : 2 * a].reshape(nk, nt, 3)),
+            np.ascontiguousarray(both[k, 2 * a : 2 * a + b].reshape(nk, ns, 3)),
+            np.ascontiguousarray(both[k, 2 * a + b : 2 * a + 2 * b].reshape(nk, ns, 3)),
         )
 
     def regressors(
@@ -219,7 +246,8 @@ def cross_rows(v: FloatArray) -> FloatArray:
 
 
 def gains_design(reg: Regressors, mass: float, lever: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Step 1: Phi (n, 3, 9) and y (n, 3) of m (f - a_lever) = sum s_i u_i F_i + m b_a + dF d.
+    """Step 1: Phi (n, 3, N + 3 + S; the cube: 9) and y (n, 3) of
+    m (f - a_lever) = sum s_i u_i F_i + m b_a + dF d.
 
     d are the servos' zero offsets (true tilt = logged angle + d), to first order.
 
@@ -227,12 +255,13 @@ def gains_design(reg: Regressors, mass: float, lever: FloatArray) -> tuple[Float
     acceleration dw x r + w x (w x r) = ([dw]x + [w]x [w]x) r, removed from f.
     """
     assert reg.accel is not None
-    n = reg.force.shape[0]
-    phi = np.zeros((n, 3, N1))
-    phi[:, :, :4] = np.transpose(reg.force, (0, 2, 1))
+    n, nt = reg.force.shape[0], reg.force.shape[1]
+    ns = reg.dforce.shape[1]
+    phi = np.zeros((n, 3, nt + 3 + ns))
+    phi[:, :, :nt] = np.transpose(reg.force, (0, 2, 1))
     for j in range(3):
-        phi[:, j, 4 + j] = mass
-    phi[:, :, 7:9] = np.transpose(reg.dforce, (0, 2, 1))
+        phi[:, j, nt + j] = mass
+    phi[:, :, nt + 3 :] = np.transpose(reg.dforce, (0, 2, 1))
     w = cross_rows(reg.gyro)
     a_lever = np.einsum("kij,j->ki", cross_rows(reg.dgyro) + w @ w, lever)
     return phi, mass * (reg.accel - a_lever)
@@ -241,13 +270,14 @@ def gains_design(reg: Regressors, mass: float, lever: FloatArray) -> tuple[Float
 def torque_design(
     reg: Regressors, q: FloatArray, j_hat: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
-    """Step 2: Phi (n, 3, 14) and y (n, 3) of the torque balance (module docstring).
+    """Step 2: Phi (n, 3, 12 + S; the cube: 14) and y (n, 3) of the torque balance (module
+    docstring).
 
-    ``q`` holds step 1's nuisances: the four thrust gains and the two servo offsets (applied to
+    ``q`` holds step 1's nuisances: the N thrust gains and the S servo offsets (applied to
     first order to the moment and the force).
     """
     n = reg.force.shape[0]
-    phi = np.empty((n, 3, N2))
+    phi = np.empty((n, 3, 12 + reg.dforce.shape[1]))
     y = np.empty((n, 3))
     torque_rows(
         reg.force,

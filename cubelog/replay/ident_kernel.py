@@ -202,9 +202,12 @@ def torque_rows(
 ) -> None:
     """The torque-balance regressors of :func:`cubelog.replay.ident.torque_design`, compiled.
 
-    ``phi`` (n, 3, 14) is filled in full, ``y`` (n, 3) too; ``q`` = four gains, two offsets.
+    ``phi`` (n, 3, 12 + S) is filled in full, ``y`` (n, 3) too; ``q`` = the N thrust gains,
+    then the S servo offsets (N = ``force.shape[1]``, S = ``dforce.shape[1]``; the cube: 4, 2).
     """
     n = force.shape[0]
+    nt = force.shape[1]
+    ns = dforce.shape[1]
     phi[:] = 0.0
     f = np.empty(3)
     mv = np.empty(3)
@@ -212,12 +215,12 @@ def torque_rows(
         for j in range(3):
             a = 0.0
             b = 0.0
-            for i in range(4):
+            for i in range(nt):
                 a += force[k, i, j] * q[i]
                 b += moment[k, i, j] * q[i]
-            for i in range(2):
-                a += dforce[k, i, j] * q[4 + i]
-                b += dmoment[k, i, j] * q[4 + i]
+            for i in range(ns):
+                a += dforce[k, i, j] * q[nt + i]
+                b += dmoment[k, i, j] * q[nt + i]
             f[j] = a
             mv[j] = b
         phi[k, 0, 1] = f[2]
@@ -238,7 +241,7 @@ def torque_rows(
         phi[k, 2, 8] = dw1
         for j in range(3):
             phi[k, j, 9 + j] = -1.0
-            for i in range(2):
+            for i in range(ns):
                 phi[k, j, 12 + i] = -dmoment[k, i, j]
         w0, w1, w2 = gyro[k, 0], gyro[k, 1], gyro[k, 2]
         h0, h1, h2 = w0 * j_hat[0], w1 * j_hat[1], w2 * j_hat[2]

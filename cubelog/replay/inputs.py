@@ -26,6 +26,7 @@ import numpy.typing as npt
 from cubelog.errors import MappingError, ReplayError
 from cubelog.log.flightlog import FlightLog, hold
 from cubelog.model.params import EscParams, Params, VehicleParams
+from cubelog.vehicle.description import Vehicle
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -44,6 +45,8 @@ class ReplayInputs:
         warnings: What could not be done as asked.
         dw_ext: Angular acceleration from the offline differentiator, or None (causal).
         accel: (N, 3) specific force (accelerometer), m/s^2, body FRD, or None.
+        vehicle: The vehicle the actuator columns belong to (None: the paper's cube of the
+            parameters); ``thrust`` is then (N, n_thrusters) and ``servo`` (N, n_servos).
     """
 
     time_ns: npt.NDArray[np.int64]
@@ -58,6 +61,7 @@ class ReplayInputs:
     warnings: list[str] = field(default_factory=list)
     dw_ext: FloatArray | None = None
     accel: FloatArray | None = None
+    vehicle: Vehicle | None = None
 
     def __len__(self) -> int:
         return len(self.time_ns)
@@ -83,6 +87,7 @@ class ReplayInputs:
             list(self.warnings),
             None if self.dw_ext is None else self.dw_ext[sl],
             None if self.accel is None else self.accel[sl],
+            self.vehicle,
         )
 
 
@@ -224,11 +229,21 @@ def reconstruct_dither(
     return d, "; ".join(notes)
 
 
+def missing_for(log: FlightLog, vehicle: Vehicle | None = None) -> list[str]:
+    """The signals a replay of ``log`` on ``vehicle`` needs and the log lacks (a vehicle
+    without servos needs no servo angles)."""
+    missing = log.missing_for_replay()
+    if vehicle is not None and not vehicle.servos:
+        missing = [m for m in missing if m != "servo_meas"]
+    return missing
+
+
 def build_inputs(
     log: FlightLog,
     params: Params,
     servo: str = "measured",
     differentiator: str = "causal",
+    vehicle: Vehicle | None = None,
 ) -> ReplayInputs:
     """Align the replay inputs of a log.
 
@@ -238,12 +253,16 @@ def build_inputs(
         servo: ``"measured"`` (falls back to the model on the commands) or ``"model"``.
         differentiator: ``"causal"`` (the onboard one, for fidelity) or ``"smooth"`` (offline
             Savitzky-Golay derivative, zero phase).
+        vehicle: The vehicle (None: the paper's cube). A vehicle without servos needs no servo
+            signal; one whose thrust scale is unknown gets it from the hover
+            (:func:`hover_thrust_scale`).
 
     Raises:
         MappingError: When a needed signal is missing, naming it and the sources tried.
-        ReplayError: When the log is too short.
+        ReplayError: When the log is too short, or its actuator columns do not fit the vehicle.
     """
-    missing = log.missing_for_replay()
+    generic = vehicle is not None and vehicle.structure != "cube"
+    missing = missing_for(log, vehicle)
     if missing:
         tried = []
         for m in missing:
@@ -281,7 +300,31 @@ def build_inputs(
         return np.ascontiguousarray(vals)
 
     thrust = aligned("thrust_cmd")
-    if servo == "measured" and log.signal("servo_meas") is not None:
+    if vehicle is not None and thrust.shape[1] != vehicle.n_thrusters:
+        raise ReplayError(
+            f"{log.path}: the log has {thrust.shape[1]} thrust columns but vehicle "
+            f"{vehicle.name!r} has {vehicle.n_thrusters} thrusters (give the right --vehicle)"
+        )
+    if vehicle is not None and not vehicle.thrust_scale_known:
+        thrust, note = hover_thrust_scale(thrust, params.vehicle.mass, params.vehicle.g)
+        warnings.append(note)
+        inputs_sources["thrust_cmd"] += f"; {note}"
+    if vehicle is not None and not vehicle.servos:
+        servo_v = np.zeros((len(t), 0))
+        inputs_sources["servo"] = f"none (vehicle {vehicle.name!r} has no servos)"
+    elif generic:
+        assert vehicle is not None
+        name = "servo_meas" if log.signal("servo_meas") is not None else "servo_cmd"
+        servo_v = aligned(name)
+        if name == "servo_cmd":
+            warnings.append("no measured servo angles: using the servo commands as the angles")
+        if servo_v.shape[1] != len(vehicle.servos):
+            raise ReplayError(
+                f"{log.path}: the log has {servo_v.shape[1]} servo columns but vehicle "
+                f"{vehicle.name!r} has {len(vehicle.servos)} servos"
+            )
+        inputs_sources["servo"] = inputs_sources[name]
+    elif servo == "measured" and log.signal("servo_meas") is not None:
         servo_v = aligned("servo_meas")
     else:
         if servo == "measured":
@@ -289,7 +332,10 @@ def build_inputs(
         cmd = aligned("servo_cmd")
         servo_v = servo_model(t, cmd, params.vehicle)
         inputs_sources["servo"] = "servo model on servo_cmd"
-    if log.signal("dither") is not None:
+    if generic:
+        dither = np.zeros((len(t), 3))
+        inputs_sources["dither"] = "none (only the ESC uses it, and it needs the cube)"
+    elif log.signal("dither") is not None:
         dither = aligned("dither")
     elif log.signal("wrench_des") is None:
         dither = np.zeros((len(t), 3))
@@ -332,4 +378,43 @@ def build_inputs(
         warnings,
         dw_ext,
         accel,
+        vehicle,
+    )
+
+
+HOVER_FRACTION = 0.5
+"""Samples whose total thrust is at least this fraction of the median total count as hover."""
+
+
+def hover_thrust_scale(thrust: FloatArray, mass: float, g: float) -> tuple[FloatArray, str]:
+    """Thrusts in newtons from relative thrusts, by the hover: mean total thrust = m g.
+
+    A CoM offset depends only on thrust *ratios*, but the torque balance also holds J dw and
+    the specific force, which need the scale. Over the samples whose total thrust is at least
+    :data:`HOVER_FRACTION` of its median (airborne), the mean total is set to the weight (the
+    mean vertical acceleration of a flight that ends where it started is near zero).
+
+    Args:
+        thrust: (n, N) relative thrusts (any unit).
+        mass: kg (NaN: unknown; then the thrusts stay relative).
+        g: m/s^2.
+
+    Returns:
+        The scaled thrusts and a note saying what was done.
+    """
+    total = thrust.sum(axis=1)
+    med = float(np.median(total)) if len(total) else 0.0
+    air = total >= HOVER_FRACTION * med
+    if not (mass > 0) or not med > 0 or not air.any():
+        return thrust, (
+            "the thrust scale is unknown (no thrust curve in N) and "
+            + ("the mass is unknown" if not mass > 0 else "the log has no hover")
+            + ": only thrust ratios are used; the inertia and accelerometer terms are off by "
+            "that unknown scale"
+        )
+    scale = mass * g / float(np.mean(total[air]))
+    return np.ascontiguousarray(thrust * scale), (
+        f"the thrust scale is unknown (no thrust curve in N): identified from the hover "
+        f"(mean total thrust = m g = {mass * g:.4g} N over {int(np.count_nonzero(air))} "
+        f"airborne samples): 1 unit = {scale:.4g} N"
     )

@@ -25,9 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from cubelog.model.esc import geometry_terms_all
-from cubelog.model.geometry import geo_array
 from cubelog.model.params import Params
+from cubelog.replay.actuators import actuator_terms
 from cubelog.replay.inputs import ReplayInputs
 from cubelog.replay.kf_kernel import kf_run, lowpass_measurements
 from cubelog.replay.model_interval import interval_gate
@@ -74,8 +73,7 @@ def kf_measurements(inputs: ReplayInputs, params: Params) -> KfMeasurements:
     Returns:
         The low-passed angular acceleration, T_geom, F and y = J_hat dw - T_geom.
     """
-    geo = geo_array(params.vehicle)
-    tg, fo = geometry_terms_all(inputs.thrust, inputs.servo, geo)
+    tg, fo = actuator_terms(inputs.thrust, inputs.servo, params, inputs.vehicle)
     n = len(inputs)
     alpha = 1.0 - math.exp(-2.0 * math.pi * params.esc.diff_cutoff_hz * inputs.dt)
     dw, tgf, ff = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))

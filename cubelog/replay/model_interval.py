@@ -127,7 +127,9 @@ def fixed_model_ci(
             dy = np.zeros((n, 3))
             dy[:, j] = reg.dgyro[:, j] * j_hat[j]
             effects.append((dy, UNMODELLED.inertia_rel))
-    for i in range(4):  # a gain error of thruster i: the torque about the CoM it misses
+    # a gain error of thruster i: the torque about the CoM it misses (parallel thrusts: the
+    # motors' ratios are taken as commanded, see Preparer.parallel and replay's caveat)
+    for i in range(0 if prep.parallel else reg.force.shape[1]):
         dy = reg.moment[:, i] - np.cross(p, reg.force[:, i])
         effects.append((dy, UNMODELLED.thrust_gain_rel))
     # the rotor lag they ignore, and the uncertainty of the lag found in the data
@@ -147,7 +149,7 @@ def fixed_model_ci(
     left = [k for k in ("torque_bias", "inertia") if k not in identified]
     note = (
         f"95 % interval: HAC over {nb} blocks of {BLOCK_S:g} s plus the unmodelled "
-        + ", ".join([*left, "thrust gains", "lag"])
+        + ", ".join([*left, "lag"] if prep.parallel else [*left, "thrust gains", "lag"])
         + f" at their documented sizes (rotor lag {1000 * lag:g} ms)"
     )
     return np.asarray(out, dtype=np.float64), note

@@ -98,5 +98,3 @@ def observability(inputs: ReplayInputs) -> tuple[tuple[bool, bool, bool], list[s
     if not has_d1:
         notes.append("no dither on x/y (d1): z of the CoM is not observable")
     return (has_d2, has_d2, has_d1), notes
-
-

@@ -22,10 +22,18 @@ from cubelog.model.params import (
     read_toml_text,
     update_dataclass,
 )
+from cubelog.replay.actuators import is_cube
+from cubelog.replay.balance import (
+    balance_check,
+    common_axis_observability,
+    params_for_vehicle,
+)
 from cubelog.replay.inputs import ReplayInputs, build_inputs
 from cubelog.replay.intervals import convergence_without_truth, observable_since
 from cubelog.replay.protocol import EstimatorOutput, Trace
 from cubelog.replay.registry import ESTIMATORS, get_estimator
+from cubelog.vehicle.description import Vehicle
+from cubelog.vehicle.file import vehicle_from_log
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -36,12 +44,18 @@ unobservable; estimators with an interval are gated on it instead."""
 
 
 def params_for_log(
-    log: FlightLog, params_file: str | Path | None = None, overrides: list[str] | None = None
+    log: FlightLog,
+    params_file: str | Path | None = None,
+    overrides: list[str] | None = None,
+    vehicle: Vehicle | None = None,
 ) -> tuple[Params, str]:
     """The parameters a replay uses, and where they came from.
 
     Order: the onboard parameters stored in the log (``cubelog.vehicle`` metadata) or Table 1
-    defaults, then a parameter TOML file, then ``KEY=VALUE`` overrides (``esc.g1=2.0``).
+    defaults, then (when the log has no onboard parameters) the mass and inertia of ``vehicle``
+    when it is not the cube (:func:`cubelog.replay.balance.params_for_vehicle`), then a
+    parameter TOML file, then
+    ``KEY=VALUE`` overrides (``esc.g1=2.0``).
 
     Raises:
         ConfigError: For a bad file or override.
@@ -58,6 +72,12 @@ def params_for_log(
             origin = "onboard parameters from the log"
         except ConfigError as exc:
             raise LogFormatError(log.path, f"bad vehicle metadata: {exc.one_line()}") from None
+    if vehicle is None:
+        vehicle = vehicle_from_log(log)
+    if vehicle is not None and not is_cube(vehicle, params.vehicle) and not rec:
+        params, taken = params_for_vehicle(params, vehicle)
+        if taken:
+            origin += f" + {' and '.join(taken)} of vehicle {vehicle.name}"
     if params_file is not None:
         text = read_toml_text(params_file)
         params = update_dataclass(params, parse_toml(text, str(params_file)), str(params_file))
@@ -205,6 +225,7 @@ def replay(
     truth: TruthArg = None,
     inputs: ReplayInputs | None = None,
     params_origin: str = "",
+    vehicle: Vehicle | None = None,
 ) -> ReplayResult:
     """Replay an estimator on a log.
 
@@ -218,6 +239,11 @@ def replay(
         truth: The true CoM, when the log does not carry it; :data:`NO_TRUTH` ignores the
             log's own truth.
         inputs: Prepared inputs (to share between estimators).
+        params_origin: Where ``params`` came from (for the details).
+        vehicle: The vehicle (None: the paper's cube, or the one ``inputs`` was built for).
+            On a vehicle whose thrusts are all parallel the CoM along them is reported
+            unobservable with the reason and the thrust-ratio caveat; a vehicle other than the
+            cube gets the balance check (summary ``balance``).
 
     Raises:
         MappingError: When the log lacks a needed signal.
@@ -225,13 +251,24 @@ def replay(
     """
     if estimator not in ESTIMATORS:
         raise ReplayError(f"unknown estimator {estimator!r} (known: {', '.join(ESTIMATORS)})")
+    if vehicle is None and inputs is None:
+        vehicle = vehicle_from_log(log)
     if params is None:
-        params, params_origin = params_for_log(log)
+        params, params_origin = params_for_log(log, vehicle=vehicle)
     if inputs is None:
-        inputs = build_inputs(log, params, servo=servo, differentiator=differentiator)
+        inputs = build_inputs(
+            log, params, servo=servo, differentiator=differentiator, vehicle=vehicle
+        )
+    veh = inputs.vehicle if inputs.vehicle is not None else vehicle
     out: EstimatorOutput = get_estimator(estimator).run(inputs, params)
     warnings = list(inputs.warnings) + list(out.warnings)
     obs = np.array(out.observable, dtype=bool)
+    other = veh is not None and not is_cube(veh, params.vehicle)
+    if other:
+        assert veh is not None
+        geometric, axis_warnings = common_axis_observability(veh)
+        obs &= np.array(geometric, dtype=bool)
+        warnings.extend(axis_warnings)
     dither_s = float(np.count_nonzero(inputs.active) * inputs.dt)
     has_interval = "ci95" in out.trace.internals
     if not has_interval and dither_s < MIN_DITHER_S and obs.any():
@@ -293,6 +330,10 @@ def replay(
         "warnings": warnings,
         "notes": list(out.notes),
     }
+    if other:
+        assert veh is not None
+        summary["vehicle"] = veh.name
+        summary["balance"] = balance_check(inputs.thrust, veh, com, ci95_mm)
     if out.details:
         summary["nuisance"] = out.details
     if check:

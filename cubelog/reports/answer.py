@@ -34,9 +34,7 @@ def answer_section(data: ReportData) -> Section | None:
     if RECOMMENDED in names:
         b.append(
             Text(
-                f"Recommended estimate: {RECOMMENDED}"
-                + (f" ({reason})" if reason else "")
-                + ".",
+                f"Recommended estimate: {RECOMMENDED}" + (f" ({reason})" if reason else "") + ".",
                 "note",
             )
         )

@@ -128,7 +128,7 @@ def collect(
     from cubelog.compare.options import ReplayOptions
     from cubelog.model.params import Params
     from cubelog.replay.allocation import replay_allocation
-    from cubelog.replay.inputs import build_inputs
+    from cubelog.replay.inputs import missing_for
 
     opts = options if options is not None else ReplayOptions()
     out = data if data is not None else ReportData()
@@ -145,12 +145,10 @@ def collect(
         )
     if out.params is None:
         out.params = params
-    missing = log.missing_for_replay()
+    missing = missing_for(log, opts.vehicle_for(log))
     if not missing and estimators:
         try:
-            inputs = build_inputs(
-                log, params, servo=opts.servo, differentiator=opts.differentiator
-            )
+            inputs = opts.inputs(log, params)
         except CubelogError as exc:
             out.notes.append(f"Replay not possible: {exc.one_line()}")
         else:
@@ -161,7 +159,7 @@ def collect(
                     out.notes.append(f"Replay of {name} failed: {exc.one_line()}")
     if allocation:
         try:
-            out.allocation = replay_allocation(log, params)
+            out.allocation = replay_allocation(log, params, opts.vehicle_for(log))
         except CubelogError as exc:
             out.notes.append(f"Allocation replay failed: {exc.one_line()}")
     return out

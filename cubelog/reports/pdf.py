@@ -263,8 +263,9 @@ def draw_panel(ax: Axes, p: Panel, legend: bool = True) -> None:
             color=m.color,
         )
     for band in p.bands:
-        ax.fill_between(band.t, band.lo, band.hi, color=band.color, alpha=0.18, lw=0,
-                        label=band.name)
+        ax.fill_between(
+            band.t, band.lo, band.hi, color=band.color, alpha=0.18, lw=0, label=band.name
+        )
     for m in p.vlines:
         ls = "--" if m.dash else "-"
         if m.legend:
@@ -286,9 +287,7 @@ def draw_panel(ax: Axes, p: Panel, legend: bool = True) -> None:
     ax.set_title(p.title, loc="left")
     ax.set_ylabel(p.ylabel)
     if legend and (p.lines or p.shaded_label):
-        ax.legend(
-            loc="best", ncols=min(4, max(1, len(p.lines))), frameon=True, framealpha=0.8
-        )
+        ax.legend(loc="best", ncols=min(4, max(1, len(p.lines))), frameon=True, framealpha=0.8)
 
 
 def draw_time_figure(

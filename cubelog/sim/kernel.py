@@ -227,8 +227,21 @@ def run(
             d2[0, i] = d[i]
         geometry_terms(c1, servo_meas[0], servo_meas[1], geo, tgeom2[0], force2[0])
         active1[0] = esc_active[k]
-        esc_run(esc_state, esc_coef, gyro2, tgeom2, force2, d2, active1, no_dw, phat1, none3,
-                none3, none3, 1)
+        esc_run(
+            esc_state,
+            esc_coef,
+            gyro2,
+            tgeom2,
+            force2,
+            d2,
+            active1,
+            no_dw,
+            phat1,
+            none3,
+            none3,
+            none3,
+            1,
+        )
         # Log this step.
         row = out[k]
         for i in range(3):
