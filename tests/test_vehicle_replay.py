@@ -180,3 +180,26 @@ def test_replay_api_reads_the_vehicle_from_the_log(quad_mcap: Path) -> None:
     # as the cube, the quad's log lacks the servo angles: one error naming the signal
     with pytest.raises(MappingError, match="servo_meas"):
         build_inputs(log, params_for_log(log)[0])
+
+
+def test_an_unknown_thrust_scale_comes_from_the_hover(quad_mcap: Path, tmp_path: Path) -> None:
+    from cubelog.replay.inputs import hover_thrust_scale
+
+    rng = np.random.default_rng(0)
+    rel = 0.3 * (4.0 + 0.2 * rng.standard_normal((5000, 4)))  # N / (1 / 0.3)
+    scaled, note = hover_thrust_scale(rel, 1.6, 9.81)
+    assert np.mean(scaled.sum(axis=1)) == pytest.approx(1.6 * 9.81)
+    assert "identified from the hover" in note
+    same, note = hover_thrust_scale(rel, float("nan"), 9.81)
+    assert same is rel and "only thrust ratios are used" in note
+    # a quad-x whose thrust curve has no scale: the replay says what it did, x and y still hold
+    veh = tmp_path / "ratios.toml"
+    veh.write_text(
+        'base = "quad-x"\n[thruster_defaults.curve]\nunit = "normalized"\nmax_thrust = nan\n',
+        encoding="utf-8",
+    )
+    proc = _cli("replay", str(quad_mcap), "--estimator", "kf", "--vehicle", str(veh), "--json")
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads(proc.stdout)
+    assert any("identified from the hover" in w for w in s["warnings"])
+    assert np.all(np.abs(np.array(s["com"][:2]) - TRUTH[:2]) < 1e-3)
