@@ -203,3 +203,21 @@ def test_an_unknown_thrust_scale_comes_from_the_hover(quad_mcap: Path, tmp_path:
     s = json.loads(proc.stdout)
     assert any("identified from the hover" in w for w in s["warnings"])
     assert np.all(np.abs(np.array(s["com"][:2]) - TRUTH[:2]) < 1e-3)
+
+
+def test_compare_and_report_take_the_vehicle(quad_mcap: Path, tmp_path: Path) -> None:
+    proc = _cli("compare", str(quad_mcap), "-e", "esc,kf", "--vehicle", "quad-x", "--json", "-q")
+    assert proc.returncode == 0, proc.stderr
+    assert "Warning" not in proc.stderr  # no numpy warning for the axis nobody observes
+    c = json.loads(proc.stdout)
+    assert c["esc"]["com"] == [None, None, None]
+    assert any("paper's structure" in w for w in c["esc"]["warnings"])
+    assert np.all(np.abs(np.array(c["kf"]["com"][:2]) - TRUTH[:2]) < 1e-3)
+    out = tmp_path / "quad.html"
+    proc = _cli("report", str(quad_mcap), "-o", str(out), "-e", "kf", "--vehicle", "quad-x", "-q")
+    assert proc.returncode == 0, proc.stderr
+    html = out.read_text(encoding="utf-8")
+    assert "caveat: the x/y estimates" in html
+    assert "allocation replay needs the paper&#39;s structure" in html or (
+        "allocation replay needs the paper's structure" in html
+    )

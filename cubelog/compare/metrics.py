@@ -119,7 +119,9 @@ def agreement(results: Sequence[ReplayResult]) -> dict[str, float | None]:
     arr = np.array(finals, dtype=np.float64)
     if len(arr) < 2:
         return {r.estimator: None for r in results}
-    med = np.nanmedian(arr, axis=0)
+    med = np.full(arr.shape[1], np.nan)
+    has = np.isfinite(arr).any(axis=0)  # an axis no estimator observes has no median
+    med[has] = np.nanmedian(arr[:, has], axis=0)
     out: dict[str, float | None] = {}
     for r, f in zip(results, arr, strict=True):
         ok = np.isfinite(f) & np.isfinite(med)

@@ -268,6 +268,13 @@ def replay(
         assert veh is not None
         geometric, axis_warnings = common_axis_observability(veh)
         obs &= np.array(geometric, dtype=bool)
+        # the geometric reason replaces the estimator's (which would ask for more excitation)
+        blocked = tuple(
+            f"{a} of the CoM is not observable"
+            for a, g in zip("xyz", geometric, strict=True)
+            if not g
+        )
+        warnings = [w for w in warnings if not (blocked and w.startswith(blocked))]
         warnings.extend(axis_warnings)
     dither_s = float(np.count_nonzero(inputs.active) * inputs.dt)
     has_interval = "ci95" in out.trace.internals

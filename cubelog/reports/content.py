@@ -177,7 +177,7 @@ def _summary(data: ReportData) -> Section:
                 b.append(Text(f"{r.estimator} replay of {src} ({r.details.get('format', '?')})"))
         return sec
     stats = log.topic_stats()
-    missing = log.missing_for_replay()
+    missing = [] if data.replays else log.missing_for_replay()  # a vehicle may need fewer
     signals = log.available_signals()
     rows = [
         ["file", str(log.path)],
