@@ -103,6 +103,12 @@ class SimFormat(StrEnum):
     csv = "csv"
 
 
+class Dialect(StrEnum):
+    cubelog = "cubelog"
+    px4 = "px4"
+    ardupilot = "ardupilot"
+
+
 SIM_FORMATS = {
     "mcap": "mcap",
     "ros1": "ros1",
@@ -156,6 +162,13 @@ def simulate(
     fmt: Annotated[
         SimFormat, typer.Option("--format", help="Log format to write.")
     ] = SimFormat.mcap,
+    dialect: Annotated[
+        Dialect,
+        typer.Option(
+            help="cubelog: the log schema; px4 (ulog) / ardupilot (bin, tlog): what the "
+            "autopilot would log (its messages, actuator outputs and parameters)."
+        ),
+    ] = Dialect.cubelog,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
@@ -183,7 +196,12 @@ def simulate(
         _check_writable(out)
         with progress_bar("simulating", quiet or as_json) as cb:
             result = run_sim(sc, progress=cb)
-        write_sim_log(result, out, SIM_FORMATS[fmt.value])
+        if dialect is Dialect.cubelog:
+            write_sim_log(result, out, SIM_FORMATS[fmt.value])
+        else:
+            from cubelog.sim.dialects import write_dialect_log
+
+            write_dialect_log(result, out, SIM_FORMATS[fmt.value], dialect.value)
     except CubelogError as exc:
         fail(exc.one_line())
     summary = result.summary()
@@ -314,6 +332,10 @@ def info(
     for n, src in d["signal_sources"].items():
         sig.add_row(n, escape(src))
     c.print(sig)
+    from cubelog.vehicle.fromlog import describe
+
+    for line in describe(log.log_vehicle):
+        c.print(escape(line), highlight=False)
     if d["missing_for_replay"]:
         c.print("replay needs, missing: " + ", ".join(d["missing_for_replay"]))
     else:
@@ -406,9 +428,7 @@ SetOpt = Annotated[
     list[str] | None,
     typer.Option("--set", help="Override a parameter, applied last (repeatable): esc.g1=2.0."),
 ]
-ServoOpt = Annotated[
-    ServoSource, typer.Option("--servo", help="Servo angles: measured or model.")
-]
+ServoOpt = Annotated[ServoSource, typer.Option("--servo", help="Servo angles: measured or model.")]
 DiffOpt = Annotated[
     Differentiator,
     typer.Option("--diff", help="Angular acceleration: causal (onboard) or smooth (offline)."),
@@ -513,9 +533,7 @@ def replay(
     log = load_log(log_path, mapping, quiet or as_json, for_replay=True)
     try:
         params, origin = opts.params_for(log)
-        inputs = build_inputs(
-            log, params, servo=opts.servo, differentiator=opts.differentiator
-        )
+        inputs = build_inputs(log, params, servo=opts.servo, differentiator=opts.differentiator)
         if sweep:
             _run_sweep(log, inputs, params, grid, opts.truth, as_json, out)
             return
@@ -903,9 +921,7 @@ def report(
             fail(f"{p}: no such file or folder")
     try:
         with progress_bar("report", quiet):
-            path = report_from_paths(
-                inputs, out, estimators=names, options=opts, mapping=mapping
-            )
+            path = report_from_paths(inputs, out, estimators=names, options=opts, mapping=mapping)
     except CubelogError as exc:
         fail(exc.one_line())
     except OSError as exc:

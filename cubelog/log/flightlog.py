@@ -15,6 +15,8 @@ from cubelog.log.mapping import CANONICAL, Mapping, Signal, builtin_mapping, loa
 from cubelog.parsers import read_log
 from cubelog.parsers.base import Damage, LogMeta, ParsedLog
 from cubelog.table import Topic
+from cubelog.vehicle.description import Vehicle
+from cubelog.vehicle.fromlog import LogVehicle, vehicle_from_log
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -71,6 +73,8 @@ class FlightLog:
         undecoded_spans: Their (first, last) log time in ns, where known.
         source_format: For a cubelog export, the format it was made from.
         mapping: The mapping in force (user mapping first, then the built-in presets).
+        log_vehicle: The vehicle the log's autopilot parameters describe (or why there is
+            none); its curves turn autopilot outputs into thrusts and servo angles.
     """
 
     path: str
@@ -82,6 +86,7 @@ class FlightLog:
     mapping: Mapping = field(default_factory=builtin_mapping)
     undecoded_spans: dict[str, tuple[int, int]] = field(default_factory=dict)
     source_format: str = ""
+    log_vehicle: LogVehicle = field(default_factory=lambda: LogVehicle(""))
     _signals: dict[str, Signal | None] = field(default_factory=dict, repr=False)
     _tried: dict[str, list[str]] = field(default_factory=dict, repr=False)
 
@@ -89,6 +94,11 @@ class FlightLog:
     def from_parsed(cls, parsed: ParsedLog, mapping: Mapping | None = None) -> FlightLog:
         """Wrap a reader's result."""
         m = builtin_mapping() if mapping is None else mapping.then(builtin_mapping())
+        lv = vehicle_from_log(
+            parsed.meta.params,
+            parsed.meta.metadata.get("ulog.info"),
+            [*parsed.topics, *parsed.undecoded],
+        )
         return cls(
             parsed.path,
             parsed.format,
@@ -99,7 +109,30 @@ class FlightLog:
             m,
             parsed.undecoded_spans,
             parsed.source_format,
+            lv,
         )
+
+    @property
+    def vehicle(self) -> Vehicle | None:
+        """The vehicle whose curves convert autopilot outputs (None: the log describes none)."""
+        return self.log_vehicle.vehicle
+
+    def use_vehicle(self, vehicle: Vehicle | None, note: str = "given") -> None:
+        """Convert autopilot outputs through ``vehicle`` (a vehicle file's, or for a log without
+        parameters, such as a ``px4_msgs`` bag) instead of the one built from the log.
+
+        Args:
+            vehicle: The vehicle (None: none).
+            note: Where it came from, shown by ``cubelog info``.
+        """
+        kind = self.log_vehicle.autopilot
+        self.log_vehicle = (
+            LogVehicle(kind, vehicle, notes=(f"vehicle {note}",))
+            if vehicle is not None
+            else LogVehicle(kind, reason=f"no vehicle ({note})")
+        )
+        self._signals.clear()
+        self._tried.clear()
 
     # ------------------------------------------------------------ time
     @property
@@ -164,7 +197,7 @@ class FlightLog:
             )
         if name not in self._signals:
             notes: list[str] = []
-            sig, tried = resolve(self.mapping, name, self.topics, notes)
+            sig, tried = resolve(self.mapping, name, self.topics, notes, self.vehicle)
             for note in notes:
                 self.damage.warn(note)
             self._signals[name] = sig

@@ -35,6 +35,7 @@ import numpy.typing as npt
 from cubelog.errors import ConfigError
 from cubelog.model.params import parse_toml, read_toml_text
 from cubelog.table import Topic
+from cubelog.vehicle.description import Vehicle
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -69,9 +70,26 @@ CONVERSIONS = {
 }
 
 
+# Conversion steps through the vehicle's actuator model (after scale, offset and convert).
+THROUGH = {
+    "none": "values as converted",
+    "thrust_curve": "per thruster: the column of its output (Thruster.output), through its thrust "
+    "curve (command -> N, or relative thrust when the scale is unknown)",
+    "servo_curve": "per servo: the column of its output (Servo.output), through its servo curve "
+    "(command -> rad)",
+}
+THROUGH_UNITS = frozenset({"newton", "normalized", "pwm", "rad"})
+
+
 @dataclass(frozen=True)
 class Source:
-    """One candidate source of a signal (see the module docstring for the keys)."""
+    """One candidate source of a signal (see the module docstring for the keys).
+
+    ``through`` names a conversion step through the vehicle's actuator model (``THROUGH``): the
+    source then lists an autopilot's output columns (any number), each thruster or servo takes
+    the column of its ``output``, and ``unit`` (``pwm``, ``normalized``) must be the unit of the
+    vehicle's curve; without a vehicle, or with another unit, the source is passed over.
+    """
 
     fields: tuple[str, ...]
     topic: str | None = None
@@ -82,6 +100,8 @@ class Source:
     where: tuple[tuple[str, float], ...] = ()
     frame_id: str | None = None
     origin: str = ""
+    through: str = "none"
+    unit: str = ""
 
     def describe(self) -> str:
         """Human words for where the values come from."""
@@ -91,7 +111,11 @@ class Source:
         if self.scale and any(s != 1.0 for s in self.scale):
             sc = f", x{self.scale[0]:g}" if len(set(self.scale)) == 1 else f", x{list(self.scale)}"
         sel = self.topic if self.topic is not None else f"<{self.type}>"
-        return f"{sel} [{', '.join(self.fields)}]{where}{sc}{conv}"
+        flds = ", ".join(self.fields)
+        if self.through != "none":
+            flds = f"{self.fields[0]}..{self.fields[-1]}"
+            conv += f", {self.unit} through the vehicle's {self.through.replace('_', ' ')}"
+        return f"{sel} [{flds}]{where}{sc}{conv}"
 
 
 @dataclass(frozen=True)
@@ -195,6 +219,7 @@ def parse_mapping(table: dict[str, Any], source: str) -> Mapping:
                 "where",
                 "frame_id",
                 "unit",
+                "through",
             }
             if extra:
                 raise ConfigError(source, f"unknown key {sorted(extra)[0]!r}", key)
@@ -208,7 +233,23 @@ def parse_mapping(table: dict[str, Any], source: str) -> Mapping:
                     f"unknown conversion {conv!r} (known: {', '.join(CONVERSIONS)})",
                     key + ".convert",
                 )
+            through = e.get("through", "none")
+            if through not in THROUGH:
+                raise ConfigError(
+                    source,
+                    f"unknown step {through!r} (known: {', '.join(THROUGH)})",
+                    key + ".through",
+                )
+            unit = e.get("unit", "")
+            if through != "none" and unit not in THROUGH_UNITS:
+                raise ConfigError(
+                    source,
+                    f"a source through the vehicle needs unit = one of {sorted(THROUGH_UNITS)}",
+                    key + ".unit",
+                )
             need = 3 if conv == "euler_zyx" else width
+            if through != "none":
+                need = 0
             if need and len(flds) != need:
                 raise ConfigError(
                     source, f"signal {name} needs {need} fields, got {len(flds)}", key + ".fields"
@@ -229,6 +270,8 @@ def parse_mapping(table: dict[str, Any], source: str) -> Mapping:
                     where=tuple((str(k), float(v)) for k, v in where.items()),
                     frame_id=e.get("frame_id"),
                     origin=source,
+                    through=through,
+                    unit=str(unit),
                 )
             )
         out[name] = lst
@@ -324,18 +367,62 @@ def _candidates(src: Source, topics: dict[str, Topic]) -> Iterable[Topic]:
                 yield topics[name]
 
 
+def through_vehicle(
+    values: FloatArray, present: list[bool], src: Source, vehicle: Vehicle | None
+) -> FloatArray | None:
+    """The ``through`` step of a source: output columns -> thrust (N) or servo angle (rad).
+
+    Args:
+        values: (n, k) output columns as listed by the source.
+        present: Which of the k columns the topic has.
+        src: The source (its ``through`` and ``unit``).
+        vehicle: The vehicle whose curves convert the outputs.
+
+    Returns:
+        (n, N thrusters) or (n, S servos) values; None when the vehicle is missing, has no such
+        actuators, a curve has another unit, or an output column is absent.
+    """
+    if vehicle is None:
+        return None
+    thrust = src.through == "thrust_curve"
+    items: tuple[Any, ...] = vehicle.thrusters if thrust else vehicle.servos
+    if not items:
+        return None
+    cols = []
+    for i, item in enumerate(items):
+        k = i if item.output is None else item.output
+        if k >= len(present) or not present[k]:
+            return None
+        unit = item.curve.unit if thrust else item.unit
+        if unit != src.unit:
+            return None
+        cols.append(item.curve.thrust(values[:, k]) if thrust else item.angle(values[:, k]))
+    return np.column_stack(cols)
+
+
 def resolve_source(
-    src: Source, name: str, topics: dict[str, Topic], notes: list[str] | None = None
+    src: Source,
+    name: str,
+    topics: dict[str, Topic],
+    notes: list[str] | None = None,
+    vehicle: Vehicle | None = None,
 ) -> Signal | None:
     """Build signal ``name`` from ``src`` if the log has what it names, else None.
 
     Quaternion signals drop samples that are not unit quaternions (``QUAT_NORM_TOL``); a topic
-    with none left is passed over. Either way one sentence goes to ``notes``.
+    with none left is passed over. Either way one sentence goes to ``notes``. A source with a
+    ``through`` step needs ``vehicle`` (:func:`through_vehicle`).
     """
+    if src.through != "none" and vehicle is None:
+        return None
     for topic in _candidates(src, topics):
         if src.frame_id is not None and topic.frame_id != src.frame_id:
             continue
-        if not all(f in topic.columns for f in src.fields):
+        present = [f in topic.columns for f in src.fields]
+        if src.through != "none":
+            if not any(present):
+                continue
+        elif not all(present):
             continue
         if not all(k in topic.columns for k, _ in src.where):
             continue
@@ -344,11 +431,22 @@ def resolve_source(
             mask &= np.asarray(topic.columns[k]) == v
         if not mask.any():
             continue
+        n_rows = int(np.count_nonzero(mask))
         vals = np.column_stack(
-            [np.asarray(topic.columns[f], dtype=np.float64)[mask] for f in src.fields]
+            [
+                np.asarray(topic.columns[f], dtype=np.float64)[mask]
+                if ok
+                else np.full(n_rows, np.nan)
+                for f, ok in zip(src.fields, present, strict=True)
+            ]
         )
         vals = vals * np.asarray(src.scale) + np.asarray(src.offset)
         vals = convert_values(vals, src.convert)
+        if src.through != "none":
+            converted = through_vehicle(vals, present, src, vehicle)
+            if converted is None:
+                continue
+            vals = converted
         t = np.asarray(topic.time_ns)[mask]
         rejected = 0
         if name in QUATERNION_SIGNALS and vals.shape[1] == 4:
@@ -369,7 +467,11 @@ def resolve_source(
 
 
 def resolve(
-    mapping: Mapping, name: str, topics: dict[str, Topic], notes: list[str] | None = None
+    mapping: Mapping,
+    name: str,
+    topics: dict[str, Topic],
+    notes: list[str] | None = None,
+    vehicle: Vehicle | None = None,
 ) -> tuple[Signal | None, list[str]]:
     """The first source of ``name`` in ``mapping`` that the topics satisfy.
 
@@ -378,13 +480,14 @@ def resolve(
         name: Canonical signal.
         topics: The log's topics.
         notes: Receives one sentence per source whose samples were dropped (bad quaternions).
+        vehicle: The vehicle whose curves the ``through`` sources use.
 
     Returns:
         (the signal or None, descriptions of the sources tried).
     """
     tried: list[str] = []
     for src in mapping.signals.get(name, []):
-        sig = resolve_source(src, name, topics, notes)
+        sig = resolve_source(src, name, topics, notes, vehicle)
         if sig is not None:
             return sig, tried
         tried.append(src.describe())

@@ -348,6 +348,8 @@ def _ulog_type(dtype: np.dtype[Any]) -> tuple[str, str]:
         return f"int{size * 8}_t", f"<i{size}"
     if kind == "u" and size in (1, 2, 4, 8):
         return f"uint{size * 8}_t", f"<u{size}"
+    if kind == "f" and size == 4:
+        return "float", "<f4"
     return "double", "<f8"
 
 
@@ -449,13 +451,18 @@ def _level(sev: str) -> int:
     return _LEVELS.get(s, 6)
 
 
-def write(path: str | Path, topics: Sequence[Topic], meta: LogMeta | None = None) -> None:
+def write(
+    path: str | Path, topics: Sequence[Topic], meta: LogMeta | None = None, native: bool = False
+) -> None:
     """Write topics as a ULog file (see the module docstring for the mapping).
 
     Args:
         path: The ``.ulg`` file to create (overwritten).
         topics: The topics; each becomes one ULog message format and subscription.
         meta: Metadata (as info strings), parameters (``P`` records) and text (``L`` records).
+        native: Write what an autopilot would (the autopilot-dialect writers): topic names are
+            used as the message names, the info records are ``meta.metadata["ulog.info"]``
+            (e.g. ``sys_name = "PX4"``), and no cubelog records are added.
 
     Raises:
         ValueError: When a topic needs a record longer than 65535 bytes or times are negative.
@@ -473,7 +480,7 @@ def write(path: str | Path, topics: Sequence[Topic], meta: LogMeta | None = None
     used_names: set[str] = set()
     plans: list[tuple[Topic, str, list[tuple[str, str, int, list[str], str]]]] = []
     for topic in topics:
-        uname = _unique(ulog_topic_name(topic.name), used_names)
+        uname = _unique(topic.name if native else ulog_topic_name(topic.name), used_names)
         fields = _fields_for(topic)
         plans.append((topic, uname, fields))
         names.append(uname)
@@ -485,12 +492,16 @@ def write(path: str | Path, topics: Sequence[Topic], meta: LogMeta | None = None
         head += _record(b"F", fmt.encode())
 
     infos = [_info("sys_name", "cubelog"), _info("ver_sw", "cubelog")]
-    for rec_name, kv in meta.metadata.items():
+    if native:
+        infos = [
+            r for k, v in meta.metadata.get("ulog.info", {}).items() for r in _info_records(k, v)
+        ]
+    for rec_name, kv in ({} if native else meta.metadata).items():
         if rec_name.startswith("ulog."):
             continue
         for key, value in kv.items():
             infos.extend(_info_records(f"{rec_name}/{key}", str(value)))
-    for topic, uname, fields in plans:
+    for topic, uname, fields in [] if native else plans:
         desc = {
             "name": topic.name,
             "type": topic.type,

@@ -111,6 +111,8 @@ class Servo:
         cmd_min, cmd_max: Commands at the two ends.
         angle_min, angle_max: Angles at those commands, rad.
         tau: First-order lag time constant, s (0: none known).
+        output: Column of the log's servo-output topic that drives it (an autopilot's output
+            channel, 0-based); None: its own index.
     """
 
     name: str
@@ -120,6 +122,7 @@ class Servo:
     angle_min: float = -1.0
     angle_max: float = 1.0
     tau: float = 0.0
+    output: int | None = None
 
     def angle(self, command: npt.ArrayLike) -> FloatArray:
         """Servo angle, rad, for commands (any shape)."""
@@ -152,6 +155,9 @@ class Thruster:
         servo: Index into :attr:`Vehicle.servos` of the servo that tilts it, or None (fixed).
         tilt_axis: Unit axis the servo rotates the thrust about (body frame); None when fixed.
         tau: Rotor first-order lag time constant, s (0: none known).
+        output: Column of the log's motor-output topic that drives it (an autopilot's output
+            channel, 0-based: ArduPilot's ``SERVOn_FUNCTION``, PX4's ``PWM_MAIN_FUNCn``);
+            None: its own index.
     """
 
     name: str
@@ -163,6 +169,7 @@ class Thruster:
     servo: int | None = None
     tilt_axis: Vec3 | None = None
     tau: float = 0.0
+    output: int | None = None
 
 
 @dataclass(frozen=True)

@@ -48,24 +48,28 @@ FRAMES: dict[str, tuple[tuple[float, float], ...]] = {
         (300.0, CCW),
         (120.0, CW),
     ),
-    # PX4 octorotor x.
+    # PX4 octorotor x (legacy mixer table; the same order as ArduPilot's AP_MotorsMatrix):
+    # 1 front right CW, 2 rear left CW, 3 right front CCW, 4 rear right CCW, 5 front left CCW,
+    # 6 left rear CCW, 7 left front CW, 8 right rear CW.
     "octa-x": (
         (22.5, CW),
         (202.5, CW),
-        (337.5, CCW),
-        (157.5, CCW),
         (67.5, CCW),
+        (157.5, CCW),
+        (337.5, CCW),
         (247.5, CCW),
         (292.5, CW),
         (112.5, CW),
     ),
-    # PX4 octorotor +.
+    # PX4 octorotor + (src/lib/mixer/MultirotorMixer/geometries/octa_plus.toml): 1 front CW,
+    # 2 rear CW, 3 front right CCW, 4 rear right CCW, 5 front left CCW, 6 rear left CCW,
+    # 7 left CW, 8 right CW.
     "octa-plus": (
         (0.0, CW),
         (180.0, CW),
-        (315.0, CCW),
-        (135.0, CCW),
         (45.0, CCW),
+        (135.0, CCW),
+        (315.0, CCW),
         (225.0, CCW),
         (270.0, CW),
         (90.0, CW),
