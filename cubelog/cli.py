@@ -268,6 +268,8 @@ def info_dict(log: Any) -> dict[str, Any]:
     """The ``cubelog info --json`` object."""
     from datetime import UTC, datetime
 
+    from cubelog.vehicle.fromlog import describe as describe_vehicle
+
     sigs = log.available_signals()
     start = log.start_ns
     return {
@@ -290,6 +292,7 @@ def info_dict(log: Any) -> dict[str, Any]:
         },
         "params": len(log.meta.params),
         "text_messages": len(log.meta.text),
+        "vehicle": describe_vehicle(log.log_vehicle),
     }
 
 
@@ -332,9 +335,7 @@ def info(
     for n, src in d["signal_sources"].items():
         sig.add_row(n, escape(src))
     c.print(sig)
-    from cubelog.vehicle.fromlog import describe
-
-    for line in describe(log.log_vehicle):
+    for line in d["vehicle"]:
         c.print(escape(line), highlight=False)
     if d["missing_for_replay"]:
         c.print("replay needs, missing: " + ", ".join(d["missing_for_replay"]))

@@ -19,7 +19,6 @@ holds ``HEARTBEAT``, ``PARAM_VALUE``, ``RAW_IMU`` (mg, mrad/s), ``ATTITUDE`` and
 
 from __future__ import annotations
 
-import struct
 from pathlib import Path
 from typing import Any
 
@@ -256,6 +255,65 @@ def _interleave(groups: list[np.ndarray], times: list[npt.NDArray[np.int64]]) ->
 
 # ------------------------------------------------------------------ MAVLink tlog
 
+_STRUCT_NP = {"Q": "<u8", "q": "<i8", "I": "<u4", "i": "<i4", "H": "<u2", "h": "<i2"}
+_STRUCT_NP |= {"B": "u1", "b": "i1", "f": "<f4", "d": "<f8", "c": "S1"}
+
+
+def _payload_dtype(cls: Any) -> np.dtype[Any]:
+    """The wire layout of a pymavlink message class (fields in wire order, all extensions)."""
+    import re
+
+    codes = re.findall(r"(\d*)([a-zA-Z])", cls.unpacker.format)
+    fields: list[Any] = []
+    for name, (count, ch) in zip(cls.ordered_fieldnames, codes, strict=True):
+        if ch == "s":
+            fields.append((name, f"S{int(count or 1)}"))
+        elif count and int(count) > 1:
+            fields.append((name, _STRUCT_NP[ch], (int(count),)))
+        else:
+            fields.append((name, _STRUCT_NP[ch]))
+    return np.dtype(fields)
+
+
+def _x25(data: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint32]:
+    """MAVLink's CRC-16/MCRF4XX of every row of (n, k) bytes, vectorised over the rows."""
+    crc: npt.NDArray[np.uint32] = np.full(len(data), 0xFFFF, np.uint32)
+    for k in range(data.shape[1]):
+        tmp = (data[:, k].astype(np.uint32) ^ (crc & 0xFF)) & 0xFF
+        tmp = (tmp ^ (tmp << 4)) & 0xFF
+        crc = (((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF).astype(np.uint32)
+    return crc
+
+
+def _frames(
+    cls: Any, t_us: npt.NDArray[np.int64], seq: npt.NDArray[np.int64], values: dict[str, Any]
+) -> np.ndarray:
+    """tlog records (8-byte big-endian time, MAVLink v2 frame with the full payload) of one
+    message type, packed as numpy rows (the same bytes pymavlink packs, untruncated)."""
+    pdt = _payload_dtype(cls)
+    n = len(t_us)
+    rec = np.zeros(
+        n,
+        dtype=np.dtype([("t", ">u8"), ("hdr", "u1", (10,)), ("payload", pdt), ("crc", "<u2")]),
+    )
+    rec["t"] = t_us
+    hdr = rec["hdr"]
+    hdr[:, 0] = 0xFD
+    hdr[:, 1] = pdt.itemsize
+    hdr[:, 4] = seq & 0xFF
+    hdr[:, 5] = 1
+    hdr[:, 6] = 1
+    hdr[:, 7] = cls.id & 0xFF
+    hdr[:, 8] = (cls.id >> 8) & 0xFF
+    hdr[:, 9] = (cls.id >> 16) & 0xFF
+    for name, v in values.items():
+        rec["payload"][name] = v
+    raw = rec.view(np.uint8).reshape(n, rec.dtype.itemsize)
+    body = raw[:, 9 : 18 + pdt.itemsize]  # header after the magic byte, then the payload
+    extra = np.full((n, 1), cls.crc_extra, np.uint8)
+    rec["crc"] = _x25(np.hstack([body, extra])).astype(np.uint16)
+    return rec
+
 
 def write_tlog(result: SimResult, path: str | Path, vehicle: Vehicle | None = None) -> None:
     """Write a simulation as an ArduPilot MAVLink telemetry log (see the module docstring).
@@ -272,41 +330,55 @@ def write_tlog(result: SimResult, path: str | Path, vehicle: Vehicle | None = No
     import os
 
     os.environ.setdefault("MAVLINK20", "1")
-    from pymavlink.dialects.v20 import ardupilotmega as mav_mod
+    from pymavlink.dialects.v20 import ardupilotmega as mav
 
     v = vehicle or cube(result.scenario.params.vehicle)
     _check(v)
-    boot = result.scenario.start_time_ns - BOOT_LEAD_NS
-    mav = mav_mod.MAVLink(None, srcSystem=1, srcComponent=1)
+    boot_us = (result.scenario.start_time_ns - BOOT_LEAD_NS) // 1000
     sig = _signals(result)
     t_act, pwm, hover = outputs(result, v)
     params = ardupilot_params(v, hover)
-    msgs: list[tuple[int, Any]] = []
-    t_first = int(t_act[0]) // 1000 if len(t_act) else 0
-    msgs.append((t_first, mav_mod.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3)))
     names = sorted(params)
-    for i, n in enumerate(names):
-        msgs.append(
-            (t_first, mav_mod.MAVLink_param_value_message(n.encode(), params[n], 9, len(names), i))
-        )
-    t_imu, gyro = sig["gyro"]
-    _, acc = sig["accel"]
-    mg = np.round(acc / 9.80665e-3).astype(int).tolist()
-    mrad = np.round(gyro * 1000.0).astype(int).tolist()
-    for t, a, g in zip((t_imu // 1000).tolist(), mg, mrad, strict=True):
-        msgs.append((t, mav_mod.MAVLink_raw_imu_message(t - boot // 1000, *a, *g, 0, 0, 0, 0, 0)))
-    t_att, q = sig["att"]
-    for t, e in zip((t_att // 1000).tolist(), _euler(q).tolist(), strict=True):
-        ms = ((t - boot // 1000) // 1000) & 0xFFFFFFFF
-        msgs.append((t, mav_mod.MAVLink_attitude_message(ms, *e, 0.0, 0.0, 0.0)))
-    width = pwm.shape[1]
-    for t, row in zip((t_act // 1000).tolist(), pwm.astype(int).tolist(), strict=True):
-        ch = row + [0] * (16 - width)
-        us = (t - boot // 1000) & 0xFFFFFFFF
-        msgs.append((t, mav_mod.MAVLink_servo_output_raw_message(us, 0, *ch)))
-    msgs.sort(key=lambda m: m[0])
-    out = bytearray()
-    for seq, (t, m) in enumerate(msgs):
-        mav.seq = seq & 0xFF
-        out += struct.pack(">Q", t) + m.pack(mav)
-    Path(path).write_bytes(bytes(out))
+    t0 = int(t_act[0]) // 1000 if len(t_act) else 0
+    t_imu = np.asarray(sig["gyro"][0]) // 1000
+    t_att = np.asarray(sig["att"][0]) // 1000
+    t_out = t_act // 1000
+    plan: list[tuple[Any, npt.NDArray[np.int64], dict[str, Any]]] = [
+        (
+            mav.MAVLink_heartbeat_message,
+            np.array([t0], np.int64),
+            {"type": 2, "autopilot": 3, "system_status": 4, "mavlink_version": 3},
+        ),
+        (
+            mav.MAVLink_param_value_message,
+            np.full(len(names), t0, np.int64),
+            {
+                "param_id": [nm.encode()[:16] for nm in names],
+                "param_value": [params[nm] for nm in names],
+                "param_type": 9,
+                "param_count": len(names),
+                "param_index": np.arange(len(names)),
+            },
+        ),
+    ]
+    gyro, acc = sig["gyro"][1], sig["accel"][1]
+    imu: dict[str, Any] = {"time_usec": t_imu - boot_us}
+    imu |= {f"{a}acc": np.round(acc[:, i] / 9.80665e-3) for i, a in enumerate("xyz")}
+    imu |= {f"{a}gyro": np.round(gyro[:, i] * 1000.0) for i, a in enumerate("xyz")}
+    plan.append((mav.MAVLink_raw_imu_message, t_imu, imu))
+    e = _euler(sig["att"][1])
+    att: dict[str, Any] = {"time_boot_ms": ((t_att - boot_us) // 1000) & 0xFFFFFFFF}
+    att |= {k: e[:, i] for i, k in enumerate(("roll", "pitch", "yaw"))}
+    plan.append((mav.MAVLink_attitude_message, t_att, att))
+    srv: dict[str, Any] = {"time_usec": (t_out - boot_us) & 0xFFFFFFFF}
+    srv |= {f"servo{i + 1}_raw": pwm[:, i] for i in range(pwm.shape[1])}
+    plan.append((mav.MAVLink_servo_output_raw_message, t_out, srv))
+    times = [t for _, t, _ in plan]
+    all_t = np.concatenate(times)
+    rank = np.empty(len(all_t), np.int64)
+    rank[np.argsort(all_t, kind="stable")] = np.arange(len(all_t))
+    groups, pos = [], 0
+    for cls, t, vals in plan:
+        groups.append(_frames(cls, t, rank[pos : pos + len(t)], vals))
+        pos += len(t)
+    Path(path).write_bytes(_interleave(groups, times))
