@@ -236,8 +236,11 @@ QUANT = {
 @pytest.mark.parametrize("kind", ["ulg", "bin", "tlog"])
 def test_dialect_reads_back_within_quantisation(kind: str, dialect_logs: dict[str, Path]) -> None:
     ref = load(dialect_logs["mcap"])
+    assert ref.log_vehicle.autopilot == "cubelog"  # the cube of the log's cubelog.vehicle record
+    assert ref.vehicle is not None and ref.vehicle.positions() == pytest.approx(cube().positions())
     log = load(dialect_logs[kind])
     v = log.vehicle
+    assert v is not None and v.positions() == pytest.approx(ref.vehicle.positions())
     assert v is not None and v.structure == "cube"
     if kind != "ulg":
         assert any("default cube" in n for n in log.log_vehicle.notes)

@@ -98,6 +98,7 @@ class FlightLog:
             parsed.meta.params,
             parsed.meta.metadata.get("ulog.info"),
             [*parsed.topics, *parsed.undecoded],
+            parsed.meta.metadata,
         )
         return cls(
             parsed.path,

@@ -69,6 +69,7 @@ def vehicle_from_log(
     params: Mapping[str, float],
     info: Mapping[str, str] | None = None,
     topics: Collection[str] = (),
+    metadata: Mapping[str, Mapping[str, str]] | None = None,
 ) -> LogVehicle:
     """The vehicle a log's parameters describe.
 
@@ -77,11 +78,16 @@ def vehicle_from_log(
         info: ULog info records (``LogMeta.metadata["ulog.info"]``), if any.
         topics: Names of the log's topics (decoded or not): they decide which output topic the
             thrust curves are for (PX4 ``actuator_motors`` or ``actuator_outputs``).
+        metadata: The log's metadata records: a cubelog log's ``cubelog.vehicle`` record gives
+            the cube of its parameters.
 
     Returns:
         The vehicle, or the reason there is none.
     """
     info = info or {}
+    rec = (metadata or {}).get("cubelog.vehicle")
+    if rec is not None and "toml" in rec:
+        return _cubelog_vehicle(rec["toml"])
     kind = autopilot_of(params, info)
     if kind == "px4":
         from cubelog.vehicle.px4 import from_params as px4_from_params
@@ -91,7 +97,31 @@ def vehicle_from_log(
         from cubelog.vehicle.ardupilot import from_params as ardupilot_from_params
 
         return ardupilot_from_params(params)
-    return LogVehicle("", reason="the log has no autopilot parameters (PX4 or ArduPilot)")
+    return LogVehicle(
+        "",
+        reason="the log has no autopilot parameters (PX4 or ArduPilot) and no cubelog.vehicle "
+        "metadata",
+    )
+
+
+def _cubelog_vehicle(text: str) -> LogVehicle:
+    """The cube of a cubelog log's ``cubelog.vehicle`` parameters."""
+    import dataclasses
+
+    from cubelog.errors import ConfigError
+    from cubelog.model.params import params_from_dict, parse_toml
+    from cubelog.vehicle.description import cube
+
+    where = "log metadata cubelog.vehicle"
+    try:
+        params = params_from_dict(parse_toml(text, where), where)
+    except ConfigError as exc:
+        return LogVehicle("cubelog", reason=f"bad cubelog.vehicle metadata: {exc.one_line()}")
+    v = cube(params.vehicle)
+    v = dataclasses.replace(v, sources={"*": f"{where} (the cube's parameters)"})
+    return LogVehicle(
+        "cubelog", v, notes=("cubelog log schema: thrusts are logged in N, servo angles in rad",)
+    )
 
 
 def _num(x: float) -> str:
@@ -107,7 +137,7 @@ def describe(lv: LogVehicle) -> list[str]:
     Returns:
         Plain-text lines.
     """
-    who = {"px4": "PX4", "ardupilot": "ArduPilot"}.get(lv.autopilot, "")
+    who = {"px4": "PX4", "ardupilot": "ArduPilot", "cubelog": "cubelog"}.get(lv.autopilot, "")
     v = lv.vehicle
     if v is None:
         head = f"vehicle: none ({who}): " if who else "vehicle: none: "
@@ -122,17 +152,25 @@ def describe(lv: LogVehicle) -> list[str]:
         axis = ", ".join(f"{x:+.2f}" for x in t.axis)
         tilt = "" if t.servo is None else f", tilts with servo {t.servo}"
         out = i if t.output is None else t.output
+        curve = (
+            "command in N"
+            if c.unit == "newton"
+            else f"{c.unit} {c.cmd_min:g}..{c.cmd_max:g}, spin {c.spin_min:g}..{c.spin_max:g}, "
+            f"expo {c.expo:g}, max {_num(c.max_thrust)} N"
+        )
         lines.append(
             f"  thruster {t.name}: at ({pos}) m, axis ({axis}), spin {t.spin:+.0f}, "
-            f"km {_num(t.km)} m{tilt}; output {out}: {c.unit} {c.cmd_min:g}..{c.cmd_max:g}, "
-            f"spin {c.spin_min:g}..{c.spin_max:g}, expo {c.expo:g}, max {_num(c.max_thrust)} N"
+            f"km {_num(t.km)} m{tilt}; output {out}: {curve}"
         )
     for j, s in enumerate(v.servos):
         out = j if s.output is None else s.output
-        lines.append(
-            f"  servo {s.name}: output {out}: {s.unit} {s.cmd_min:g}..{s.cmd_max:g} -> "
-            f"{s.angle_min:+.4f}..{s.angle_max:+.4f} rad"
+        rng = f"{s.angle_min:+.4f}..{s.angle_max:+.4f} rad"
+        curve = (
+            f"command in rad, range {rng}"
+            if s.unit == "rad"
+            else f"{s.unit} {s.cmd_min:g}..{s.cmd_max:g} -> {rng}"
         )
+        lines.append(f"  servo {s.name}: output {out}: {curve}")
     lines.append(f"  mass {_num(v.mass)} kg")
     for key, src in v.sources.items():
         lines.append(f"  source {key}: {src}")
