@@ -84,7 +84,8 @@ def test_compare_bad_input(hover_mcap: Path, args: list[str], needle: str) -> No
 
 def test_compare_log_missing_signals(real_dir: Path) -> None:
     r = run_cli("compare", str(real_dir / "ulog" / "sample.ulg"), "-e", "esc,kf")
-    assert r.returncode == 2 and "thrust_cmd" in r.stderr
+    # the PX4 quad's thrusts come from actuator_outputs through its vehicle; it has no servos
+    assert r.returncode == 2 and "servo_meas" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
 
 
