@@ -103,6 +103,12 @@ class SimFormat(StrEnum):
     csv = "csv"
 
 
+class Dialect(StrEnum):
+    cubelog = "cubelog"
+    px4 = "px4"
+    ardupilot = "ardupilot"
+
+
 SIM_FORMATS = {
     "mcap": "mcap",
     "ros1": "ros1",
@@ -167,6 +173,13 @@ def simulate(
         SimFormat, typer.Option("--format", help="Log format to write.")
     ] = SimFormat.mcap,
     vehicle: VehicleOpt = None,
+    dialect: Annotated[
+        Dialect,
+        typer.Option(
+            help="cubelog: the log schema; px4 (ulog) / ardupilot (bin, tlog): what the "
+            "autopilot would log (its messages, actuator outputs and parameters)."
+        ),
+    ] = Dialect.cubelog,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
@@ -204,7 +217,12 @@ def simulate(
             return
         with progress_bar("simulating", quiet or as_json) as cb:
             result = run_sim(sc, progress=cb)
-        write_sim_log(result, out, SIM_FORMATS[fmt.value])
+        if dialect is Dialect.cubelog:
+            write_sim_log(result, out, SIM_FORMATS[fmt.value])
+        else:
+            from cubelog.sim.dialects import write_dialect_log
+
+            write_dialect_log(result, out, SIM_FORMATS[fmt.value], dialect.value)
     except CubelogError as exc:
         fail(exc.one_line())
     summary = result.summary()
@@ -271,6 +289,8 @@ def info_dict(log: Any) -> dict[str, Any]:
     """The ``cubelog info --json`` object."""
     from datetime import UTC, datetime
 
+    from cubelog.vehicle.fromlog import describe as describe_vehicle
+
     sigs = log.available_signals()
     start = log.start_ns
     return {
@@ -293,6 +313,7 @@ def info_dict(log: Any) -> dict[str, Any]:
         },
         "params": len(log.meta.params),
         "text_messages": len(log.meta.text),
+        "vehicle_from_log": describe_vehicle(log.log_vehicle),
     }
 
 
@@ -309,15 +330,27 @@ def info(
     from rich.table import Table
 
     from cubelog.replay.inputs import missing_for
-    from cubelog.vehicle.file import vehicle_for_log, vehicle_lines, vehicle_summary
+    from cubelog.vehicle.file import (
+        check_vehicle_spec,
+        vehicle_for_log,
+        vehicle_lines,
+        vehicle_summary,
+    )
 
     log = load_log(log_path, mapping, quiet or as_json)
     d = info_dict(log)
+    if vehicle is not None:
+        try:
+            check_vehicle_spec(vehicle)
+        except CubelogError as exc:
+            fail(exc.one_line())
     try:
-        veh = vehicle_for_log(log, vehicle)
-    except CubelogError as exc:
-        fail(exc.one_line())
-    d["vehicle"] = vehicle_summary(veh)
+        veh: Any = vehicle_for_log(log, vehicle)
+        no_vehicle = ""
+    except CubelogError as exc:  # an autopilot log of no multirotor: info still shows the log
+        veh, no_vehicle = None, exc.one_line()
+    d["vehicle"] = None if veh is None else vehicle_summary(veh)
+    d["no_vehicle"] = no_vehicle or None
     d["missing_for_replay"] = missing_for(log, veh)
     if as_json:
         _print_json(d)
@@ -345,7 +378,11 @@ def info(
     for n, src in d["signal_sources"].items():
         sig.add_row(n, escape(src))
     c.print(sig)
-    for line in vehicle_lines(veh):
+    own = log.log_vehicle.vehicle
+    lines = list(d["vehicle_from_log"]) if log.log_vehicle.autopilot else []
+    if veh is not None and not (own is not None and veh is own):
+        lines += ["replay uses: " + vehicle_lines(veh)[0], *vehicle_lines(veh)[1:]]
+    for line in lines:
         c.print(escape(line), highlight=False)
     if d["missing_for_replay"]:
         c.print("replay needs, missing: " + ", ".join(d["missing_for_replay"]))

@@ -19,7 +19,7 @@ from cubelog.model.params import Params
 from cubelog.replay.inputs import ReplayInputs
 from cubelog.replay.run import NO_TRUTH, ReplayResult, TruthArg, params_for_log, replay
 from cubelog.vehicle.description import Vehicle
-from cubelog.vehicle.file import replay_vehicle
+from cubelog.vehicle.file import AUTOPILOTS, replay_vehicle
 
 SERVO_SOURCES = ("measured", "model")
 DIFFERENTIATORS = ("causal", "smooth")
@@ -94,7 +94,11 @@ class ReplayOptions:
         Raises:
             ConfigError: For an unknown vehicle name or a bad vehicle file.
         """
-        return replay_vehicle(log, self.vehicle)
+        vehicle = replay_vehicle(log, self.vehicle)
+        if self.vehicle is not None and log.log_vehicle.autopilot in AUTOPILOTS:
+            # the autopilot's outputs go through the given vehicle's curves
+            log.use_vehicle(vehicle, f"from --vehicle {self.vehicle}")
+        return vehicle
 
     def inputs(self, log: FlightLog, params: Params) -> ReplayInputs:
         """The replay inputs of ``log`` with these options and the vehicle.

@@ -300,6 +300,11 @@ def build_inputs(
         return np.ascontiguousarray(vals)
 
     thrust = aligned("thrust_cmd")
+    if not np.any(thrust > 0.0):
+        raise ReplayError(
+            f"{log.path}: no thrust anywhere in the log ({inputs_sources['thrust_cmd']}): the "
+            "vehicle never flew (motors at rest or disarmed), so no CoM estimate is possible"
+        )
     if vehicle is not None and thrust.shape[1] != vehicle.n_thrusters:
         raise ReplayError(
             f"{log.path}: the log has {thrust.shape[1]} thrust columns but vehicle "

@@ -168,6 +168,8 @@ def _parse_servo(source: str, key: str, table: dict[str, Any], base: Servo) -> S
     for k, v in table.items():
         if k == "name":
             changes[k] = str(v)
+        elif k == "output":
+            changes[k] = _output(source, f"{key}.{k}", v)
         elif k == "unit":
             if v not in _SERVO_UNITS:
                 raise ConfigError(
@@ -213,6 +215,8 @@ def _parse_thruster(
             changes[k] = v
         elif k == "curve":
             changes[k] = parse_curve(source, kk, _table(source, kk, v), base.curve)
+        elif k == "output":
+            changes[k] = _output(source, kk, v)
         else:
             changes[k] = _num(source, kk, v)
     t = dataclasses.replace(base, **changes)
@@ -223,6 +227,13 @@ def _parse_thruster(
     if t.km < 0:
         raise ConfigError(source, "km must not be negative (spin gives the sign)", f"{key}.km")
     return t
+
+
+def _output(source: str, key: str, v: Any) -> int:
+    """An output column index (``output = 4``: the log's fifth actuator output drives it)."""
+    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+        raise ConfigError(source, f"expected a column index (0, 1, ...), got {v!r}", key)
+    return v
 
 
 def _inertia(source: str, v: Any) -> tuple[tuple[float, float, float], ...]:
@@ -413,7 +424,8 @@ def dumps_vehicle(vehicle: Vehicle) -> str:
     for s in vehicle.servos:
         lines.append("[[servos]]")
         for f in dataclasses.fields(Servo):
-            lines.append(f"{f.name} = {_toml_value(getattr(s, f.name))}")
+            if getattr(s, f.name) is not None:
+                lines.append(f"{f.name} = {_toml_value(getattr(s, f.name))}")
         lines.append("")
     for t in vehicle.thrusters:
         lines.append("[[thrusters]]")
@@ -452,16 +464,31 @@ def resolve_vehicle(spec: str | Path, vehicle: VehicleParams | None = None) -> V
 
 
 def vehicle_from_log(log: Any) -> Vehicle | None:
-    """The vehicle description a log carries (:data:`LOG_METADATA_KEY`), or None.
+    """The vehicle a log describes, or None (then the paper's cube is assumed).
+
+    Order: the vehicle description the log carries (:data:`LOG_METADATA_KEY`, written by the
+    simulator); else the vehicle built from its autopilot's parameters (PX4 ``CA_*``,
+    ArduPilot ``FRAME_*``/``MOT_*``, :mod:`cubelog.vehicle.fromlog`).
 
     Raises:
-        ConfigError: For a bad description in the log.
+        ConfigError: For a bad description in the log, or an autopilot log whose parameters
+            describe no multirotor (a fixed wing, a rover): one line saying why no CoM estimate
+            is possible.
     """
     rec = getattr(getattr(log, "meta", None), "metadata", {}).get(LOG_METADATA_KEY)
     if rec and "toml" in rec:
         src = f"{getattr(log, 'path', 'log')} metadata {LOG_METADATA_KEY}"
         return parse_vehicle(parse_toml(rec["toml"], src), src)
+    lv = getattr(log, "log_vehicle", None)
+    if lv is not None and lv.autopilot in AUTOPILOTS:
+        if lv.vehicle is None:
+            raise ConfigError(getattr(log, "path", "log"), lv.reason)
+        return lv.vehicle  # type: ignore[no-any-return]
     return None
+
+
+AUTOPILOTS = ("px4", "ardupilot")
+"""Autopilots whose parameters describe the vehicle (:mod:`cubelog.vehicle.fromlog`)."""
 
 
 def replay_vehicle(log: Any, spec: str | Path | None = None) -> Vehicle | None:
