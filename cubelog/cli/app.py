@@ -1,0 +1,121 @@
+"""The ``cubelog`` command line: the Typer app, its consoles, and the entry point.
+
+Only the CLI turns library errors into one-line messages and exit codes:
+0 success, 1 a check that did not pass, 2 bad input (file, format, arguments).
+Every verb lives in its own module of this package (registered on :data:`app` when
+:mod:`cubelog.cli` is imported); heavy libraries are imported inside the verb that needs them.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Annotated, NoReturn
+
+import typer
+from rich.console import Console
+
+from cubelog import __version__
+
+app = typer.Typer(
+    name="cubelog",
+    help="Flight-log analysis and offline ESC centre-of-mass estimator replay for "
+    "fully-actuated multirotors.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+err_console = Console(stderr=True)
+# Tables keep their columns when piped or captured (rich assumes 80 columns there).
+out_console = Console(width=None if sys.stdout.isatty() else 160)
+
+
+def error_line(message: str) -> None:
+    """Write ``cubelog: error: message`` as exactly one line on stderr."""
+    sys.stderr.write("cubelog: error: " + " ".join(str(message).split()) + "\n")
+    sys.stderr.flush()
+
+
+def fail(message: str, code: int = 2) -> NoReturn:
+    """Print one line to stderr and exit."""
+    error_line(message)
+    raise typer.Exit(code)
+
+
+@contextmanager
+def progress_bar(label: str, quiet: bool) -> Iterator[Callable[[int, int], None] | None]:
+    """A rich progress bar on a terminal; nothing when piped or quiet."""
+    if quiet or not sys.stderr.isatty() or os.environ.get("CUBELOG_NO_PROGRESS"):
+        yield None
+        return
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    with Progress(
+        TextColumn(label),
+        BarColumn(),
+        TextColumn("{task.percentage:>3.0f}%"),
+        TimeRemainingColumn(),
+        console=err_console,
+        transient=True,
+    ) as prog:
+        task = prog.add_task(label, total=None)
+
+        def update(done: int, total: int) -> None:
+            prog.update(task, completed=done, total=total)
+
+        yield update
+
+
+def _version(value: bool) -> None:
+    if value:
+        out_console.print(f"cubelog {__version__}", highlight=False)
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(
+    version: Annotated[
+        bool,
+        typer.Option("--version", callback=_version, is_eager=True, help="Show the version."),
+    ] = False,
+) -> None:
+    """cubelog: flight logs in, estimates and reports out."""
+
+
+def main() -> None:
+    """Console-script entry point: usage errors too are one line on stderr, exit code 2."""
+    try:  # typer >= 0.20 vendors click
+        from typer._click import exceptions as cx
+    except ImportError:  # pragma: no cover - older typer depends on click
+        from click import exceptions as cx  # type: ignore[no-redef]
+
+    exits: tuple[type[BaseException], ...] = (typer.Exit,)
+    if hasattr(cx, "Exit"):
+        exits = (*exits, cx.Exit)
+    try:
+        rc = app(prog_name="cubelog", standalone_mode=False)
+    except cx.UsageError as exc:
+        if type(exc).__name__ == "NoArgsIsHelpError":
+            sys.stdout.write(exc.format_message() if exc.ctx is None else exc.ctx.get_help())
+            sys.stdout.write("\n")
+            sys.exit(0)
+        hint = ""
+        if exc.ctx is not None:
+            hint = f" (see '{exc.ctx.command_path} --help')"
+        error_line(exc.format_message() + hint)
+        sys.exit(2)
+    except exits as exc:
+        sys.exit(getattr(exc, "exit_code", 0))
+    except cx.ClickException as exc:
+        error_line(exc.format_message())
+        sys.exit(2)
+    except typer.Abort:
+        err_console.print("cubelog: interrupted")
+        sys.exit(130)
+    except KeyboardInterrupt:
+        err_console.print("cubelog: interrupted")
+        sys.exit(130)
+    sys.exit(rc if isinstance(rc, int) else 0)

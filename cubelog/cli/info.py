@@ -1,0 +1,93 @@
+"""``cubelog info``: what a log holds (topics, rates, canonical signals, damage)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from cubelog.cli.app import app, out_console
+from cubelog.cli.options import (
+    JsonOpt,
+    MappingOpt,
+    QuietOpt,
+    load_log,
+    print_json,
+)
+
+
+def info_dict(log: Any) -> dict[str, Any]:
+    """The ``cubelog info --json`` object."""
+    from datetime import UTC, datetime
+
+    sigs = log.available_signals()
+    start = log.start_ns
+    return {
+        "path": log.path,
+        "format": log.format,
+        "duration_s": round(log.duration_s, 6),
+        "start_time": None
+        if start is None
+        else datetime.fromtimestamp(start * 1e-9, UTC).isoformat().replace("+00:00", "Z"),
+        "topics": [s.as_dict() for s in log.topic_stats()],
+        "signals": list(sigs),
+        "signal_sources": {n: s.source for n, s in sigs.items()},
+        "missing_for_replay": log.missing_for_replay(),
+        "warnings": list(log.damage.warnings),
+        "damage": {
+            "bad_frames": log.damage.bad_frames,
+            "bytes_skipped": log.damage.bytes_skipped,
+            "truncated": log.damage.truncated,
+            "time_outliers": dict(log.damage.time_outliers),
+        },
+        "params": len(log.meta.params),
+        "text_messages": len(log.meta.text),
+    }
+
+
+@app.command()
+def info(
+    log_path: Annotated[Path, typer.Argument(metavar="LOG", help="Log file or bag folder.")],
+    mapping: MappingOpt = None,
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
+) -> None:
+    """Show what a log holds: topics, rates, canonical signals, what replay lacks, damage."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    log = load_log(log_path, mapping, quiet or as_json)
+    d = info_dict(log)
+    if as_json:
+        print_json(d)
+        return
+    c = out_console
+    c.print(
+        f"[bold]{escape(d['path'])}[/bold]  format {d['format']}, "
+        f"{d['duration_s']:.3f} s, start {d['start_time'] or 'unknown (boot time only)'}"
+    )
+    table = Table(title="topics", title_justify="left")
+    for col in ("topic", "type", "count", "rate Hz", "span s"):
+        table.add_column(col, justify="right" if col in ("count", "rate Hz") else "left")
+    for s in log.topic_stats():
+        table.add_row(
+            escape(s.name),
+            escape(s.type),
+            str(s.count),
+            f"{s.rate_hz:.1f}",
+            f"{s.start_s:.2f}-{s.end_s:.2f}",
+        )
+    c.print(table)
+    sig = Table(title="canonical signals", title_justify="left")
+    sig.add_column("signal")
+    sig.add_column("from")
+    for n, src in d["signal_sources"].items():
+        sig.add_row(n, escape(src))
+    c.print(sig)
+    if d["missing_for_replay"]:
+        c.print("replay needs, missing: " + ", ".join(d["missing_for_replay"]))
+    else:
+        c.print("replay: every input is present")
+    for w in d["warnings"]:
+        c.print(f"[yellow]warning:[/yellow] {escape(' '.join(w.split()))}")
