@@ -10,6 +10,7 @@ $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e '.[dev]'
+	$(BIN)/python -m cubelog.precompile  # numba's compile cache, so the first command is warm
 	touch $@
 
 venv: $(VENV)/.installed
@@ -42,7 +43,8 @@ bench: venv
 	$(BIN)/python benchmarks/bench_report.py
 
 ## clean: outputs, tool caches and numba's compile cache (numba does not notice edits in
-## functions a cached kernel calls from another module: clean after changing cubelog/model)
+## functions a cached kernel calls from another module: clean after changing cubelog/model;
+## `.venv/bin/python -m cubelog.precompile` builds the cache again)
 clean:
 	rm -rf $(OUT) .pytest_cache .mypy_cache
 	find cubelog -name '*.nbi' -delete -o -name '*.nbc' -delete

@@ -1,7 +1,7 @@
 """Replay speed: the ESC kernel rate, a per-sample Python baseline, and `cubelog replay` end to end.
 
-Prints a table, then one JSON line last with ``esc_samples_per_s``, ``speedup_vs_python`` and
-``replay_10min_s``.
+Prints a table, then one JSON line last with ``esc_samples_per_s``, ``speedup_vs_python``,
+``replay_10min_s``, ``replay_demo_s``, ``info_demo_s`` and ``first_run_extra_s``.
 
 - kernel: :func:`cubelog.model.esc.esc_run` over the inputs of a 10-minute 1 kHz synthetic log
   (600k samples), warm, one core.
@@ -10,12 +10,21 @@ Prints a table, then one JSON line last with ``esc_samples_per_s``, ``speedup_vs
 - end to end: ``cubelog replay LOG`` on that log (an MCAP of ~4 M messages) in a fresh process
   with a warm compile cache, as a user runs it.
 - sweep: ``cubelog replay LOG --sweep`` of 27 combinations against one replay, on hover-com.
+- demo: ``cubelog replay`` of the 150 s hover-com log in a new process, warm compile cache (best
+  of 3), beside ``cubelog info`` of the same log and ``python -c "import numba"`` (the floor any
+  command that runs a kernel pays), measured alike in the same run.
+- first run: simulate + replay + compare (the ``make demo`` commands) with an empty numba cache
+  (``NUMBA_CACHE_DIR`` pointed at a new folder, as a fresh install has), against the same three
+  commands run again with that cache warm. ``first_run_extra_s`` is the difference after the
+  install step that builds the cache (``python -m cubelog.precompile``, run by ``make venv``;
+  its own time is ``precompile_s``), ``first_run_extra_no_precompile_s`` the difference without.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -23,6 +32,39 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+
+def _timed(cmd: list[str], env: dict[str, str] | None = None) -> float:
+    """Wall time of one command in a new process (it must succeed)."""
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, capture_output=True, env=env)
+    return time.perf_counter() - t0
+
+
+def _best(cmd: list[str], n: int = 3) -> float:
+    """Best of ``n`` warm runs (after one run that warms the caches)."""
+    _timed(cmd)
+    return min(_timed(cmd) for _ in range(n))
+
+
+def _first_run(tmp: Path, precompile: bool) -> tuple[float, list[float], list[float]]:
+    """The ``make demo`` simulate, replay and compare with an empty compile cache (after
+    ``python -m cubelog.precompile``, the install step of ``make venv``, when ``precompile``),
+    then again warm. Returns the precompile time (0 without it), the first and the warm times."""
+    cache = tmp / f"numba-cache-{int(precompile)}"
+    shutil.rmtree(cache, ignore_errors=True)
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
+    log = tmp / "first.mcap"
+    cli = [sys.executable, "-m", "cubelog.cli"]
+    cmds = [
+        [*cli, "simulate", "--scenario", "hover-com", "--seed", "1", "--out", str(log), "-q"],
+        [*cli, "replay", str(log), "--check", "-q"],
+        [*cli, "compare", str(log), "--estimators", "esc,kf,ekf,batch", "-q"],
+    ]
+    pre = _timed([sys.executable, "-m", "cubelog.precompile"], env) if precompile else 0.0
+    first = [_timed(c, env) for c in cmds]
+    warm = [_timed(c, env) for c in cmds]
+    return pre, first, warm
 
 
 def main() -> None:
@@ -132,6 +174,14 @@ def main() -> None:
         subprocess.run(sweep_cmd, check=True, capture_output=True)
         sweep_s = time.perf_counter() - t0
 
+        replay_demo = _best(single_cmd)
+        info_demo = _best([sys.executable, "-m", "cubelog.cli", "info", str(h), "--quiet"])
+        numba_floor = _best([sys.executable, "-c", "import numba"])
+        _, cold, warm_c = _first_run(Path(tmp), precompile=False)
+        pre_s, first, warm = _first_run(Path(tmp), precompile=True)
+        extra_cold = sum(cold) - sum(warm_c)
+        extra = sum(first) - sum(warm)
+
     print(f"{'path':<52}{'samples/s':>14}")
     print(f"{'ESC kernel (numba, 600k samples, best of 5)':<52}{rate:>14,.0f}")
     print(f"{'per-sample Python (same code, 20k samples)':<52}{py_rate:>14,.0f}")
@@ -142,6 +192,24 @@ def main() -> None:
         f"({sweep_s / single_s:.2f}x)"
     )
     print(
+        f"hover-com (150 s), new process, warm cache: replay {replay_demo:.2f} s, "
+        f"info {info_demo:.2f} s, python -c 'import numba' {numba_floor:.2f} s"
+    )
+    print(
+        "first run, empty compile cache (simulate, replay, compare): "
+        + ", ".join(f"{c:.2f}" for c in cold)
+        + " s; warm: "
+        + ", ".join(f"{w:.2f}" for w in warm_c)
+        + f" s; extra {extra_cold:.2f} s"
+    )
+    print(
+        f"first run after install (python -m cubelog.precompile, {pre_s:.1f} s): "
+        + ", ".join(f"{c:.2f}" for c in first)
+        + " s; warm: "
+        + ", ".join(f"{w:.2f}" for w in warm)
+        + f" s; extra {extra:.2f} s"
+    )
+    print(
         json.dumps(
             {
                 "esc_samples_per_s": round(rate),
@@ -149,6 +217,12 @@ def main() -> None:
                 "speedup_vs_python": round(rate / py_rate, 1),
                 "replay_10min_s": round(e2e, 2),
                 "sweep27_over_single": round(sweep_s / single_s, 2),
+                "replay_demo_s": round(replay_demo, 2),
+                "info_demo_s": round(info_demo, 2),
+                "import_numba_s": round(numba_floor, 2),
+                "first_run_extra_s": round(extra, 2),
+                "first_run_extra_no_precompile_s": round(extra_cold, 2),
+                "precompile_s": round(pre_s, 2),
             }
         )
     )

@@ -1,0 +1,88 @@
+"""Build numba's compile cache once, at install, so that the first command a user runs is warm.
+
+``python -m cubelog.precompile`` (run by ``make venv`` after ``pip install``) flies a short
+hover-com, writes it as MCAP, reads it back, replays it with ``--check`` and compares every
+estimator on it: the same library calls as ``cubelog simulate``, ``replay`` and ``compare``, so
+every kernel those commands run is compiled for the argument types they pass, and stored where
+numba caches (next to the sources; in a user cache folder when site-packages is read-only; in
+``NUMBA_CACHE_DIR`` when that is set). Without it nothing breaks: the first command compiles what
+it needs and caches it the same way.
+
+This module sits above every layer (like :mod:`cubelog.api`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+PRECOMPILE_DURATION_S = 40.0
+"""Long enough that every estimator runs its kernels (the ESC dithers from 5 s, the interval
+estimators need 20 s of dither), short enough that the run is mostly compiling."""
+
+
+def precompile(duration: float = PRECOMPILE_DURATION_S) -> dict[str, float]:
+    """Run simulate, replay and compare once on a short flight, compiling (or loading) every
+    kernel they use.
+
+    Args:
+        duration: Flight time of the throwaway log, s.
+
+    Returns:
+        Wall time of each step, s (``simulate``, ``replay``, ``compare``).
+
+    Raises:
+        CubelogError: When a step fails (as the commands would).
+    """
+    from cubelog.compare.options import ReplayOptions
+    from cubelog.log.flightlog import load_for_replay
+    from cubelog.replay import build_inputs
+    from cubelog.replay.registry import ESTIMATORS
+    from cubelog.sim.logs import write_sim_log
+    from cubelog.sim.scenario import builtin
+    from cubelog.sim.simulate import simulate
+
+    times: dict[str, float] = {}
+    with tempfile.TemporaryDirectory(prefix="cubelog-precompile-") as tmp:
+        path = Path(tmp) / "precompile.mcap"
+        t0 = time.perf_counter()
+        sc = dataclasses.replace(builtin("hover-com", "on"), duration=duration)
+        sc.validate()
+        write_sim_log(simulate(sc), path, "mcap")
+        times["simulate"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        opts = ReplayOptions()
+        log = load_for_replay(path)
+        params, origin = opts.params_for(log)
+        inputs = build_inputs(log, params, servo=opts.servo, differentiator=opts.differentiator)
+        opts.replay(log, "esc", True, (params, origin), inputs)
+        times["replay"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        opts.compare(log, list(ESTIMATORS))
+        times["compare"] = time.perf_counter() - t0
+    return times
+
+
+def main() -> None:
+    """``python -m cubelog.precompile``: one line on stdout; a failure is one line on stderr."""
+    from cubelog.errors import CubelogError
+
+    t0 = time.perf_counter()
+    try:
+        times = precompile()
+    except CubelogError as exc:
+        sys.stderr.write(f"cubelog: error: precompile: {exc.one_line()}\n")
+        sys.exit(2)
+    steps = ", ".join(f"{k} {v:.1f} s" for k, v in times.items())
+    sys.stdout.write(
+        f"cubelog: compiled kernels cached in {time.perf_counter() - t0:.1f} s ({steps})\n"
+    )
+
+
+if __name__ == "__main__":
+    main()
