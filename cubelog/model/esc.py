@@ -134,6 +134,30 @@ def geometry_terms_all(
     return tg, fo
 
 
+@njit(cache=True, inline="always")
+def _lowpass(state: float, x: float, gain: float) -> float:
+    """One step of a first-order low-pass: state + gain (x - state)."""
+    return state + gain * (x - state)
+
+
+@njit(cache=True, inline="always")
+def _cross(
+    a0: float, a1: float, a2: float, b0: float, b1: float, b2: float
+) -> tuple[float, float, float]:
+    """a x b of two 3-vectors given by components."""
+    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+
+
+@njit(cache=True, inline="always")
+def _bandpass(
+    x: float, b0: float, a1: float, a2: float, za: float, zb: float
+) -> tuple[float, float, float]:
+    """One step of the RBJ band-pass biquad, DF-II transposed with b1 = 0, b2 = -b0:
+    (output, new za, new zb)."""
+    y = b0 * x + za
+    return y, -a1 * y + zb, -b0 * x - a2 * y
+
+
 @njit(cache=True)
 def esc_run(
     s: FloatArray,
@@ -152,8 +176,12 @@ def esc_run(
 ) -> None:
     """Advance the estimator over N samples (the onboard loop calls it with N = 1).
 
-    The state lives in local variables during the loop (no allocation, no aliasing), and is
-    written back to ``s`` at the end.
+    The state lives in local scalar variables during the loop (no allocation, no aliasing), and
+    is written back to ``s`` at the end. The per-channel steps are small helpers (:func:`_lowpass`,
+    :func:`_cross`, :func:`_bandpass`) that numba inlines: the same operations in the same order,
+    so the same bits, at the same speed (``benchmarks/bench_replay.py``, ESC kernel). The three
+    channels stay three scalar calls rather than a loop over (3,) arrays, so that the state stays
+    in local variables as above.
 
     Args:
         s: State vector (see ``S_*``), updated in place; ``s[0:3]`` is p_hat.
@@ -199,9 +227,10 @@ def esc_run(
         f1 = force[k, 1]
         f2 = force[k, 2]
         # T_bar = T_geom - p_hat x F
-        tb0 = tgeom[k, 0] - (py * f2 - pz * f1)
-        tb1 = tgeom[k, 1] - (pz * f0 - px * f2)
-        tb2 = tgeom[k, 2] - (px * f1 - py * f0)
+        c0, c1, c2 = _cross(px, py, pz, f0, f1, f2)
+        tb0 = tgeom[k, 0] - c0
+        tb1 = tgeom[k, 1] - c1
+        tb2 = tgeom[k, 2] - c2
         gx = gyro[k, 0]
         gy = gyro[k, 1]
         gz = gyro[k, 2]
@@ -216,34 +245,25 @@ def esc_run(
             r1 = (gy - g1p) * inv_dt
             r2 = (gz - g2p) * inv_dt
         g0p, g1p, g2p = gx, gy, gz
-        w0 += alpha * (r0 - w0)
-        w1 += alpha * (r1 - w1)
-        w2 += alpha * (r2 - w2)
-        tf0 += alpha * (tb0 - tf0)
-        tf1 += alpha * (tb1 - tf1)
-        tf2 += alpha * (tb2 - tf2)
+        w0 = _lowpass(w0, r0, alpha)
+        w1 = _lowpass(w1, r1, alpha)
+        w2 = _lowpass(w2, r2, alpha)
+        tf0 = _lowpass(tf0, tb0, alpha)
+        tf1 = _lowpass(tf1, tb1, alpha)
+        tf2 = _lowpass(tf2, tb2, alpha)
         d0 = jx * w0 - tf0
         d1 = jy * w1 - tf1
         d2 = jz * w2 - tf2
-        # K (Eq. 15), band-pass (DF-II transposed, b1 = 0, b2 = -b0), demodulation, low-pass.
-        x0 = d1
-        x1 = -d0
-        x2 = d0 if k3pos else -d1
-        y0 = bb0 * x0 + za0
-        za0 = -aa0 * y0 + zb0
-        zb0 = -bb0 * x0 - ab0 * y0
-        y1 = bb1 * x1 + za1
-        za1 = -aa1 * y1 + zb1
-        zb1 = -bb1 * x1 - ab1 * y1
-        y2 = bb2 * x2 + za2
-        za2 = -aa2 * y2 + zb2
-        zb2 = -bb2 * x2 - ab2 * y2
+        # K (Eq. 15), band-pass, demodulation, low-pass.
+        y0, za0, zb0 = _bandpass(d1, bb0, aa0, ab0, za0, zb0)
+        y1, za1, zb1 = _bandpass(-d0, bb1, aa1, ab1, za1, zb1)
+        y2, za2, zb2 = _bandpass(d0 if k3pos else -d1, bb2, aa2, ab2, za2, zb2)
         gm0 = y0 * d[k, 2]
         gm1 = y1 * d[k, 2]
         gm2 = y2 * d[k, 0]
-        v0 += be0 * (gm0 - v0)
-        v1 += be1 * (gm1 - v1)
-        v2 += be2 * (gm2 - v2)
+        v0 = _lowpass(v0, gm0, be0)
+        v1 = _lowpass(v1, gm1, be1)
+        v2 = _lowpass(v2, gm2, be2)
         if active[k]:
             px += k0g * v0
             py += k1g * v1

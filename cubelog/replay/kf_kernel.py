@@ -20,6 +20,16 @@ from numba import njit
 FloatArray = npt.NDArray[np.float64]
 
 
+@njit(cache=True, inline="always")
+def _lowpass(state: float, x: float, gain: float) -> float:
+    """One step of a first-order low-pass: state + gain (x - state).
+
+    The same as :func:`cubelog.model.esc._lowpass`, kept here: numba's cache does not notice an
+    edit to a function a cached kernel calls from another module.
+    """
+    return state + gain * (x - state)
+
+
 @njit(cache=True)
 def lowpass_measurements(
     gyro: FloatArray,
@@ -76,15 +86,15 @@ def lowpass_measurements(
         p0 = gyro[k, 0]
         p1 = gyro[k, 1]
         p2 = gyro[k, 2]
-        d0 += alpha * (r0 - d0)
-        d1 += alpha * (r1 - d1)
-        d2 += alpha * (r2 - d2)
-        t0 += alpha * (tgeom[k, 0] - t0)
-        t1 += alpha * (tgeom[k, 1] - t1)
-        t2 += alpha * (tgeom[k, 2] - t2)
-        f0 += alpha * (force[k, 0] - f0)
-        f1 += alpha * (force[k, 1] - f1)
-        f2 += alpha * (force[k, 2] - f2)
+        d0 = _lowpass(d0, r0, alpha)
+        d1 = _lowpass(d1, r1, alpha)
+        d2 = _lowpass(d2, r2, alpha)
+        t0 = _lowpass(t0, tgeom[k, 0], alpha)
+        t1 = _lowpass(t1, tgeom[k, 1], alpha)
+        t2 = _lowpass(t2, tgeom[k, 2], alpha)
+        f0 = _lowpass(f0, force[k, 0], alpha)
+        f1 = _lowpass(f1, force[k, 1], alpha)
+        f2 = _lowpass(f2, force[k, 2], alpha)
         dw_out[k, 0] = d0
         dw_out[k, 1] = d1
         dw_out[k, 2] = d2
@@ -110,6 +120,13 @@ def kf_run(
     innov_out: FloatArray,
 ) -> None:
     """The 3-state CoM Kalman filter over N samples, hand unrolled.
+
+    Why unrolled, not helpers: every line computes a different entry of a 3x3 product with the
+    skew matrix [F]x, using the symmetry of P and S to skip the mirrored half (6 of 9 entries of
+    P, S and S^-1). A helper that numba inlines would take and return 9-tuples per product, and
+    the symmetric ones would need their own variants, so it would not make the kernel shorter;
+    a helper on (3, 3) arrays would allocate or store through memory at every sample, which the
+    kernel avoids by design. :func:`lkf_run` is the general (array) form of the same filter.
 
     Per sample: predict P += diag(q) (random walk, x unchanged); H = [F]x (so H p = F x p);
     e = y - H x; S = H P H' + diag(r); K = P H' S^-1; x += K e;
