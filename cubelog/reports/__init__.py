@@ -18,20 +18,16 @@ or, from files (what ``cubelog report LOG|RESULT... -o OUT`` does)::
 from __future__ import annotations
 
 from cubelog.reports.build import build_report, check_suffix
-from cubelog.reports.data import (
-    ReportData,
-    ReportError,
-    collect,
-    load_inputs,
-    report_from_paths,
-    table_kind,
-)
+from cubelog.reports.data import ReportError, ReportParts, table_kind
+from cubelog.reports.gather import collect, load_inputs, report_from_paths
 from cubelog.reports.notebook import log_html, plot_log, plot_replay, replay_html
+from cubelog.reports.report import ReportData
 from cubelog.reports.spec import envelope
 
 __all__ = [
     "ReportData",
     "ReportError",
+    "ReportParts",
     "build_report",
     "check_suffix",
     "collect",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from cubelog.reports.data import ReportData, ReportError
+from cubelog.reports.data import ReportError, ReportParts
 
 FORMATS = {".html": "html", ".htm": "html", ".pdf": "pdf"}
 
@@ -22,7 +22,7 @@ def check_suffix(out: str | Path) -> str:
     return FORMATS[suffix]
 
 
-def build_report(data: ReportData, out: str | Path) -> Path:
+def build_report(data: ReportParts, out: str | Path) -> Path:
     """Write a report of ``data``: HTML for ``.html``, PDF for ``.pdf``.
 
     The HTML report is one self-contained file (plotly's JavaScript inlined, interactive zoom,
@@ -30,7 +30,8 @@ def build_report(data: ReportData, out: str | Path) -> Path:
     graphics, a contents page and page numbers.
 
     Args:
-        data: What to show (see :class:`ReportData`; :func:`collect` fills it from a log).
+        data: What to show (see :class:`~cubelog.reports.data.ReportParts`;
+            :func:`~cubelog.reports.gather.collect` fills it from a log).
         out: Output path; its suffix picks the format.
 
     Returns:

@@ -45,7 +45,7 @@ def build_flight_report(item: tuple[str, str, tuple[str, ...]]) -> str:
         The output path, or ``error: <one line>`` when the report could not be built.
     """
     from cubelog.errors import CubelogError
-    from cubelog.reports.data import report_from_paths
+    from cubelog.reports.gather import report_from_paths
 
     path, out, names = item
     Path(out).parent.mkdir(parents=True, exist_ok=True)

@@ -42,7 +42,7 @@ def _kv_table(rows: Iterable[tuple[str, Any]]) -> str:
 def log_html(log: FlightLog) -> str:
     """A small HTML summary of a log: file, format, duration, start, topics (count and rate),
     signals found, whether replay is possible and the reader's warnings."""
-    from cubelog.reports.content import fmt_start, replay_missing_text
+    from cubelog.reports.sections.formatting import fmt_start, replay_missing_text
 
     stats = log.topic_stats()
     missing = log.missing_for_replay()
@@ -84,7 +84,7 @@ def log_html(log: FlightLog) -> str:
 
 
 def _mm(v: Sequence[Any] | None) -> str:
-    from cubelog.reports.content import fmt_vec_mm
+    from cubelog.reports.sections.formatting import fmt_vec_mm
 
     return fmt_vec_mm(v) + " mm" if v is not None else "–"
 
@@ -92,7 +92,7 @@ def _mm(v: Sequence[Any] | None) -> str:
 def replay_html(result: ReplayResult) -> str:
     """A small HTML summary of a replay: estimator, CoM estimate, truth, error, convergence,
     samples and warnings."""
-    from cubelog.reports.content import fmt
+    from cubelog.reports.sections.formatting import fmt
 
     s = result.summary
     err = s.get("error_mm")
@@ -176,8 +176,8 @@ def plot_log(log: FlightLog, ax: Axes | None = None) -> Figure:
     Returns:
         The figure drawn into.
     """
-    from cubelog.reports.content import flight_figures
     from cubelog.reports.pdf import draw_panel
+    from cubelog.reports.sections.flight import flight_figures
 
     figs = flight_figures(log, _params(log))
     panels: list[Panel] = []
@@ -208,13 +208,13 @@ def plot_replays(results: Sequence[ReplayResult], title: str = "") -> Figure:
     """Plot several replays' CoM estimates (mm) on x, y and z: their 95 % intervals when the
     traces have them, the truth when known, the convergence times in the legend, each axis
     from when it is observable (the report's figure, see
-    :func:`cubelog.reports.content.com_figure`).
+    :func:`cubelog.reports.sections.com.com_figure`).
 
     Returns:
         The new figure.
     """
-    from cubelog.reports.content import com_figure
     from cubelog.reports.pdf import draw_panel
+    from cubelog.reports.sections.com import com_figure
 
     spec = com_figure(list(results))
     fig, axes = _new_figure(3, 7.0)
@@ -235,8 +235,8 @@ def plot_replay(result: ReplayResult, ax: Axes | None = None) -> Figure:
     Returns:
         The figure drawn into.
     """
-    from cubelog.reports.content import com_figure
     from cubelog.reports.pdf import draw_panel
+    from cubelog.reports.sections.com import com_figure
 
     spec = com_figure([result])
     for p in spec.panels:

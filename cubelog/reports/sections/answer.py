@@ -3,13 +3,11 @@ when it converged, its warnings) and which estimator is recommended and why."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from cubelog.reports.content import SECTION_TITLES, fmt_vec_mm
+from cubelog.reports.data import ReportParts
+from cubelog.reports.sections.formatting import SECTION_TITLES, fmt_vec_mm
 from cubelog.reports.spec import Section, Table, Text
-
-if TYPE_CHECKING:
-    from cubelog.reports.data import ReportData
 
 
 def _pm(v: Any, ci: Any) -> str:
@@ -20,7 +18,7 @@ def _pm(v: Any, ci: Any) -> str:
     return out if ci is None else f"{out} ± {float(ci):.2f}"
 
 
-def answer_section(data: ReportData) -> Section | None:
+def answer_section(data: ReportParts) -> Section | None:
     """The first page: per estimator, the CoM with its interval, whether and when it converged,
     its warnings, and which estimator is recommended and why."""
     from cubelog.replay.registry import RECOMMENDED
