@@ -1,13 +1,22 @@
 """Report size and speed on a long synthetic log (default: hover-com flown for one hour).
 
 Prints a table, then one JSON line last, e.g.
-``{"log_duration_s": 3600.0, "html_bytes": 6603487, "html_s": 4.1, ...}``.
+``{"log_duration_s": 3600.0, "end_to_end_html_s": 11.8, "load_s": 6.1, ...}``.
 
-- ``html_s`` / ``pdf_s``: :func:`cubelog.reports.build_report` on a loaded and replayed log
-  (the report itself: signals, min/max downsampling, figures, file). Targets: the HTML of a
-  1-hour log at most 10 MB, made in at most 30 s.
-- ``load_s``, ``collect_s``: reading the log and replaying it (ESC and allocation), for the
-  end-to-end time of ``cubelog report LOG -o OUT`` (``end_to_end_html_s``).
+- ``end_to_end_html_s``: what ``cubelog report LOG -o OUT.html`` waits for, in one process with
+  a warm compile cache: ``load_s`` (reading the log, every topic) + ``collect_s`` (the replays:
+  ESC and allocation) + ``html_s`` (the report itself). Target: at most 12 s for the 1-hour,
+  1.2 GB MCAP.
+- ``collect_s`` in parts: ``collect_signals_s`` (the canonical signals replay reads, built
+  from the topics), ``collect_inputs_s`` (aligned on the gyro clock), ``collect_replay_esc_s``
+  (the estimator and its summary) and ``collect_allocation_s`` (the allocation rerun).
+- ``html_s`` in parts: ``document_s`` (sections, tables and the downsampled figures) and
+  ``html_write_s`` (plotly figures and the page); ``pdf_s`` likewise for the PDF. Targets of
+  the HTML itself: at most 10 MB, made in at most 30 s.
+- Baseline, measured in the same run, warm: the machine's floor for this log,
+  ``floor_read_s`` (reading the file's bytes, from the page cache) and ``floor_pass_s`` (one
+  numpy pass over every decoded column, what any work on every sample costs at least), and
+  ``end_to_end_over_floor`` (``end_to_end_html_s`` over their sum).
 
 Usage: ``python benchmarks/bench_report.py [--log LOG] [--duration S] [--no-pdf] [--keep DIR]``.
 """
@@ -21,9 +30,14 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from cubelog.log.flightlog import FlightLog
 
 HTML_MAX_BYTES = 10_000_000
 HTML_MAX_S = 30.0
+END_TO_END_MAX_S = 12.0
 
 
 def make_log(path: Path, duration: float) -> float:
@@ -38,6 +52,34 @@ def make_log(path: Path, duration: float) -> float:
     return time.perf_counter() - t0
 
 
+def floor_read(path: Path) -> float:
+    """Seconds to read every byte of ``path`` (a file, or the files of a folder), warm."""
+    files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
+    buf = bytearray(1 << 24)
+    view = memoryview(buf)
+    t0 = time.perf_counter()
+    for f in files:
+        with f.open("rb", buffering=0) as fh:
+            while fh.readinto(view):
+                pass
+    return time.perf_counter() - t0
+
+
+def floor_pass(log: FlightLog) -> float:
+    """Seconds for one numpy pass (a sum) over every decoded column and timestamp array."""
+    import numpy as np
+
+    arrays = []
+    for topic in log.topics.values():
+        arrays.append(topic.time_ns)
+        arrays.extend(np.asarray(topic.columns[c]) for c in topic.columns)
+    t0 = time.perf_counter()
+    for a in arrays:
+        if a.dtype.kind in "iuf":
+            a.sum()
+    return time.perf_counter() - t0
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--log", type=Path, help="an existing log (default: simulate one)")
@@ -47,7 +89,10 @@ def main() -> None:
     args = ap.parse_args()
 
     from cubelog.log import load
-    from cubelog.reports import build_report, collect
+    from cubelog.reports import collect
+    from cubelog.reports.content import build_document
+    from cubelog.reports.html import write_html
+    from cubelog.reports.pdf import write_pdf
 
     with tempfile.TemporaryDirectory() as tmp:
         out_dir = args.keep or Path(tmp)
@@ -58,22 +103,34 @@ def main() -> None:
             log_path = out_dir / f"hover-{args.duration:g}s.mcap"
             if not log_path.exists():
                 sim_s = make_log(log_path, args.duration)
+        floor_read(log_path)  # into the page cache, as for the load below
         t0 = time.perf_counter()
         log = load(log_path)
         load_s = time.perf_counter() - t0
+        parts: dict[str, float] = {}
         t0 = time.perf_counter()
-        data = collect(log)
+        data = collect(log, timings=parts)
         collect_s = time.perf_counter() - t0
+        # build_report's work, in its two steps
         t0 = time.perf_counter()
-        html = build_report(data, out_dir / "report.html")
-        html_s = time.perf_counter() - t0
+        doc = build_document(data)
+        document_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        html = write_html(doc, out_dir / "report.html")
+        html_write_s = time.perf_counter() - t0
+        html_s = document_s + html_write_s
         html_bytes = html.stat().st_size
-        pdf_s = pdf_bytes = None
+        pdf_s = pdf_bytes = pdf_document_s = None
         if not args.no_pdf:
             t0 = time.perf_counter()
-            pdf = build_report(data, out_dir / "report.pdf")
+            pdf_doc = build_document(data)
+            pdf_document_s = time.perf_counter() - t0
+            pdf = write_pdf(pdf_doc, out_dir / "report.pdf")
             pdf_s = time.perf_counter() - t0
             pdf_bytes = pdf.stat().st_size
+        read_s = min(floor_read(log_path) for _ in range(2))
+        pass_s = min(floor_pass(log) for _ in range(2))
+        end_to_end = load_s + collect_s + html_s
         result = {
             "log": str(log_path),
             "log_duration_s": round(log.duration_s, 3),
@@ -81,26 +138,45 @@ def main() -> None:
             "simulate_s": None if sim_s is None else round(sim_s, 2),
             "load_s": round(load_s, 2),
             "collect_s": round(collect_s, 2),
+            **{f"collect_{k}": round(v, 2) for k, v in parts.items()},
+            "document_s": round(document_s, 2),
+            "html_write_s": round(html_write_s, 2),
             "html_s": round(html_s, 2),
             "html_bytes": html_bytes,
             "pdf_s": None if pdf_s is None else round(pdf_s, 2),
+            "pdf_document_s": None if pdf_document_s is None else round(pdf_document_s, 2),
             "pdf_bytes": pdf_bytes,
-            "end_to_end_html_s": round(load_s + collect_s + html_s, 2),
+            "end_to_end_html_s": round(end_to_end, 2),
+            "floor_read_s": round(read_s, 3),
+            "floor_pass_s": round(pass_s, 3),
+            "end_to_end_over_floor": round(end_to_end / max(read_s + pass_s, 1e-9), 1),
+            "end_to_end_within_target": end_to_end <= END_TO_END_MAX_S,
             "html_within_target": html_bytes <= HTML_MAX_BYTES and html_s <= HTML_MAX_S,
         }
-    print(f"{'step':<34}{'value':>14}")
-    print(f"{'log duration (s)':<34}{result['log_duration_s']:>14}")
+    rows: list[tuple[str, object]] = [("log duration (s)", result["log_duration_s"])]
     if sim_s is not None:
-        print(f"{'simulate + write (s)':<34}{sim_s:>14.2f}")
-    print(f"{'load (s)':<34}{load_s:>14.2f}")
-    print(f"{'replay esc + allocation (s)':<34}{collect_s:>14.2f}")
-    print(f"{'HTML report (s)':<34}{html_s:>14.2f}")
-    print(f"{'HTML size (MB)':<34}{html_bytes / 1e6:>14.2f}")
+        rows.append(("simulate + write (s)", f"{sim_s:.2f}"))
+    rows.append(("load (s)", f"{load_s:.2f}"))
+    rows.append(("collect: replay esc + allocation (s)", f"{collect_s:.2f}"))
+    rows += [(f"  {k.removesuffix('_s')} (s)", f"{v:.2f}") for k, v in parts.items()]
+    rows.append(("HTML report (s)", f"{html_s:.2f}"))
+    rows.append(("  document (s)", f"{document_s:.2f}"))
+    rows.append(("  plotly figures + page (s)", f"{html_write_s:.2f}"))
+    rows.append(("HTML size (MB)", f"{html_bytes / 1e6:.2f}"))
     if pdf_s is not None and pdf_bytes is not None:
-        print(f"{'PDF report (s)':<34}{pdf_s:>14.2f}")
-        print(f"{'PDF size (MB)':<34}{pdf_bytes / 1e6:>14.2f}")
+        rows.append(("PDF report (s)", f"{pdf_s:.2f}"))
+        rows.append(("PDF size (MB)", f"{pdf_bytes / 1e6:.2f}"))
+    rows.append(("end to end, HTML (s)", f"{end_to_end:.2f}"))
+    rows.append(("baseline: read the file's bytes (s)", f"{read_s:.3f}"))
+    rows.append(("baseline: one pass over the arrays (s)", f"{pass_s:.3f}"))
+    rows.append(("end to end over the baseline", result["end_to_end_over_floor"]))
+    print(f"{'step':<42}{'value':>12}")
+    for name, value in rows:
+        print(f"{name:<42}{value!s:>12}")
     print(
-        f"target (HTML <= {HTML_MAX_BYTES / 1e6:g} MB in <= {HTML_MAX_S:g} s): "
+        f"target (end to end <= {END_TO_END_MAX_S:g} s): "
+        + ("met" if result["end_to_end_within_target"] else "NOT met")
+        + f"; (HTML <= {HTML_MAX_BYTES / 1e6:g} MB in <= {HTML_MAX_S:g} s): "
         + ("met" if result["html_within_target"] else "NOT met")
     )
     sys.stdout.write(json.dumps(result) + "\n")

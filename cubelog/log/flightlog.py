@@ -267,6 +267,15 @@ def interpolate(
     return out
 
 
+def _same_clock(t_src: npt.NDArray[np.int64], t: npt.NDArray[np.int64]) -> bool:
+    """Whether ``t`` is ``t_src`` and strictly increasing (then holding is the identity)."""
+    if len(t_src) != len(t) or len(t) == 0:
+        return False
+    if t_src is not t and not np.array_equal(t_src, t):
+        return False
+    return bool(np.all(t[1:] > t[:-1]))
+
+
 def hold(
     t_src: npt.NDArray[np.int64], v: FloatArray, t: npt.NDArray[np.int64]
 ) -> tuple[FloatArray, npt.NDArray[np.int64]]:
@@ -275,6 +284,8 @@ def hold(
     Returns:
         (values (len(t), k), age in ns of the held sample at each t; negative before the first).
     """
+    if _same_clock(t_src, t):  # each sample itself, without the search
+        return v.copy(), np.zeros(len(t), dtype=np.result_type(t, t_src))
     idx = np.searchsorted(t_src, t, side="right") - 1
     idx0 = np.clip(idx, 0, len(t_src) - 1)
     return v[idx0], t - t_src[idx0]

@@ -324,6 +324,23 @@ def _candidates(src: Source, topics: dict[str, Topic]) -> Iterable[Topic]:
                 yield topics[name]
 
 
+def _columns(topic: Topic, src: Source, mask: npt.NDArray[np.bool_] | None) -> FloatArray:
+    """(rows, fields) float64 of the source's fields times its scale plus its offset, written
+    in place (a scale of 1 is skipped: the same numbers; the offset is always added, which
+    turns -0.0 into 0.0 as ``x * scale + offset`` does)."""
+    n = len(topic) if mask is None else int(np.count_nonzero(mask))
+    vals = np.empty((n, len(src.fields)))
+    for j, f in enumerate(src.fields):
+        col = np.asarray(topic.columns[f], dtype=np.float64)
+        vals[:, j] = col if mask is None else col[mask]
+    scale = np.asarray(src.scale, dtype=np.float64)
+    offset = np.asarray(src.offset, dtype=np.float64)
+    if np.any(scale != 1.0):
+        vals *= scale
+    vals += offset
+    return vals
+
+
 def resolve_source(
     src: Source, name: str, topics: dict[str, Topic], notes: list[str] | None = None
 ) -> Signal | None:
@@ -339,17 +356,20 @@ def resolve_source(
             continue
         if not all(k in topic.columns for k, _ in src.where):
             continue
-        mask = np.ones(len(topic), dtype=bool)
-        for k, v in src.where:
-            mask &= np.asarray(topic.columns[k]) == v
-        if not mask.any():
+        mask: npt.NDArray[np.bool_] | None = None  # None: every row
+        if src.where:
+            mask = np.ones(len(topic), dtype=bool)
+            for k, v in src.where:
+                mask &= np.asarray(topic.columns[k]) == v
+            if not mask.any():
+                continue
+            if mask.all():
+                mask = None
+        elif len(topic) == 0:
             continue
-        vals = np.column_stack(
-            [np.asarray(topic.columns[f], dtype=np.float64)[mask] for f in src.fields]
-        )
-        vals = vals * np.asarray(src.scale) + np.asarray(src.offset)
+        vals = _columns(topic, src, mask)
         vals = convert_values(vals, src.convert)
-        t = np.asarray(topic.time_ns)[mask]
+        t = np.asarray(topic.time_ns) if mask is None else np.asarray(topic.time_ns)[mask]
         rejected = 0
         if name in QUATERNION_SIGNALS and vals.shape[1] == 4:
             good = unit_quaternions(vals)

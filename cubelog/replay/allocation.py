@@ -27,11 +27,20 @@ def _allocate_all(
     c1 = np.empty((n, 4))
     c2 = np.empty((n, 2))
     flags = np.empty(n, dtype=np.int64)
+    # One set of input buffers for every step (allocate reads them and keeps nothing), not
+    # three new arrays per sample.
+    tq = np.empty(3)
+    fd = np.empty(3)
+    ph = np.empty(3)
     for k in range(n):
+        for i in range(3):
+            tq[i] = wrench[k, i]
+            fd[i] = wrench[k, 3 + i]
+            ph[i] = phat[k, i]
         a, b, f = allocate(
-            wrench[k, :3].copy(),
-            wrench[k, 3:].copy(),
-            phat[k].copy(),
+            tq,
+            fd,
+            ph,
             servo[k, 0],
             servo[k, 1],
             geo,

@@ -4,6 +4,7 @@ saved results from files (:func:`load_inputs`), and both plus writing the report
 
 from __future__ import annotations
 
+import time
 import zipfile
 from collections.abc import Sequence
 from pathlib import Path
@@ -25,6 +26,8 @@ def collect(
     allocation: bool = True,
     data: ReportData | None = None,
     options: ReplayOptions | None = None,
+    *,
+    timings: dict[str, float] | None = None,
 ) -> ReportData:
     """Replay a log for a report: each estimator (when the log has what replay needs) and the
     allocation. What cannot run is said in ``notes`` instead of raising.
@@ -37,14 +40,24 @@ def collect(
         options: The replay options (``--params/--set/--servo/--diff/--truth``; default: the
             log's onboard parameters, measured servo angles, the causal differentiator, the
             log's own truth).
+        timings: When given, receives the seconds each step took: ``signals_s`` (the
+            canonical signals replay reads, built from the topics), ``inputs_s``,
+            ``replay_<estimator>_s`` and ``allocation_s`` (for ``benchmarks/bench_report.py``).
 
     Returns:
         The report data with ``log``, ``replays``, ``allocation`` and ``params`` set.
     """
     from cubelog.compare.options import ReplayOptions
+    from cubelog.log.flightlog import REPLAY_SIGNALS
     from cubelog.model.params import Params
     from cubelog.replay.allocation import replay_allocation
     from cubelog.replay.inputs import build_inputs
+
+    clock = _Clock(timings)
+    if timings is not None:
+        for name in REPLAY_SIGNALS:  # cached on the log: what follows reads them from there
+            log.signal(name)
+        clock.lap("signals_s")
 
     opts = options if options is not None else ReplayOptions()
     out = data if data is not None else ReportData()
@@ -70,18 +83,35 @@ def collect(
         except CubelogError as exc:
             out.notes.append(f"Replay not possible: {exc.one_line()}")
         else:
+            clock.lap("inputs_s")
             for name in estimators:
                 try:
                     out.replays.append(opts.replay(log, name, False, (params, origin), inputs))
                 except CubelogError as exc:
                     out.notes.append(f"Replay of {name} failed: {exc.one_line()}")
+                clock.lap(f"replay_{name}_s")
     if allocation:
         try:
             out.allocation = replay_allocation(log, params)
         except CubelogError as exc:
             out.notes.append(f"Allocation replay failed: {exc.one_line()}")
+        clock.lap("allocation_s")
     return out
 
+
+class _Clock:
+    """Seconds between laps, into a dict (nothing when there is none)."""
+
+    def __init__(self, into: dict[str, float] | None) -> None:
+        self.into = into
+        self.t = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        """Record the time since the last lap as ``name``."""
+        now = time.perf_counter()
+        if self.into is not None:
+            self.into[name] = self.into.get(name, 0.0) + now - self.t
+        self.t = now
 
 
 def _archive_kind(path: Path) -> str | None:

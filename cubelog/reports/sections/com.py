@@ -79,6 +79,14 @@ def replay_rows(replays: Sequence[ReplayResult]) -> list[list[str]]:
     return rows
 
 
+def _from(rel: FloatArray, since: float, ordered: bool) -> slice | npt.NDArray[np.bool_]:
+    """The samples with ``rel >= since``: a slice when ``rel`` is ``ordered`` (sorted; no copy
+    of each series), else the mask."""
+    if ordered:
+        return slice(int(np.searchsorted(rel, since, side="left")), None)
+    return rel >= since
+
+
 def com_figure(replays: Sequence[ReplayResult], log: FlightLog | None = None) -> TimeFigure:
     """The CoM estimate of each replay per axis (mm), with the truth when known, each
     estimator's 95 % interval when its trace has one (``ci95``), and its convergence time in
@@ -89,6 +97,18 @@ def com_figure(replays: Sequence[ReplayResult], log: FlightLog | None = None) ->
     truth = next((r.summary.get("com_true") for r in replays if r.summary.get("com_true")), None)
     onboard = log.signal("com_est") if log is not None else None
     dither_ns = dither_start_ns(replays, log)
+    # What does not depend on the axis, once per replay: the times on the log's base, the
+    # seconds since the trace's start, the shift of the convergence line.
+    per_replay = []
+    for r in replays:
+        t0, shift = replay_offset(r, log)
+        t = (r.trace.time_ns - t0) * 1e-9
+        rel = (r.trace.time_ns - r.trace.time_ns[0]) * 1e-9
+        ordered = len(rel) < 2 or bool(np.all(rel[1:] >= rel[:-1]))
+        per_replay.append((t, rel, ordered, shift, observable_since(r, dither_ns), ci_trace(r)))
+    onboard_t = None
+    if onboard is not None and len(onboard) and log is not None:
+        onboard_t = (onboard.time_ns - log_t0(log)) * 1e-9
     panels = []
     for ax in range(3):
         lines: list[Line] = []
@@ -96,34 +116,33 @@ def com_figure(replays: Sequence[ReplayResult], log: FlightLog | None = None) ->
         vlines: list[Marker] = []
         scale: list[FloatArray] = []
         for i, r in enumerate(replays):
-            t0, shift = replay_offset(r, log)
-            t = (r.trace.time_ns - t0) * 1e-9
-            since = observable_since(r, dither_ns)[ax]
+            t, rel, ordered, shift, since_ax, ci = per_replay[i]
+            since = since_ax[ax]
             if since is None:
                 continue
-            keep = (r.trace.time_ns - r.trace.time_ns[0]) * 1e-9 >= since
-            y = r.trace.com[:, ax] * 1000.0
-            lines.append(Line.of(f"{r.estimator} {XYZ[ax]}", t[keep], y[keep], colors[i]))
-            scale.append(y[keep])
-            ci = ci_trace(r)
-            if ci is not None and len(ci) == len(y):
+            keep = _from(rel, since, ordered)
+            tk = t[keep]
+            y = r.trace.com[keep, ax] * 1000.0
+            lines.append(Line.of(f"{r.estimator} {XYZ[ax]}", tk, y, colors[i]))
+            scale.append(y)
+            if ci is not None and len(ci) == len(r.trace.com):
                 half = ci[keep, ax] * 1000.0
-                tb, lo = envelope(t[keep], y[keep] - half)
-                _, hi = envelope(t[keep], y[keep] + half)
+                lo_k, hi_k = y - half, y + half
+                tb, lo = envelope(tk, lo_k)
+                _, hi = envelope(tk, hi_k)
                 bands.append(Band(f"{r.estimator} 95 %", tb, lo, hi, colors[i]))
-                scale.extend([y[keep] - half, y[keep] + half])
+                scale.extend([lo_k, hi_k])
             conv = r.summary.get("convergence_s")
             if conv is not None:
                 label = f"{r.estimator} converged {float(conv):.1f} s" if ax == 0 else "_nolegend_"
                 vlines.append(Marker(float(conv) + shift, label, colors[i], legend=True))
-        if onboard is not None and len(onboard) and log is not None and lines:
-            t = (onboard.time_ns - log_t0(log)) * 1e-9
+        if onboard is not None and onboard_t is not None and lines:
             first = min(float(ln.t[0]) for ln in lines if len(ln.t))
-            keep_o = t >= first
+            keep_o = onboard_t >= first
             lines.append(
                 Line.of(
                     f"onboard {XYZ[ax]}",
-                    t[keep_o],
+                    onboard_t[keep_o],
                     onboard.values[keep_o, ax] * 1000.0,
                     "#7f7f7f",
                     True,

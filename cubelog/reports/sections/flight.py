@@ -77,11 +77,18 @@ def flight_figures(
     t0 = log_t0(log)
     figs: dict[str, TimeFigure] = {}
 
+    seconds: dict[int, tuple[npt.NDArray[np.int64], FloatArray]] = {}
+
     def sig(name: str) -> tuple[FloatArray, FloatArray] | None:
         s = log.signal(name)
         if s is None or len(s) == 0 or s.values.ndim != 2 or s.values.shape[1] == 0:
             return None
-        return (s.time_ns - t0).astype(np.float64) * 1e-9, s.values
+        # signals of one topic share its time array: convert it once
+        hit = seconds.get(id(s.time_ns))
+        if hit is None or hit[0] is not s.time_ns:
+            hit = (s.time_ns, (s.time_ns - t0).astype(np.float64) * 1e-9)
+            seconds[id(s.time_ns)] = hit
+        return hit[1], s.values
 
     gyro, accel = sig("gyro"), sig("accel")
     if gyro or accel:

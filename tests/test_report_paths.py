@@ -1,0 +1,231 @@
+"""The report's fast paths give the numbers of the plain ones they replace, on real logs and a
+simulated flight: building signals from topics, holding signals on a clock, the allocation
+rerun, and the report document itself (every table cell and every figure's arrays)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from cubelog.log import load
+from cubelog.log.flightlog import FlightLog, hold
+from cubelog.log.mapping import (
+    CANONICAL,
+    QUAT_NORM_TOL,
+    QUATERNION_SIGNALS,
+    convert_values,
+    unit_quaternions,
+)
+from cubelog.reports import collect
+from cubelog.reports.content import build_document
+from cubelog.reports.spec import Document
+
+REAL_LOGS = (
+    "ulog/sample.ulg",
+    "dataflash/test.BIN",
+    "tlog/small.tlog",
+    "ros1/ardrone_imu.bag",
+    "mcap/nav2_turtlebot.mcap",
+)
+
+
+def _plain_resolve_source(src: Any, name: str, topics: Any, notes: Any = None) -> Any:
+    """``resolve_source`` as it was: a mask over every row, one stacked array,
+    ``values * scale + offset``, then the conversion; a fresh time array per signal."""
+    from cubelog.log.mapping import Signal, _candidates
+
+    for topic in _candidates(src, topics):
+        if src.frame_id is not None and topic.frame_id != src.frame_id:
+            continue
+        if not all(f in topic.columns for f in src.fields):
+            continue
+        if not all(k in topic.columns for k, _ in src.where):
+            continue
+        mask = np.ones(len(topic), dtype=bool)
+        for k, v in src.where:
+            mask &= np.asarray(topic.columns[k]) == v
+        if not mask.any():
+            continue
+        vals = np.column_stack(
+            [np.asarray(topic.columns[f], dtype=np.float64)[mask] for f in src.fields]
+        )
+        vals = convert_values(vals * np.asarray(src.scale) + np.asarray(src.offset), src.convert)
+        t = np.asarray(topic.time_ns)[mask]
+        rejected = 0
+        if name in QUATERNION_SIGNALS and vals.shape[1] == 4:
+            good = unit_quaternions(vals)
+            rejected = int(len(good) - np.count_nonzero(good))
+            if rejected and notes is not None:
+                notes.append(
+                    f"{name} from {topic.name}: {rejected} of {len(good)} quaternion(s) are "
+                    f"not unit (norm off by more than {QUAT_NORM_TOL:g}, e.g. all zero); "
+                    "dropped"
+                )
+            if rejected == len(good):
+                continue
+            if rejected:
+                t, vals = t[good], vals[good]
+        return Signal(name, t, np.ascontiguousarray(vals), topic.name, src.describe(), rejected)
+    return None
+
+
+def _plain_signal(log: FlightLog, name: str) -> tuple[np.ndarray, np.ndarray] | None:
+    for src in log.mapping.signals.get(name, []):
+        sig = _plain_resolve_source(src, name, log.topics)
+        if sig is not None:
+            return sig.time_ns, sig.values
+    return None
+
+
+def _plain_hold(t_src: np.ndarray, v: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    idx = np.clip(np.searchsorted(t_src, t, side="right") - 1, 0, len(t_src) - 1)
+    return v[idx], t - t_src[idx]
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    """Equal shape, dtype and bits (NaN where NaN; -0.0 is not 0.0)."""
+    a, b = np.asarray(a), np.asarray(b)
+    if a.shape != b.shape or a.dtype != b.dtype:
+        return False
+    if a.dtype.kind == "f":
+        return bool(np.array_equal(a.view(np.uint8), b.view(np.uint8)))
+    return bool(np.array_equal(a, b))
+
+
+@pytest.fixture(scope="module")
+def hover(tmp_path_factory: pytest.TempPathFactory) -> FlightLog:
+    """hover-com for 40 s: every replay signal, one clock for most of them."""
+    from cubelog.sim.logs import write_sim_log
+    from cubelog.sim.scenario import builtin
+    from cubelog.sim.simulate import simulate
+
+    path = tmp_path_factory.mktemp("paths") / "hover.mcap"
+    write_sim_log(simulate(dataclasses.replace(builtin("hover-com"), duration=40.0, seed=3)), path)
+    return load(path)
+
+
+@pytest.mark.parametrize("rel", REAL_LOGS)
+def test_signals_equal_the_plain_build(real_dir: Path, rel: str) -> None:
+    log = load(real_dir / rel)
+    found = 0
+    for name in CANONICAL:
+        sig = log.signal(name)
+        plain = _plain_signal(log, name)
+        assert (sig is None) == (plain is None), name
+        if sig is None or plain is None:
+            continue
+        found += 1
+        assert _same(sig.time_ns, plain[0]), name
+        assert _same(sig.values, plain[1]), name
+    assert found >= 1, f"{rel}: no canonical signal, nothing compared"
+
+
+def test_signals_equal_the_plain_build_on_a_simulated_log(hover: FlightLog) -> None:
+    for name in CANONICAL:
+        sig, plain = hover.signal(name), _plain_signal(hover, name)
+        assert (sig is None) == (plain is None), name
+        if sig is not None and plain is not None:
+            assert _same(sig.time_ns, plain[0]) and _same(sig.values, plain[1]), name
+
+
+def test_hold_equals_the_search(real_dir: Path, hover: FlightLog) -> None:
+    gyro = hover.signal("gyro")
+    assert gyro is not None
+    t = gyro.time_ns
+    pairs = []
+    for name in ("thrust_cmd", "servo_cmd", "com_est", "accel", "gyro"):
+        s = hover.signal(name)
+        assert s is not None
+        pairs.append((s.time_ns, s.values, t))
+        pairs.append((s.time_ns, s.values, s.time_ns.copy()))  # the same clock, another array
+        pairs.append((s.time_ns, s.values, t[::3]))
+    # a clock with repeated stamps: the search holds the last of them, and so must hold
+    dup = np.repeat(t[:500], 2)
+    pairs.append((dup, np.arange(len(dup), dtype=np.float64)[:, None], dup))
+    ulog = load(real_dir / "ulog/sample.ulg")
+    a, g = ulog.signal("accel"), ulog.signal("gyro")
+    if a is not None and g is not None:
+        pairs.append((a.time_ns, a.values, g.time_ns))
+    for t_src, v, tq in pairs:
+        got, age = hold(t_src, v, tq)
+        want, want_age = _plain_hold(t_src, v, tq)
+        assert _same(got, want) and _same(age, want_age)
+
+
+def test_allocation_equals_the_per_sample_allocation(hover: FlightLog) -> None:
+    from cubelog.model.allocation import allocate, limits_array
+    from cubelog.model.geometry import geo_array
+    from cubelog.model.params import Params
+    from cubelog.replay.allocation import _allocate_all, replay_allocation
+
+    p = Params()
+    w = hover.signal("wrench_des")
+    sv = hover.signal("servo_meas")
+    est = hover.signal("com_est")
+    assert w is not None and sv is not None and est is not None
+    n = 3000
+    servo = _plain_hold(sv.time_ns, sv.values, w.time_ns[:n])[0]
+    phat = _plain_hold(est.time_ns, est.values, w.time_ns[:n])[0]
+    geo, lim = geo_array(p.vehicle), limits_array(p.vehicle)
+    c1, c2, flags = _allocate_all(np.ascontiguousarray(w.values[:n]), phat, servo, geo, lim)
+    for k in range(n):
+        a, b, f = allocate(
+            w.values[k, :3].copy(), w.values[k, 3:].copy(), phat[k].copy(), servo[k, 0],
+            servo[k, 1], geo, lim,
+        )  # fmt: skip
+        assert _same(c1[k], a) and _same(c2[k], b) and flags[k] == f
+    full = replay_allocation(hover, p)
+    assert full is not None and full.samples == len(w)
+
+
+def _fingerprint(doc: Document) -> list[Any]:
+    """Every string and array of a document, in order (not its generation time)."""
+    out: list[Any] = [doc.title, doc.subtitle]
+    for sec in doc.sections:
+        out.append((sec.id, sec.title))
+        for b in sec.blocks:
+            out.append(type(b).__name__)
+            for f in dataclasses.fields(b):
+                v = getattr(b, f.name)
+                out.extend(_flat(v))
+    return out
+
+
+def _flat(v: Any) -> list[Any]:
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        return [x for f in dataclasses.fields(v) for x in _flat(getattr(v, f.name))]
+    if isinstance(v, float):
+        return [("float", v.hex())]
+    if isinstance(v, np.ndarray):
+        return [("array", v.dtype.str, v.shape, v.tobytes())]
+    if isinstance(v, dict):
+        return [x for k, val in v.items() for x in [k, *_flat(val)]]
+    if isinstance(v, list | tuple):
+        return [x for item in v for x in _flat(item)]
+    return [v]
+
+
+def test_report_document_equals_the_plain_paths(
+    hover: FlightLog, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The report of a log equals the report made with the plain paths: signals built as
+    before, holding by search, the CoM figure cut by masks, no shared time conversions."""
+    import cubelog.log.flightlog as flightlog
+    import cubelog.log.mapping as mapping
+    import cubelog.reports.sections.com as com
+
+    fast = _fingerprint(build_document(collect(load(hover.path))))
+
+    monkeypatch.setattr(mapping, "resolve_source", _plain_resolve_source)
+    monkeypatch.setattr(flightlog, "hold", _plain_hold)
+    monkeypatch.setattr("cubelog.replay.inputs.hold", _plain_hold)
+    monkeypatch.setattr("cubelog.replay.allocation.hold", _plain_hold)
+    monkeypatch.setattr(com, "_from", lambda rel, since, ordered: rel >= since)
+    plain = _fingerprint(build_document(collect(load(hover.path))))
+    assert len(fast) == len(plain)
+    for a, b in zip(fast, plain, strict=True):
+        assert a == b
