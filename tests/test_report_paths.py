@@ -229,3 +229,34 @@ def test_report_document_equals_the_plain_paths(
     assert len(fast) == len(plain)
     for a, b in zip(fast, plain, strict=True):
         assert a == b
+
+
+def test_robust_range_equals_the_plain_percentiles() -> None:
+    """The CoM plots' y range (one partition, in place) equals the two plain percentiles."""
+    from cubelog.reports.com_plot import robust_range
+
+    def plain(values: list[np.ndarray], fixed: list[float]) -> tuple[float, float] | None:
+        vals = [v[np.isfinite(v)] for v in values]
+        vals = [v for v in vals if len(v)]
+        if not vals and not fixed:
+            return None
+        both = np.concatenate(vals) if vals else np.empty(0)
+        lo_hi = [*fixed]
+        if len(both):
+            lo_hi += [float(np.percentile(both, 1)), float(np.percentile(both, 99))]
+        lo, hi = min(lo_hi), max(lo_hi)
+        pad = max(0.08 * (hi - lo), 0.5)
+        return lo - pad, hi + pad
+
+    rng = np.random.default_rng(2)
+    for n in (1, 2, 7, 1000, 100_001):
+        for fixed in ([], [3.0]):
+            vs = [rng.normal(size=n) * 10.0, rng.normal(size=n)]
+            if n > 10:
+                vs[1][::7] = np.nan
+                vs[0][3] = np.inf
+            before = [v.copy() for v in vs]
+            assert robust_range(vs, fixed) == plain(vs, fixed)
+            assert all(_same(v, b) for v, b in zip(vs, before, strict=True))  # inputs kept
+    for fixed in ([], [3.0]):
+        assert robust_range([np.full(4, np.nan)], fixed) == plain([np.full(4, np.nan)], fixed)

@@ -61,14 +61,18 @@ def ci_trace(r: ReplayResult) -> FloatArray | None:
 def robust_range(values: list[FloatArray], fixed: list[float]) -> tuple[float, float] | None:
     """The y range that matters: the 1st to 99th percentile of the (post-observable) traces,
     widened to hold the fixed values (truth), with a margin."""
-    vals = [v[np.isfinite(v)] for v in values]
+    vals = []
+    for v in values:
+        finite = np.isfinite(v)
+        vals.append(v if finite.all() else v[finite])
     vals = [v for v in vals if len(v)]
     if not vals and not fixed:
         return None
-    both = np.concatenate(vals) if vals else np.empty(0)
+    both = np.concatenate(vals) if vals else np.empty(0)  # a new array: partitioned in place
     lo_hi = [*fixed]
     if len(both):
-        lo_hi += [float(np.percentile(both, 1)), float(np.percentile(both, 99))]
+        p1, p99 = np.percentile(both, [1, 99], overwrite_input=True)  # one partition for both
+        lo_hi += [float(p1), float(p99)]
     lo, hi = min(lo_hi), max(lo_hi)
     pad = max(0.08 * (hi - lo), 0.5)
     return lo - pad, hi + pad
