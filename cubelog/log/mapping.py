@@ -400,6 +400,28 @@ def through_vehicle(
     return np.column_stack(cols)
 
 
+def _columns(
+    topic: Topic, src: Source, mask: npt.NDArray[np.bool_] | None, present: list[bool]
+) -> FloatArray:
+    """(rows, fields) float64 of the source's fields times its scale plus its offset, written
+    in place (a scale of 1 is skipped: the same numbers; the offset is always added, which
+    turns -0.0 into 0.0 as ``x * scale + offset`` does); a field the topic lacks is NaN."""
+    n = len(topic) if mask is None else int(np.count_nonzero(mask))
+    vals = np.empty((n, len(src.fields)))
+    for j, (f, ok) in enumerate(zip(src.fields, present, strict=True)):
+        if not ok:
+            vals[:, j] = np.nan
+            continue
+        col = np.asarray(topic.columns[f], dtype=np.float64)
+        vals[:, j] = col if mask is None else col[mask]
+    scale = np.asarray(src.scale, dtype=np.float64)
+    offset = np.asarray(src.offset, dtype=np.float64)
+    if np.any(scale != 1.0):
+        vals *= scale
+    vals += offset
+    return vals
+
+
 def resolve_source(
     src: Source,
     name: str,
@@ -426,28 +448,25 @@ def resolve_source(
             continue
         if not all(k in topic.columns for k, _ in src.where):
             continue
-        mask = np.ones(len(topic), dtype=bool)
-        for k, v in src.where:
-            mask &= np.asarray(topic.columns[k]) == v
-        if not mask.any():
+        mask: npt.NDArray[np.bool_] | None = None  # None: every row
+        if src.where:
+            mask = np.ones(len(topic), dtype=bool)
+            for k, v in src.where:
+                mask &= np.asarray(topic.columns[k]) == v
+            if not mask.any():
+                continue
+            if mask.all():
+                mask = None
+        elif len(topic) == 0:
             continue
-        n_rows = int(np.count_nonzero(mask))
-        vals = np.column_stack(
-            [
-                np.asarray(topic.columns[f], dtype=np.float64)[mask]
-                if ok
-                else np.full(n_rows, np.nan)
-                for f, ok in zip(src.fields, present, strict=True)
-            ]
-        )
-        vals = vals * np.asarray(src.scale) + np.asarray(src.offset)
+        vals = _columns(topic, src, mask, present)
         vals = convert_values(vals, src.convert)
         if src.through != "none":
             converted = through_vehicle(vals, present, src, vehicle)
             if converted is None:
                 continue
             vals = converted
-        t = np.asarray(topic.time_ns)[mask]
+        t = np.asarray(topic.time_ns) if mask is None else np.asarray(topic.time_ns)[mask]
         rejected = 0
         if name in QUATERNION_SIGNALS and vals.shape[1] == 4:
             good = unit_quaternions(vals)
