@@ -12,7 +12,7 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-from cubelog.model.geometry import mapping_matrix
+from cubelog.model.geometry import m_tau_sc
 from cubelog.model.params import VehicleParams
 
 FloatArray = npt.NDArray[np.float64]
@@ -34,8 +34,14 @@ def limits_array(vehicle: VehicleParams) -> FloatArray:
 @njit(cache=True)
 def solve4(a: FloatArray, b: FloatArray) -> FloatArray:
     """Solve a 4x4 linear system by Gaussian elimination with partial pivoting."""
-    m = a.copy()
     x = b.copy()
+    solve4_inplace(a.copy(), x)
+    return x
+
+
+@njit(cache=True)
+def solve4_inplace(m: FloatArray, x: FloatArray) -> None:
+    """:func:`solve4` overwriting ``m`` (eliminated) and ``x`` (right-hand side -> solution)."""
     n = 4
     for col in range(n):
         piv = col
@@ -64,7 +70,6 @@ def solve4(a: FloatArray, b: FloatArray) -> FloatArray:
         for k in range(row + 1, n):
             s -= m[row, k] * x[k]
         x[row] = s / m[row, row]
-    return x
 
 
 @njit(cache=True)
@@ -90,13 +95,60 @@ def allocate(
     Returns:
         (C1 thrust commands (4) N, C2 servo commands (2) rad, saturation flags).
     """
-    m = mapping_matrix(p_hat, th1, th2, geo)
-    rhs = np.empty(4)
-    rhs[0] = torque_des[0]
-    rhs[1] = torque_des[1]
-    rhs[2] = torque_des[2]
-    rhs[3] = force_des[2]
-    c1 = solve4(m, rhs)
+    m = np.empty((4, 4))
+    c1 = np.empty(4)
+    c2 = np.empty(2)
+    s1, co1, s2, co2 = np.sin(th1), np.cos(th1), np.sin(th2), np.cos(th2)
+    c2[0], c2[1], flags = allocate_sc(
+        (torque_des[0], torque_des[1], torque_des[2]),
+        (force_des[0], force_des[1], force_des[2]),
+        (p_hat[0], p_hat[1], p_hat[2]),
+        (s1, co1, s2, co2),
+        geo,
+        limits,
+        m,
+        c1,
+    )
+    return c1, c2, flags
+
+
+@njit(cache=True)
+def allocate_sc(
+    tau: tuple[float, float, float],
+    force: tuple[float, float, float],
+    p_hat: tuple[float, float, float],
+    servo_sc: tuple[float, float, float, float],
+    geo: FloatArray,
+    limits: FloatArray,
+    m: FloatArray,
+    c1: FloatArray,
+) -> tuple[float, float, int]:
+    """:func:`allocate` without allocation, for compiled loops.
+
+    Args:
+        tau, force, p_hat: As in :func:`allocate`, as tuples.
+        servo_sc: (sin th1, cos th1, sin th2, cos th2) of the servo angles in force.
+        geo, limits: As in :func:`allocate`.
+        m: (4, 4) scratch, overwritten.
+        c1: (4,) output: the thrust commands.
+
+    Returns:
+        (C2 servo command 1, C2 servo command 2, saturation flags).
+    """
+    s1, co1, s2, co2 = servo_sc
+    t = m_tau_sc(p_hat[0], p_hat[1], p_hat[2], s1, co1, s2, co2, geo)
+    for i in range(3):
+        for j in range(4):
+            m[i, j] = t[4 * i + j]
+    m[3, 0] = -co1
+    m[3, 1] = -co2
+    m[3, 2] = -co1
+    m[3, 3] = -co2
+    c1[0] = tau[0]
+    c1[1] = tau[1]
+    c1[2] = tau[2]
+    c1[3] = force[2]
+    solve4_inplace(m, c1)
     flags = 0
     for i in range(4):
         if c1[i] < limits[0]:
@@ -107,9 +159,8 @@ def allocate(
             flags |= THRUST_HIGH
     fa1 = c1[0] + c1[2]
     fa2 = c1[1] + c1[3]
-    c2 = np.empty(2)
-    s1 = force_des[1] / fa1
-    s2 = force_des[0] / (-fa2)
+    s1 = force[1] / fa1
+    s2 = force[0] / (-fa2)
     lim = limits[2]
     if s1 > 1.0:
         s1 = 1.0
@@ -119,21 +170,21 @@ def allocate(
         s2 = 1.0
     elif s2 < -1.0:
         s2 = -1.0
-    c2[0] = np.arcsin(s1)
-    c2[1] = np.arcsin(s2)
-    if c2[0] > lim:
-        c2[0] = lim
+    a = np.arcsin(s1)
+    b = np.arcsin(s2)
+    if a > lim:
+        a = lim
         flags |= SERVO1_SAT
-    elif c2[0] < -lim:
-        c2[0] = -lim
+    elif a < -lim:
+        a = -lim
         flags |= SERVO1_SAT
-    if c2[1] > lim:
-        c2[1] = lim
+    if b > lim:
+        b = lim
         flags |= SERVO2_SAT
-    elif c2[1] < -lim:
-        c2[1] = -lim
+    elif b < -lim:
+        b = -lim
         flags |= SERVO2_SAT
-    return c1, c2, flags
+    return a, b, flags
 
 
 def allocate_settled(

@@ -15,7 +15,7 @@ import numpy.typing as npt
 from numba import njit
 
 from cubelog.model.params import ControllerParams
-from cubelog.model.rotation import mattvec
+from cubelog.model.rotation import mat3, mtv3
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -70,6 +70,52 @@ def _clip(x: float, lim: float) -> float:
 
 
 @njit(cache=True)
+def _pid(
+    i: int,
+    pos: FloatArray,
+    vel: FloatArray,
+    sp_pos: FloatArray,
+    sp_vel: FloatArray,
+    sp_acc: FloatArray,
+    integ: FloatArray,
+    k: FloatArray,
+    gp: int,
+    dt: float,
+) -> float:
+    """Acceleration command of axis ``i`` with the P, I, D gains at ``k[gp:gp + 3]``."""
+    e = sp_pos[i] - pos[i]
+    ev = sp_vel[i] - vel[i]
+    integ[i] = _clip(integ[i] + e * dt, k[G_INT_POS])
+    return sp_acc[i] + k[gp] * e + k[gp + 1] * integ[i] + k[gp + 2] * ev
+
+
+@njit(cache=True)
+def position_control_t(
+    pos: FloatArray,
+    vel: FloatArray,
+    sp_pos: FloatArray,
+    sp_vel: FloatArray,
+    sp_acc: FloatArray,
+    integ: FloatArray,
+    k: FloatArray,
+    mass: float,
+    g: float,
+    r_est: tuple[float, float, float, float, float, float, float, float, float],
+    dt: float,
+) -> tuple[float, float, float]:
+    """:func:`position_control` with the attitude estimate as a row-major 9-tuple, returning a
+    tuple (no allocation, for compiled loops)."""
+    a0 = _pid(0, pos, vel, sp_pos, sp_vel, sp_acc, integ, k, G_POS_P, dt)
+    a1 = _pid(1, pos, vel, sp_pos, sp_vel, sp_acc, integ, k, G_POS_P, dt)
+    a2 = _pid(2, pos, vel, sp_pos, sp_vel, sp_acc, integ, k, G_Z_P, dt)
+    h = math.sqrt(a0 * a0 + a1 * a1)
+    if h > k[G_MAX_ACC]:
+        a0 *= k[G_MAX_ACC] / h
+        a1 *= k[G_MAX_ACC] / h
+    return mtv3(r_est, mass * a0, mass * a1, mass * (a2 - g))
+
+
+@njit(cache=True)
 def position_control(
     pos: FloatArray,
     vel: FloatArray,
@@ -84,24 +130,37 @@ def position_control(
     dt: float,
 ) -> FloatArray:
     """Body force command (without dither), N; ``integ`` (3) is updated in place."""
-    acc = np.empty(3)
-    for i in range(3):
-        e = sp_pos[i] - pos[i]
-        ev = sp_vel[i] - vel[i]
-        integ[i] = _clip(integ[i] + e * dt, k[G_INT_POS])
-        if i < 2:
-            acc[i] = sp_acc[i] + k[G_POS_P] * e + k[G_POS_I] * integ[i] + k[G_POS_D] * ev
-        else:
-            acc[i] = sp_acc[i] + k[G_Z_P] * e + k[G_Z_I] * integ[i] + k[G_Z_D] * ev
-    h = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1])
-    if h > k[G_MAX_ACC]:
-        acc[0] *= k[G_MAX_ACC] / h
-        acc[1] *= k[G_MAX_ACC] / h
-    fw = np.empty(3)
-    fw[0] = mass * acc[0]
-    fw[1] = mass * acc[1]
-    fw[2] = mass * (acc[2] - g)
-    return mattvec(r_est, fw)
+    return np.array(
+        position_control_t(pos, vel, sp_pos, sp_vel, sp_acc, integ, k, mass, g, mat3(r_est), dt)
+    )
+
+
+@njit(cache=True)
+def attitude_control_t(
+    e0: float,
+    e1: float,
+    e2: float,
+    rates: tuple[float, float, float],
+    integ: FloatArray,
+    k: FloatArray,
+    dt: float,
+) -> tuple[float, float, float]:
+    """:func:`attitude_control` on the attitude error (-roll, -pitch, wrapped yaw error)."""
+    integ[0] = _clip(integ[0] + e0 * dt, k[G_INT_ATT])
+    integ[1] = _clip(integ[1] + e1 * dt, k[G_INT_ATT])
+    integ[2] = _clip(integ[2] + e2 * dt, k[G_INT_ATT])
+    return (
+        k[G_ATT_P] * e0 - k[G_ATT_D] * rates[0] + k[G_ATT_I] * integ[0],
+        k[G_ATT_P] * e1 - k[G_ATT_D] * rates[1] + k[G_ATT_I] * integ[1],
+        k[G_YAW_P] * e2 - k[G_YAW_D] * rates[2] + k[G_YAW_I] * integ[2],
+    )
+
+
+@njit(cache=True)
+def yaw_error(yaw_sp: float, yaw: float) -> float:
+    """yaw_sp - yaw wrapped to [-pi, pi], rad."""
+    dy = yaw_sp - yaw
+    return math.atan2(math.sin(dy), math.cos(dy))
 
 
 @njit(cache=True)
@@ -114,15 +173,7 @@ def attitude_control(
     dt: float,
 ) -> FloatArray:
     """Body torque command, N m, for level roll/pitch and yaw ``yaw_sp``; ``integ`` in place."""
-    e = np.empty(3)
-    e[0] = -euler[0]
-    e[1] = -euler[1]
-    dy = yaw_sp - euler[2]
-    e[2] = math.atan2(math.sin(dy), math.cos(dy))
-    tau = np.empty(3)
-    for i in range(3):
-        integ[i] = _clip(integ[i] + e[i] * dt, k[G_INT_ATT])
-    for i in range(2):
-        tau[i] = k[G_ATT_P] * e[i] - k[G_ATT_D] * rates[i] + k[G_ATT_I] * integ[i]
-    tau[2] = k[G_YAW_P] * e[2] - k[G_YAW_D] * rates[2] + k[G_YAW_I] * integ[2]
-    return tau
+    e2 = yaw_error(yaw_sp, euler[2])
+    return np.array(
+        attitude_control_t(-euler[0], -euler[1], e2, (rates[0], rates[1], rates[2]), integ, k, dt)
+    )

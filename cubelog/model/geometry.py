@@ -61,27 +61,38 @@ def thruster_directions(th1: float, th2: float) -> FloatArray:
 
 
 @njit(cache=True)
-def m_tau(pc: FloatArray, th1: float, th2: float, geo: FloatArray) -> FloatArray:
-    """M_tau(p_c, C2) of Eq. (6): torque about the CoM ``pc`` per unit thrust, (3, 4)."""
+def m_tau_sc(
+    xc: float, yc: float, zc: float, s1: float, c1: float, s2: float, c2: float, geo: FloatArray
+) -> tuple[float, float, float, float, float, float, float, float, float, float, float, float]:
+    """:func:`m_tau` from the CoM's components and the servo angles' sines and cosines, as a
+    row-major 12-tuple (no allocation: for compiled loops that reuse the sines and cosines)."""
     r = geo[0]
     l = geo[1]
     xi = geo[2]
-    xc, yc, zc = pc[0], pc[1], pc[2]
-    s1, c1 = np.sin(th1), np.cos(th1)
-    s2, c2 = np.sin(th2), np.cos(th2)
+    return (
+        -(l - zc) * s1 + yc * c1,
+        (r + yc) * c2 + xi * s2,
+        -(l - zc) * s1 + yc * c1,
+        -(r - yc) * c2 + xi * s2,
+        (r - xc) * c1 + xi * s1,
+        (l + zc) * s2 - xc * c2,
+        -(r + xc) * c1 + xi * s1,
+        (l + zc) * s2 - xc * c2,
+        (r - xc) * s1 - xi * c1,
+        -(r + yc) * s2 + xi * c2,
+        -(r + xc) * s1 - xi * c1,
+        (r - yc) * s2 + xi * c2,
+    )
+
+
+@njit(cache=True)
+def m_tau(pc: FloatArray, th1: float, th2: float, geo: FloatArray) -> FloatArray:
+    """M_tau(p_c, C2) of Eq. (6): torque about the CoM ``pc`` per unit thrust, (3, 4)."""
+    t = m_tau_sc(pc[0], pc[1], pc[2], np.sin(th1), np.cos(th1), np.sin(th2), np.cos(th2), geo)
     m = np.empty((3, 4))
-    m[0, 0] = -(l - zc) * s1 + yc * c1
-    m[0, 1] = (r + yc) * c2 + xi * s2
-    m[0, 2] = -(l - zc) * s1 + yc * c1
-    m[0, 3] = -(r - yc) * c2 + xi * s2
-    m[1, 0] = (r - xc) * c1 + xi * s1
-    m[1, 1] = (l + zc) * s2 - xc * c2
-    m[1, 2] = -(r + xc) * c1 + xi * s1
-    m[1, 3] = (l + zc) * s2 - xc * c2
-    m[2, 0] = (r - xc) * s1 - xi * c1
-    m[2, 1] = -(r + yc) * s2 + xi * c2
-    m[2, 2] = -(r + xc) * s1 - xi * c1
-    m[2, 3] = (r - yc) * s2 + xi * c2
+    for i in range(3):
+        for j in range(4):
+            m[i, j] = t[4 * i + j]
     return m
 
 
@@ -99,15 +110,21 @@ def mapping_matrix(pc: FloatArray, th1: float, th2: float, geo: FloatArray) -> F
 
 
 @njit(cache=True)
+def net_force_sc(
+    f1: float, f2: float, f3: float, f4: float, s1: float, c1: float, s2: float, c2: float
+) -> tuple[float, float, float]:
+    """:func:`net_force` from the thrusts and the servo angles' sines and cosines."""
+    fa1 = f1 + f3
+    fa2 = f2 + f4
+    return -fa2 * s2, fa1 * s1, -fa1 * c1 - fa2 * c2
+
+
+@njit(cache=True)
 def net_force(c1: FloatArray, th1: float, th2: float) -> FloatArray:
     """Body force of Eq. (3), N."""
-    fa1 = c1[0] + c1[2]
-    fa2 = c1[1] + c1[3]
-    out = np.empty(3)
-    out[0] = -fa2 * np.sin(th2)
-    out[1] = fa1 * np.sin(th1)
-    out[2] = -fa1 * np.cos(th1) - fa2 * np.cos(th2)
-    return out
+    return np.array(
+        net_force_sc(c1[0], c1[1], c1[2], c1[3], np.sin(th1), np.cos(th1), np.sin(th2), np.cos(th2))
+    )
 
 
 @njit(cache=True)

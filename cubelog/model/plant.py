@@ -24,9 +24,9 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-from cubelog.model.geometry import m_tau, net_force
+from cubelog.model.geometry import m_tau_sc, net_force_sc
 from cubelog.model.params import PlantErrors, VehicleParams
-from cubelog.model.rotation import matvec, quat_integrate, quat_to_rot
+from cubelog.model.rotation import cross3, mat3, mv3, quat_integrate_t, rot_of_quat
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -113,27 +113,36 @@ def plant_step(
         elif th < -lim:
             th = -lim
         x[X_SERVO + i] = th
-    thrust = x[X_THRUST : X_THRUST + 4] * v[V_GAIN : V_GAIN + 4]
+    # No array is allocated below: the helpers return tuples (see cubelog.model.rotation).
+    t0 = x[X_THRUST] * v[V_GAIN]
+    t1 = x[X_THRUST + 1] * v[V_GAIN + 1]
+    t2 = x[X_THRUST + 2] * v[V_GAIN + 2]
+    t3 = x[X_THRUST + 3] * v[V_GAIN + 3]
     th1 = x[X_SERVO] + v[V_SERVO_OFFSET]
     th2 = x[X_SERVO + 1] + v[V_SERVO_OFFSET + 1]
-    fb = net_force(thrust, th1, th2)
-    tq = matvec(m_tau(pc, th1, th2, geo), thrust) + v[V_TORQUE_BIAS : V_TORQUE_BIAS + 3]
-    q = x[X_QUAT : X_QUAT + 4]
-    r = quat_to_rot(q)
-    w = x[X_OMEGA : X_OMEGA + 3]
-    jw = matvec(inertia, w)
-    gyro_term = np.empty(3)
-    gyro_term[0] = w[1] * jw[2] - w[2] * jw[1]
-    gyro_term[1] = w[2] * jw[0] - w[0] * jw[2]
-    gyro_term[2] = w[0] * jw[1] - w[1] * jw[0]
-    dw = matvec(inertia_inv, tq - gyro_term)
-    m = v[V_MASS]
-    acc = matvec(r, fb) / m
-    acc[2] += v[V_G]
+    s1, c1, s2, c2 = np.sin(th1), np.cos(th1), np.sin(th2), np.cos(th2)
+    fb = net_force_sc(t0, t1, t2, t3, s1, c1, s2, c2)
+    m = m_tau_sc(pc[0], pc[1], pc[2], s1, c1, s2, c2, geo)
+    tq0 = 0.0 + m[0] * t0 + m[1] * t1 + m[2] * t2 + m[3] * t3 + v[V_TORQUE_BIAS]
+    tq1 = 0.0 + m[4] * t0 + m[5] * t1 + m[6] * t2 + m[7] * t3 + v[V_TORQUE_BIAS + 1]
+    tq2 = 0.0 + m[8] * t0 + m[9] * t1 + m[10] * t2 + m[11] * t3 + v[V_TORQUE_BIAS + 2]
+    q0, q1, q2, q3 = x[X_QUAT], x[X_QUAT + 1], x[X_QUAT + 2], x[X_QUAT + 3]
+    r = rot_of_quat(q0, q1, q2, q3)
+    w0, w1, w2 = x[X_OMEGA], x[X_OMEGA + 1], x[X_OMEGA + 2]
+    jw = mv3(mat3(inertia), w0, w1, w2)
+    gyro_term = cross3(w0, w1, w2, jw[0], jw[1], jw[2])
+    dw = mv3(mat3(inertia_inv), tq0 - gyro_term[0], tq1 - gyro_term[1], tq2 - gyro_term[2])
+    mass = v[V_MASS]
+    af = mv3(r, fb[0], fb[1], fb[2])
+    acc = (af[0] / mass, af[1] / mass, af[2] / mass + v[V_G])
     for i in range(3):
         x[X_VEL + i] += acc[i] * h
         x[X_POS + i] += x[X_VEL + i] * h
         x[X_OMEGA + i] += dw[i] * h
         x[X_ACC + i] = acc[i]
         x[X_DOMEGA + i] = dw[i]
-    x[X_QUAT : X_QUAT + 4] = quat_integrate(q, x[X_OMEGA : X_OMEGA + 3], h)
+    qn = quat_integrate_t(q0, q1, q2, q3, x[X_OMEGA], x[X_OMEGA + 1], x[X_OMEGA + 2], h)
+    x[X_QUAT] = qn[0]
+    x[X_QUAT + 1] = qn[1]
+    x[X_QUAT + 2] = qn[2]
+    x[X_QUAT + 3] = qn[3]

@@ -17,8 +17,8 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-from cubelog.model.allocation import allocate
-from cubelog.model.control import attitude_control, position_control
+from cubelog.model.allocation import allocate_sc
+from cubelog.model.control import attitude_control_t, position_control_t, yaw_error
 from cubelog.model.esc import S_GAMMA, S_PHAT, S_V, esc_run, geometry_terms
 from cubelog.model.plant import (
     X_ACC,
@@ -31,13 +31,7 @@ from cubelog.model.plant import (
     X_VEL,
     plant_step,
 )
-from cubelog.model.rotation import (
-    euler_from_quat,
-    mattvec,
-    matvec,
-    quat_from_euler,
-    quat_to_rot,
-)
+from cubelog.model.rotation import cross3, euler_of_quat, mtv3, mv3, quat_of_euler, rot_of_quat
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -144,6 +138,8 @@ def run(
     servo_stride = int(sens[N_SERVO_STRIDE])
     quantum = sens[N_SERVO_Q]
     beta = sens[N_VEL_BETA]
+    crash_angle = sens[N_CRASH_ANGLE]
+    ground_z = sens[N_GROUND_Z]
     pos_int = cs[C_POS_INT : C_POS_INT + 3]
     att_int = cs[C_ATT_INT : C_ATT_INT + 3]
     att_euler = cs[C_ATT_EULER : C_ATT_EULER + 3]
@@ -152,9 +148,11 @@ def run(
     pos_prev = cs[C_POS_PREV : C_POS_PREV + 3]
     vel_est = cs[C_VEL_EST : C_VEL_EST + 3]
     servo_meas = cs[C_SERVO_MEAS : C_SERVO_MEAS + 2]
-    gyro = np.empty(3)
-    accel = np.empty(3)
-    d = np.empty(3)
+    # Scratch arrays, allocated once: the loop below allocates nothing (the helpers it calls
+    # return tuples), which is most of its speed.
+    m4 = np.empty((4, 4))
+    c1 = np.empty(4)
+    c2 = np.empty(2)
     gyro2 = np.empty((1, 3))
     d2 = np.empty((1, 3))
     tgeom2 = np.empty((1, 3))
@@ -163,33 +161,45 @@ def run(
     active1 = np.zeros(1, dtype=np.bool_)
     phat1 = np.empty((1, 3))
     none3 = np.empty((0, 3))
-    r_off = -pc_true  # body origin relative to the CoM, body frame
+    ro0, ro1, ro2 = -pc_true[0], -pc_true[1], -pc_true[2]  # body origin from the CoM, body
+    # Values that change only at a sensor's rate are derived again only when it updates.
+    r_est = rot_of_quat(att_q[0], att_q[1], att_q[2], att_q[3])
+    servo_sc = _sin_cos2(servo_meas[0], servo_meas[1])
     for k in range(k_start, k_stop):
-        q = x[X_QUAT : X_QUAT + 4]
-        r = quat_to_rot(q)
-        euler = euler_from_quat(q)
-        w = x[X_OMEGA : X_OMEGA + 3]
-        dw = x[X_DOMEGA : X_DOMEGA + 3]
-        origin = x[X_POS : X_POS + 3] + matvec(r, r_off)
+        q0, q1, q2, q3 = x[X_QUAT], x[X_QUAT + 1], x[X_QUAT + 2], x[X_QUAT + 3]
+        r = rot_of_quat(q0, q1, q2, q3)
+        euler = euler_of_quat(q0, q1, q2, q3)
+        w0, w1, w2 = x[X_OMEGA], x[X_OMEGA + 1], x[X_OMEGA + 2]
+        ro = mv3(r, ro0, ro1, ro2)
+        origin = (x[X_POS] + ro[0], x[X_POS + 1] + ro[1], x[X_POS + 2] + ro[2])
         # Crash detection on the true state.
-        if abs(euler[0]) > sens[N_CRASH_ANGLE] or abs(euler[1]) > sens[N_CRASH_ANGLE]:
+        if abs(euler[0]) > crash_angle or abs(euler[1]) > crash_angle:
             return k, CRASH_ATTITUDE
-        if origin[2] >= sens[N_GROUND_Z]:
+        if origin[2] >= ground_z:
             return k, CRASH_GROUND
         # Sensors.
         # Specific force at the body origin: a_origin - g, in body axes.
-        wr = np.cross(w, r_off)
-        a_rel = np.cross(dw, r_off) + np.cross(w, wr)
-        acc_w = x[X_ACC : X_ACC + 3].copy()
-        acc_w[2] -= g
-        sf = mattvec(r, acc_w) + a_rel
-        for i in range(3):
-            gyro[i] = w[i] + gyro_bias[i] + n_gyro[k, i]
-            accel[i] = sf[i] + accel_bias[i] + n_accel[k, i]
+        wr = cross3(w0, w1, w2, ro0, ro1, ro2)
+        a1 = cross3(x[X_DOMEGA], x[X_DOMEGA + 1], x[X_DOMEGA + 2], ro0, ro1, ro2)
+        a2 = cross3(w0, w1, w2, wr[0], wr[1], wr[2])
+        sf = mtv3(r, x[X_ACC], x[X_ACC + 1], x[X_ACC + 2] - g)
+        gyro = (
+            w0 + gyro_bias[0] + n_gyro[k, 0],
+            w1 + gyro_bias[1] + n_gyro[k, 1],
+            w2 + gyro_bias[2] + n_gyro[k, 2],
+        )
+        accel = (
+            sf[0] + (a1[0] + a2[0]) + accel_bias[0] + n_accel[k, 0],
+            sf[1] + (a1[1] + a2[1]) + accel_bias[1] + n_accel[k, 1],
+            sf[2] + (a1[2] + a2[2]) + accel_bias[2] + n_accel[k, 2],
+        )
         if k % att_stride == 0:
             for i in range(3):
                 att_euler[i] = euler[i] + n_att[k, i]
-            att_q[:] = quat_from_euler(att_euler[0], att_euler[1], att_euler[2])
+            aq = quat_of_euler(att_euler[0], att_euler[1], att_euler[2])
+            for i in range(4):
+                att_q[i] = aq[i]
+            r_est = rot_of_quat(aq[0], aq[1], aq[2], aq[3])
         if k % mocap_stride == 0:
             for i in range(3):
                 pos_prev[i] = pos_meas[i]
@@ -201,9 +211,9 @@ def run(
         if k % servo_stride == 0:
             for i in range(2):
                 servo_meas[i] = np.round(x[X_SERVO + i] / quantum) * quantum
+            servo_sc = _sin_cos2(servo_meas[0], servo_meas[1])
         # Controllers.
-        r_est = quat_to_rot(att_q)
-        fb = position_control(
+        f = position_control_t(
             pos_meas,
             vel_est,
             sp_pos[k],
@@ -216,12 +226,19 @@ def run(
             r_est,
             dt,
         )
-        tau = attitude_control(att_euler, gyro, sp_yaw[k], att_int, gains, dt)
-        for i in range(3):
-            d[i] = dither[k, i]
-            fb[i] += d[i]
-        phat = esc_state[S_PHAT : S_PHAT + 3].copy()
-        c1, c2, flags = allocate(tau, fb, phat, servo_meas[0], servo_meas[1], geo, limits)
+        tau = attitude_control_t(
+            -att_euler[0],
+            -att_euler[1],
+            yaw_error(sp_yaw[k], att_euler[2]),
+            gyro,
+            att_int,
+            gains,
+            dt,
+        )
+        d = (dither[k, 0], dither[k, 1], dither[k, 2])
+        fb = (f[0] + d[0], f[1] + d[1], f[2] + d[2])
+        phat = (esc_state[S_PHAT], esc_state[S_PHAT + 1], esc_state[S_PHAT + 2])
+        c2[0], c2[1], flags = allocate_sc(tau, fb, phat, servo_sc, geo, limits, m4, c1)
         for i in range(3):
             gyro2[0, i] = gyro[i]
             d2[0, i] = d[i]
@@ -247,8 +264,11 @@ def run(
         for i in range(4):
             row[O_ATT_Q + i] = att_q[i]
             row[O_C1 + i] = c1[i]
-            row[O_TRUE_Q + i] = q[i]
             row[O_THRUST_ACT + i] = x[X_THRUST + i]
+        row[O_TRUE_Q] = q0
+        row[O_TRUE_Q + 1] = q1
+        row[O_TRUE_Q + 2] = q2
+        row[O_TRUE_Q + 3] = q3
         for i in range(2):
             row[O_SERVO_MEAS + i] = servo_meas[i]
             row[O_C2 + i] = c2[i]
@@ -258,3 +278,9 @@ def run(
         for _ in range(n_sub):
             plant_step(x, c1, c2, h, plant_k, inertia, inertia_inv, pc_true, geo)
     return k_stop, CRASH_NONE
+
+
+@njit(cache=True)
+def _sin_cos2(a: float, b: float) -> tuple[float, float, float, float]:
+    """(sin a, cos a, sin b, cos b)."""
+    return np.sin(a), np.cos(a), np.sin(b), np.cos(b)
