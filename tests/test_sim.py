@@ -197,3 +197,23 @@ def test_unwritable_output(tmp_path: Path, target: str) -> None:
     assert r.returncode == 2, r.stderr
     assert out in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    ("table", "needle"),
+    [
+        ("[sensors]\nservo_quantum = 0.0\n", "sensors.servo_quantum must be positive"),
+        ("[vehicle]\nservo_tau = 0.0\n", "vehicle.servo_tau must be positive"),
+        ("[vehicle]\nrotor_tau = -0.01\n", "vehicle.rotor_tau must be positive"),
+    ],
+)
+def test_zero_divisor_parameters_refused(tmp_path: Path, table: str, needle: str) -> None:
+    """Values the compiled loop divides by are refused in one line, before any flight."""
+    scenario = tmp_path / "s.toml"
+    scenario.write_text('base = "hover-com"\nduration = 1.0\n' + table)
+    out = tmp_path / "x.mcap"
+    r = run_cli("simulate", "--scenario-file", str(scenario), "--out", str(out))
+    assert r.returncode == 2, r.stderr
+    assert needle in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists()

@@ -60,7 +60,7 @@ def gains_array(c: ControllerParams) -> FloatArray:
     )
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _clip(x: float, lim: float) -> float:
     if x > lim:
         return lim
@@ -69,47 +69,40 @@ def _clip(x: float, lim: float) -> float:
     return x
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _pid(
-    i: int,
-    pos: FloatArray,
-    vel: FloatArray,
-    sp_pos: FloatArray,
-    sp_vel: FloatArray,
-    sp_acc: FloatArray,
-    integ: FloatArray,
-    k: FloatArray,
-    gp: int,
-    dt: float,
+    e: float, ev: float, acc_sp: float, integ: FloatArray, i: int, k: FloatArray, gp: int, dt: float
 ) -> float:
-    """Acceleration command of axis ``i`` with the P, I, D gains at ``k[gp:gp + 3]``."""
-    e = sp_pos[i] - pos[i]
-    ev = sp_vel[i] - vel[i]
+    """Acceleration command of axis ``i`` (position error ``e``, velocity error ``ev``) with the
+    P, I, D gains at ``k[gp:gp + 3]``; ``integ[i]`` is updated in place."""
     integ[i] = _clip(integ[i] + e * dt, k[G_INT_POS])
-    return sp_acc[i] + k[gp] * e + k[gp + 1] * integ[i] + k[gp + 2] * ev
+    return acc_sp + k[gp] * e + k[gp + 1] * integ[i] + k[gp + 2] * ev
 
 
-@njit(cache=True)
+Vec3 = tuple[float, float, float]
+
+
+@njit(cache=True, error_model="numpy")
 def position_control_t(
-    pos: FloatArray,
-    vel: FloatArray,
-    sp_pos: FloatArray,
-    sp_vel: FloatArray,
-    sp_acc: FloatArray,
+    pos: Vec3,
+    vel: Vec3,
+    sp_pos: Vec3,
+    sp_vel: Vec3,
+    sp_acc: Vec3,
     integ: FloatArray,
     k: FloatArray,
     mass: float,
     g: float,
     r_est: tuple[float, float, float, float, float, float, float, float, float],
     dt: float,
-) -> tuple[float, float, float]:
-    """:func:`position_control` with the attitude estimate as a row-major 9-tuple, returning a
-    tuple (no allocation, for compiled loops)."""
-    a0 = _pid(0, pos, vel, sp_pos, sp_vel, sp_acc, integ, k, G_POS_P, dt)
-    a1 = _pid(1, pos, vel, sp_pos, sp_vel, sp_acc, integ, k, G_POS_P, dt)
-    a2 = _pid(2, pos, vel, sp_pos, sp_vel, sp_acc, integ, k, G_Z_P, dt)
+) -> Vec3:
+    """:func:`position_control` on tuples (the attitude estimate as a row-major 9-tuple),
+    allocating nothing, for compiled loops. ``integ`` (3) is updated in place."""
+    a0 = _pid(sp_pos[0] - pos[0], sp_vel[0] - vel[0], sp_acc[0], integ, 0, k, G_POS_P, dt)
+    a1 = _pid(sp_pos[1] - pos[1], sp_vel[1] - vel[1], sp_acc[1], integ, 1, k, G_POS_P, dt)
+    a2 = _pid(sp_pos[2] - pos[2], sp_vel[2] - vel[2], sp_acc[2], integ, 2, k, G_Z_P, dt)
     h = math.sqrt(a0 * a0 + a1 * a1)
-    if h > k[G_MAX_ACC]:
+    if h > k[G_MAX_ACC]:  # then h > 0 (the limit is validated non-negative)
         a0 *= k[G_MAX_ACC] / h
         a1 *= k[G_MAX_ACC] / h
     return mtv3(r_est, mass * a0, mass * a1, mass * (a2 - g))
@@ -131,11 +124,23 @@ def position_control(
 ) -> FloatArray:
     """Body force command (without dither), N; ``integ`` (3) is updated in place."""
     return np.array(
-        position_control_t(pos, vel, sp_pos, sp_vel, sp_acc, integ, k, mass, g, mat3(r_est), dt)
+        position_control_t(
+            (pos[0], pos[1], pos[2]),
+            (vel[0], vel[1], vel[2]),
+            (sp_pos[0], sp_pos[1], sp_pos[2]),
+            (sp_vel[0], sp_vel[1], sp_vel[2]),
+            (sp_acc[0], sp_acc[1], sp_acc[2]),
+            integ,
+            k,
+            mass,
+            g,
+            mat3(r_est),
+            dt,
+        )
     )
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def attitude_control_t(
     e0: float,
     e1: float,
@@ -156,7 +161,7 @@ def attitude_control_t(
     )
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def yaw_error(yaw_sp: float, yaw: float) -> float:
     """yaw_sp - yaw wrapped to [-pi, pi], rad."""
     dy = yaw_sp - yaw

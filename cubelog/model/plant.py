@@ -81,7 +81,7 @@ def plant_constants(
     return v
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def plant_step(
     x: FloatArray,
     c1_cmd: FloatArray,
@@ -93,7 +93,12 @@ def plant_step(
     pc: FloatArray,
     geo: FloatArray,
 ) -> None:
-    """Advance the plant state ``x`` by ``h`` seconds in place."""
+    """Advance the plant state ``x`` by ``h`` seconds in place.
+
+    Compiled with numpy's error model (a division by zero gives inf, not ZeroDivisionError): its
+    divisors, the servo lag and the mass, are validated positive by the scenario, and without
+    the exception path numba drops the reference counting of the array arguments.
+    """
     k = v[V_ROTOR_K]
     for i in range(4):
         x[X_THRUST + i] += (c1_cmd[i] - x[X_THRUST + i]) * k

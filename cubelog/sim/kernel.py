@@ -35,6 +35,13 @@ from cubelog.model.rotation import cross3, euler_of_quat, mtv3, mv3, quat_of_eul
 
 FloatArray = npt.NDArray[np.float64]
 
+# The onboard ESC step, compiled from the same source as the replay's esc_run but with numpy's
+# error model: with Python's (numba's default), every division carries a ZeroDivisionError path,
+# and that path keeps numba from dropping the reference counting of the 12 array arguments, which
+# cost a fifth of the loop. Its divisors (dt, the stride 1) are never zero here. Not cached on its
+# own (the cache index would not tell it from esc_run); it is compiled into :func:`run`.
+_esc_run = njit(error_model="numpy")(esc_run.py_func)
+
 # Output columns (one row per control step).
 O_GYRO = 0
 O_ACCEL = 3
@@ -93,7 +100,7 @@ def initial_controller_state() -> FloatArray:
     return cs
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def run(
     k_start: int,
     k_stop: int,
@@ -165,6 +172,11 @@ def run(
     # Values that change only at a sensor's rate are derived again only when it updates.
     r_est = rot_of_quat(att_q[0], att_q[1], att_q[2], att_q[3])
     servo_sc = _sin_cos2(servo_meas[0], servo_meas[1])
+    # Phases of the sensor strides (k % stride, counted: an integer division per sensor and step
+    # was a sixth of the loop's time).
+    ph_att = k_start % att_stride
+    ph_mocap = k_start % mocap_stride
+    ph_servo = k_start % servo_stride
     for k in range(k_start, k_stop):
         q0, q1, q2, q3 = x[X_QUAT], x[X_QUAT + 1], x[X_QUAT + 2], x[X_QUAT + 3]
         r = rot_of_quat(q0, q1, q2, q3)
@@ -193,14 +205,14 @@ def run(
             sf[1] + (a1[1] + a2[1]) + accel_bias[1] + n_accel[k, 1],
             sf[2] + (a1[2] + a2[2]) + accel_bias[2] + n_accel[k, 2],
         )
-        if k % att_stride == 0:
+        if ph_att == 0:
             for i in range(3):
                 att_euler[i] = euler[i] + n_att[k, i]
             aq = quat_of_euler(att_euler[0], att_euler[1], att_euler[2])
             for i in range(4):
                 att_q[i] = aq[i]
             r_est = rot_of_quat(aq[0], aq[1], aq[2], aq[3])
-        if k % mocap_stride == 0:
+        if ph_mocap == 0:
             for i in range(3):
                 pos_prev[i] = pos_meas[i]
                 pos_meas[i] = origin[i] + n_pos[k, i]
@@ -208,17 +220,20 @@ def run(
                 for i in range(3):
                     raw = (pos_meas[i] - pos_prev[i]) / (mocap_stride * dt)
                     vel_est[i] += beta * (raw - vel_est[i])
-        if k % servo_stride == 0:
+        if ph_servo == 0:
             for i in range(2):
                 servo_meas[i] = np.round(x[X_SERVO + i] / quantum) * quantum
             servo_sc = _sin_cos2(servo_meas[0], servo_meas[1])
+        ph_att = ph_att + 1 if ph_att + 1 < att_stride else 0
+        ph_mocap = ph_mocap + 1 if ph_mocap + 1 < mocap_stride else 0
+        ph_servo = ph_servo + 1 if ph_servo + 1 < servo_stride else 0
         # Controllers.
         f = position_control_t(
-            pos_meas,
-            vel_est,
-            sp_pos[k],
-            sp_vel[k],
-            sp_acc[k],
+            (pos_meas[0], pos_meas[1], pos_meas[2]),
+            (vel_est[0], vel_est[1], vel_est[2]),
+            (sp_pos[k, 0], sp_pos[k, 1], sp_pos[k, 2]),
+            (sp_vel[k, 0], sp_vel[k, 1], sp_vel[k, 2]),
+            (sp_acc[k, 0], sp_acc[k, 1], sp_acc[k, 2]),
             pos_int,
             gains,
             mass_nominal,
@@ -244,8 +259,21 @@ def run(
             d2[0, i] = d[i]
         geometry_terms(c1, servo_meas[0], servo_meas[1], geo, tgeom2[0], force2[0])
         active1[0] = esc_active[k]
-        esc_run(esc_state, esc_coef, gyro2, tgeom2, force2, d2, active1, no_dw, phat1, none3,
-                none3, none3, 1)
+        _esc_run(
+            esc_state,
+            esc_coef,
+            gyro2,
+            tgeom2,
+            force2,
+            d2,
+            active1,
+            no_dw,
+            phat1,
+            none3,
+            none3,
+            none3,
+            1,
+        )
         # Log this step.
         row = out[k]
         for i in range(3):
@@ -280,7 +308,7 @@ def run(
     return k_stop, CRASH_NONE
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _sin_cos2(a: float, b: float) -> tuple[float, float, float, float]:
     """(sin a, cos a, sin b, cos b)."""
     return np.sin(a), np.cos(a), np.sin(b), np.cos(b)

@@ -136,6 +136,19 @@ class Scenario:
             raise ConfigError(source, "waypoint times must increase", "waypoints")
         if self.params.vehicle.mass <= 0 or self.params.vehicle.bare_mass <= 0:
             raise ConfigError(source, "masses must be positive", "vehicle.mass")
+        # The compiled loop divides by these (with numpy's error model: a zero would give inf).
+        p = self.params
+        for key, value in (
+            ("vehicle.rotor_tau", p.vehicle.rotor_tau),
+            ("vehicle.servo_tau", p.vehicle.servo_tau),
+            ("sensors.servo_quantum", p.sensors.servo_quantum),
+        ):
+            if not value > 0:
+                raise ConfigError(source, f"{key} must be positive, got {value}", key)
+        if not p.controller.max_tilt_cmd >= 0:
+            raise ConfigError(
+                source, "controller.max_tilt_cmd must not be negative", "controller.max_tilt_cmd"
+            )
         self.plant_errors.validate(source)
         if not np.all(np.linalg.eigvalsh(true_bare_inertia(self)) > 0):
             raise ConfigError(
