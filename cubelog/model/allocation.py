@@ -39,7 +39,7 @@ def solve4(a: FloatArray, b: FloatArray) -> FloatArray:
     return x
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def solve4_inplace(m: FloatArray, x: FloatArray) -> None:
     """:func:`solve4` overwriting ``m`` (eliminated) and ``x`` (right-hand side -> solution)."""
     n = 4
@@ -105,7 +105,7 @@ def allocate(
         (p_hat[0], p_hat[1], p_hat[2]),
         (s1, co1, s2, co2),
         geo,
-        limits,
+        (limits[0], limits[1], limits[2]),
         m,
         c1,
     )
@@ -119,7 +119,7 @@ def allocate_sc(
     p_hat: tuple[float, float, float],
     servo_sc: tuple[float, float, float, float],
     geo: FloatArray,
-    limits: FloatArray,
+    limits: tuple[float, float, float],
     m: FloatArray,
     c1: FloatArray,
 ) -> tuple[float, float, int]:
@@ -128,7 +128,8 @@ def allocate_sc(
     Args:
         tau, force, p_hat: As in :func:`allocate`, as tuples.
         servo_sc: (sin th1, cos th1, sin th2, cos th2) of the servo angles in force.
-        geo, limits: As in :func:`allocate`.
+        geo: As in :func:`allocate`.
+        limits: (thrust_min, thrust_max, servo_limit).
         m: (4, 4) scratch, overwritten.
         c1: (4,) output: the thrust commands.
 

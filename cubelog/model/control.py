@@ -71,12 +71,19 @@ def _clip(x: float, lim: float) -> float:
 
 @njit(cache=True, error_model="numpy")
 def _pid(
-    e: float, ev: float, acc_sp: float, integ: FloatArray, i: int, k: FloatArray, gp: int, dt: float
+    e: float,
+    ev: float,
+    acc_sp: float,
+    integ: FloatArray,
+    i: int,
+    gains: tuple[float, float, float],
+    lim: float,
+    dt: float,
 ) -> float:
     """Acceleration command of axis ``i`` (position error ``e``, velocity error ``ev``) with the
-    P, I, D gains at ``k[gp:gp + 3]``; ``integ[i]`` is updated in place."""
-    integ[i] = _clip(integ[i] + e * dt, k[G_INT_POS])
-    return acc_sp + k[gp] * e + k[gp + 1] * integ[i] + k[gp + 2] * ev
+    (P, I, D) ``gains``; ``integ[i]`` is updated in place, within +-``lim``."""
+    integ[i] = _clip(integ[i] + e * dt, lim)
+    return acc_sp + gains[0] * e + gains[1] * integ[i] + gains[2] * ev
 
 
 Vec3 = tuple[float, float, float]
@@ -98,9 +105,12 @@ def position_control_t(
 ) -> Vec3:
     """:func:`position_control` on tuples (the attitude estimate as a row-major 9-tuple),
     allocating nothing, for compiled loops. ``integ`` (3) is updated in place."""
-    a0 = _pid(sp_pos[0] - pos[0], sp_vel[0] - vel[0], sp_acc[0], integ, 0, k, G_POS_P, dt)
-    a1 = _pid(sp_pos[1] - pos[1], sp_vel[1] - vel[1], sp_acc[1], integ, 1, k, G_POS_P, dt)
-    a2 = _pid(sp_pos[2] - pos[2], sp_vel[2] - vel[2], sp_acc[2], integ, 2, k, G_Z_P, dt)
+    xy = (k[G_POS_P], k[G_POS_I], k[G_POS_D])
+    z = (k[G_Z_P], k[G_Z_I], k[G_Z_D])
+    lim = k[G_INT_POS]
+    a0 = _pid(sp_pos[0] - pos[0], sp_vel[0] - vel[0], sp_acc[0], integ, 0, xy, lim, dt)
+    a1 = _pid(sp_pos[1] - pos[1], sp_vel[1] - vel[1], sp_acc[1], integ, 1, xy, lim, dt)
+    a2 = _pid(sp_pos[2] - pos[2], sp_vel[2] - vel[2], sp_acc[2], integ, 2, z, lim, dt)
     h = math.sqrt(a0 * a0 + a1 * a1)
     if h > k[G_MAX_ACC]:  # then h > 0 (the limit is validated non-negative)
         a0 *= k[G_MAX_ACC] / h

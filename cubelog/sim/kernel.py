@@ -168,6 +168,7 @@ def run(
     active1 = np.zeros(1, dtype=np.bool_)
     phat1 = np.empty((1, 3))
     none3 = np.empty((0, 3))
+    lims = (limits[0], limits[1], limits[2])
     ro0, ro1, ro2 = -pc_true[0], -pc_true[1], -pc_true[2]  # body origin from the CoM, body
     # Values that change only at a sensor's rate are derived again only when it updates.
     r_est = rot_of_quat(att_q[0], att_q[1], att_q[2], att_q[3])
@@ -253,7 +254,7 @@ def run(
         d = (dither[k, 0], dither[k, 1], dither[k, 2])
         fb = (f[0] + d[0], f[1] + d[1], f[2] + d[2])
         phat = (esc_state[S_PHAT], esc_state[S_PHAT + 1], esc_state[S_PHAT + 2])
-        c2[0], c2[1], flags = allocate_sc(tau, fb, phat, servo_sc, geo, limits, m4, c1)
+        c2[0], c2[1], flags = allocate_sc(tau, fb, phat, servo_sc, geo, lims, m4, c1)
         for i in range(3):
             gyro2[0, i] = gyro[i]
             d2[0, i] = d[i]

@@ -54,10 +54,18 @@ def mass_properties(scenario: Scenario) -> MassProperties:
     return MassProperties(m, pc, inertia)
 
 
+def _window(t: FloatArray, start: float, stop: float) -> slice:
+    """The steps with ``start <= t < stop`` of the increasing times ``t``, as a slice (the same
+    rows as the boolean mask, without a pass over every step)."""
+    return slice(
+        int(np.searchsorted(t, start, side="left")), int(np.searchsorted(t, stop, side="left"))
+    )
+
+
 def min_jerk_setpoints(
     scenario: Scenario, t: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Position, velocity, acceleration (N, 3) and yaw (N) setpoints at times ``t``."""
+    """Position, velocity, acceleration (N, 3) and yaw (N) setpoints at increasing times ``t``."""
     wps = scenario.waypoints
     n = len(t)
     pos = np.empty((n, 3))
@@ -67,8 +75,8 @@ def min_jerk_setpoints(
     pos[:] = wps[0].position
     yaw[:] = wps[0].yaw
     for a, b in pairwise(wps):
-        seg = (t >= a.time) & (t < b.time)
-        if not seg.any():
+        seg = _window(t, a.time, b.time)  # t >= a.time and t < b.time (t increases)
+        if seg.start >= seg.stop:
             continue
         big_t = b.time - a.time
         s = (t[seg] - a.time) / big_t
@@ -81,7 +89,7 @@ def min_jerk_setpoints(
         acc[seg] = np.outer(fdd, dp)
         yaw[seg] = a.yaw + f * (b.yaw - a.yaw)
     last = wps[-1]
-    after = t >= last.time
+    after = _window(t, last.time, np.inf)
     pos[after] = last.position
     yaw[after] = last.yaw
     return pos, vel, acc, yaw
@@ -196,7 +204,7 @@ def simulate(
     dither = np.zeros((n, 3))
     if scenario.esc == "on":
         stop = scenario.esc_stop if scenario.esc_stop is not None else np.inf
-        on = (t >= scenario.esc_start) & (t < stop)
+        on = _window(t, scenario.esc_start, stop)
         esc_active[on] = True
         tau = t[on] - scenario.esc_start
         d1 = p.esc.a1 * np.sin(p.esc.w1 * tau)
@@ -207,10 +215,14 @@ def simulate(
 
     rng = np.random.default_rng(scenario.seed)
     s = p.sensors
-    n_gyro = rng.standard_normal((n, 3)) * s.gyro_noise
-    n_accel = rng.standard_normal((n, 3)) * s.accel_noise
-    n_att = rng.standard_normal((n, 3)) * s.att_noise
-    n_pos = rng.standard_normal((n, 3)) * s.pos_noise
+    # One draw for the four sensors (the same stream, in the same order, as four draws), each
+    # block then scaled in place.
+    noise = rng.standard_normal((4, n, 3))
+    n_gyro, n_accel, n_att, n_pos = noise
+    n_gyro *= s.gyro_noise
+    n_accel *= s.accel_noise
+    n_att *= s.att_noise
+    n_pos *= s.pos_noise
     stamp_err: npt.NDArray[np.int64] | None = None
     if errors.imu_time_jitter > 0:  # drawn last: the other draws do not depend on it
         lim = 0.45 * dt
