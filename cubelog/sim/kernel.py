@@ -39,8 +39,9 @@ FloatArray = npt.NDArray[np.float64]
 # error model: with Python's (numba's default), every division carries a ZeroDivisionError path,
 # and that path keeps numba from dropping the reference counting of the 12 array arguments, which
 # cost a fifth of the loop. Its divisors (dt, the stride 1) are never zero here. Not cached on its
-# own (the cache index would not tell it from esc_run); it is compiled into :func:`run`.
-_esc_run = njit(error_model="numpy")(esc_run.py_func)
+# own (the cache index would not tell it from esc_run); it is compiled into :func:`run`. (With
+# NUMBA_DISABLE_JIT, esc_run is the plain Python function.)
+_esc_run = njit(error_model="numpy")(getattr(esc_run, "py_func", esc_run))
 
 # Output columns (one row per control step).
 O_GYRO = 0
