@@ -9,6 +9,23 @@ stride; values are held between updates), the position and attitude controllers 
 wrench, the ESC dither is added to the force, the allocation uses the held measured servo angles
 and the current estimate, the onboard ESC advances one sample, and the plant integrates
 ``n_sub`` physics substeps under the new commands.
+
+How the loop is written (measured with ``benchmarks/bench_sim.py`` and ablations of this loop):
+
+- The small vector arithmetic goes through helpers that take and return tuples of floats
+  (:mod:`cubelog.model.rotation`: ``rot_of_quat``, ``mv3``, ``mtv3``, ``cross3``; the geometry,
+  control and allocation ``*_sc``/``*_t`` functions). numba compiles them into this module and
+  LLVM inlines them, so they cost nothing; the array functions of the public API wrap the same
+  helpers. Forcing numba-level ``inline="always"`` on ``plant_step`` and ``esc_run`` measured no
+  different (within 5 %), so they stay ordinary calls.
+- What a helper cannot do here: returning an array allocates (about 30 ns each, and there were
+  some 25 per step), and each array argument of a call compiled with Python's error model costs
+  an atomic reference count in and out; hence the tuples, the scratch arrays allocated once
+  below, and numpy's error model on the loop's callees. The 4x4 solve keeps arrays (partial
+  pivoting swaps rows), inlined into the allocation. The onboard ESC stays the one-sample
+  ``esc_run`` shared with replay (so replay reproduces the onboard estimate to the last bit),
+  and its ``geometry_terms`` takes the servo angles, not their sines and cosines, so those are
+  computed twice per step (up to a tenth of the step in an ablation).
 """
 
 from __future__ import annotations
