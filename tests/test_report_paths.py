@@ -33,15 +33,21 @@ REAL_LOGS = (
 )
 
 
-def _plain_resolve_source(src: Any, name: str, topics: Any, notes: Any = None) -> Any:
+def _plain_resolve_source(
+    src: Any, name: str, topics: Any, notes: Any = None, vehicle: Any = None
+) -> Any:
     """``resolve_source`` as it was: a mask over every row, one stacked array,
-    ``values * scale + offset``, then the conversion; a fresh time array per signal."""
-    from cubelog.log.mapping import Signal, _candidates
+    ``values * scale + offset``, then the conversion and the vehicle's curve (for an
+    autopilot's outputs); a fresh time array per signal."""
+    from cubelog.log.mapping import Signal, _candidates, through_vehicle
 
+    if src.through != "none" and vehicle is None:
+        return None
     for topic in _candidates(src, topics):
         if src.frame_id is not None and topic.frame_id != src.frame_id:
             continue
-        if not all(f in topic.columns for f in src.fields):
+        present = [f in topic.columns for f in src.fields]
+        if not (any(present) if src.through != "none" else all(present)):
             continue
         if not all(k in topic.columns for k, _ in src.where):
             continue
@@ -50,10 +56,21 @@ def _plain_resolve_source(src: Any, name: str, topics: Any, notes: Any = None) -
             mask &= np.asarray(topic.columns[k]) == v
         if not mask.any():
             continue
+        n_rows = int(np.count_nonzero(mask))
         vals = np.column_stack(
-            [np.asarray(topic.columns[f], dtype=np.float64)[mask] for f in src.fields]
+            [
+                np.asarray(topic.columns[f], dtype=np.float64)[mask]
+                if ok
+                else np.full(n_rows, np.nan)
+                for f, ok in zip(src.fields, present, strict=True)
+            ]
         )
         vals = convert_values(vals * np.asarray(src.scale) + np.asarray(src.offset), src.convert)
+        if src.through != "none":
+            converted = through_vehicle(vals, present, src, vehicle)
+            if converted is None:
+                continue
+            vals = converted
         t = np.asarray(topic.time_ns)[mask]
         rejected = 0
         if name in QUATERNION_SIGNALS and vals.shape[1] == 4:
@@ -75,7 +92,7 @@ def _plain_resolve_source(src: Any, name: str, topics: Any, notes: Any = None) -
 
 def _plain_signal(log: FlightLog, name: str) -> tuple[np.ndarray, np.ndarray] | None:
     for src in log.mapping.signals.get(name, []):
-        sig = _plain_resolve_source(src, name, log.topics)
+        sig = _plain_resolve_source(src, name, log.topics, vehicle=log.vehicle)
         if sig is not None:
             return sig.time_ns, sig.values
     return None
