@@ -111,7 +111,7 @@ def _ros_problem(store: Any, topic: Topic, ros1: bool, flat_only: bool) -> str:
     messages one at a time, which is tried on the first row.
     """
     from cubelog.parsers import cdr
-    from cubelog.parsers.ros2 import serialize_topic
+    from cubelog.parsers.ros2_write import serialize_topic
 
     if topic.type not in store.fielddefs:
         return "no ROS message type for it"

@@ -30,11 +30,8 @@ Writing
 
 from __future__ import annotations
 
-import bz2
 import json
-import struct
-from collections.abc import Callable, Collection, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Collection, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -43,16 +40,25 @@ import numpy as np
 from cubelog.errors import LogFormatError
 from cubelog.parsers import cdr
 from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, ReaderBase
-from cubelog.parsers.ros2 import decode_topic, serialize_topic, typestore
-from cubelog.table import Topic
+from cubelog.parsers.ros1_records import (
+    _OP_IDX,
+    _OP_MSG,
+    MAGIC,
+    METADATA_TOPIC,
+    _Conn,
+    _fields,
+    _Msgs,
+    _u32,
+)
+from cubelog.parsers.ros1_recover import _partial_chunk as _partial_chunk
+from cubelog.parsers.ros1_recover import _scan as _scan
+from cubelog.parsers.ros1_write import write
+from cubelog.parsers.ros_decode import decode_topic, typestore
 
 FORMAT = "ros1"
-MAGIC = b"#ROSBAG V2.0\n"
-METADATA_TOPIC = "/cubelog/metadata"
 
 __all__ = ["FORMAT", "METADATA_TOPIC", "Reader", "detect", "write"]
 
-_OP_MSG, _OP_BAGHEADER, _OP_IDX, _OP_CHUNK, _OP_CHUNKINFO, _OP_CONN = 2, 3, 4, 5, 6, 7
 _IDX_DTYPE = np.dtype([("sec", "<u4"), ("nsec", "<u4"), ("offset", "<u4")])
 
 
@@ -67,124 +73,6 @@ def detect(path: Path, head: bytes) -> bool:
         True when ``head`` starts with ``#ROSBAG V2.0\\n``.
     """
     return head.startswith(MAGIC)
-
-
-# ---------------------------------------------------------------- record helpers
-
-
-def _fields(buf: bytes | memoryview) -> dict[str, bytes]:
-    """Parse a record header (``u32 len, name=value`` fields).
-
-    Raises:
-        ValueError: When the header is malformed.
-    """
-    out: dict[str, bytes] = {}
-    pos, n = 0, len(buf)
-    while pos < n:
-        if pos + 4 > n:
-            raise ValueError("header field size cut")
-        (size,) = struct.unpack_from("<I", buf, pos)
-        pos += 4
-        if pos + size > n:
-            raise ValueError("header field too long")
-        name, sep, value = bytes(buf[pos : pos + size]).partition(b"=")
-        if not sep:
-            raise ValueError("header field without '='")
-        out[name.decode("latin-1")] = value
-        pos += size
-    return out
-
-
-def _u32(h: dict[str, bytes], key: str) -> int:
-    v = h[key]
-    if len(v) != 4:
-        raise ValueError(f"field {key} is not 4 bytes")
-    return int(struct.unpack("<I", v)[0])
-
-
-def _time(h: dict[str, bytes], key: str) -> int:
-    v = h[key]
-    if len(v) != 8:
-        raise ValueError(f"field {key} is not 8 bytes")
-    sec, nsec = struct.unpack("<II", v)
-    return int(sec) * 1_000_000_000 + int(nsec)
-
-
-def _decompressor(name: str) -> Callable[[bytes], bytes]:
-    from rosbags.rosbag1.reader import decompressors
-
-    try:
-        return decompressors[name]
-    except KeyError:
-        raise ValueError(f"compression {name!r} is not supported") from None
-
-
-def _normalize_type(typ: str) -> str:
-    from rosbags.typesys.msg import normalize_msgtype
-
-    return str(normalize_msgtype(typ))
-
-
-@dataclass
-class _Conn:
-    id: int
-    topic: str
-    msgtype: str
-    msgdef: str
-    callerid: str = ""
-
-
-@dataclass
-class _Msgs:
-    """Messages of one connection: per-chunk times and payloads.
-
-    ``parts`` holds, per chunk in order, either a list of payloads or an ``(n, size)`` uint8
-    array of same-size messages; ``times`` holds the matching receive times.
-    """
-
-    times: list[np.ndarray] = field(default_factory=list)
-    parts: list[list[bytes] | np.ndarray] = field(default_factory=list)
-    total: int = 0
-    """Messages the index announces (0: unknown)."""
-    buf: np.ndarray | None = None
-    """Same-size messages copied straight into one preallocated ``(total, size)`` array."""
-    filled: int = 0
-
-    def add(self, got: list[bytes] | np.ndarray) -> None:
-        """Append one chunk's messages; same-size arrays go into the preallocated buffer, so
-        that the topic is never held twice (parts and their concatenation)."""
-        if isinstance(got, np.ndarray) and self.total:
-            if self.buf is None and not self.parts:
-                self.buf = np.empty((self.total, got.shape[1]), dtype=np.uint8)
-            if (
-                self.buf is not None
-                and got.shape[1] == self.buf.shape[1]
-                and self.filled + len(got) <= len(self.buf)
-            ):
-                self.buf[self.filled : self.filled + len(got)] = got
-                self.filled += len(got)
-                return
-        self.flush()
-        self.parts.append(got)
-
-    def flush(self) -> None:
-        """Move the buffer's rows into ``parts``."""
-        if self.buf is not None:
-            self.parts.append(self.buf[: self.filled])
-            self.buf = None
-            self.filled = 0
-
-    @property
-    def payloads(self) -> list[bytes]:
-        """Every payload as bytes (slow for arrays; used by the scan and the tests)."""
-        out: list[bytes] = []
-        for p in self.parts:
-            out.extend(cdr.as_payloads(p) if isinstance(p, np.ndarray) else p)
-        return out
-
-    def count(self) -> int:
-        """Number of messages."""
-        return sum(len(p) for p in self.parts)
 
 
 # ---------------------------------------------------------------- fast (indexed) path
@@ -321,181 +209,6 @@ def _read_indexed(
     for m in msgs.values():
         m.flush()
     return conns, msgs
-
-
-# ---------------------------------------------------------------- recovery scan
-
-_OP_FIELD = b"\x04\x00\x00\x00op="
-_NEEDS = {_OP_MSG: ("conn", "time"), _OP_CONN: ("conn", "topic"), _OP_CHUNK: ("size",)}
-_MAX_HEADER = 1 << 16
-
-
-def _record_ok(buf: bytes, p: int) -> bool:
-    """Whether a well-formed record (header fields, op, required fields, lengths) starts at p."""
-    n = len(buf)
-    if p < 0 or p + 8 > n:
-        return False
-    (hlen,) = struct.unpack_from("<I", buf, p)
-    if not 6 <= hlen <= _MAX_HEADER or p + 8 + hlen > n:
-        return False
-    try:
-        h = _fields(buf[p + 4 : p + 4 + hlen])
-    except ValueError:
-        return False
-    op = h.get("op", b"")
-    if len(op) != 1 or op[0] not in (_OP_MSG, _OP_BAGHEADER, _OP_IDX, _OP_CHUNK, 6, _OP_CONN):
-        return False
-    if not all(k in h for k in _NEEDS.get(op[0], ())):
-        return False
-    (dlen,) = struct.unpack_from("<I", buf, p + 4 + hlen)
-    return p + 8 + hlen + dlen <= n
-
-
-def _resync(buf: bytes, start: int) -> int:
-    """The start of the next well-formed record at or after ``start`` (``len(buf)`` if none).
-
-    Every record header holds an ``op`` field (``04 00 00 00 'op='``); the record starts at most
-    a few fields before it.
-    """
-    q = buf.find(_OP_FIELD, start)
-    while q >= 0:
-        for p in range(max(start, q - 4 - 256), q - 3):
-            if _record_ok(buf, p):
-                return p
-        q = buf.find(_OP_FIELD, q + 1)
-    return len(buf)
-
-
-def _scan(data: bytes, damage: Damage) -> tuple[list[_Conn], dict[int, _Msgs]]:
-    """Walk the records of a (damaged) bag from the start, keeping all that can be read."""
-    conns: dict[int, _Conn] = {}
-    msgs: dict[int, _Msgs] = {}
-    times: dict[int, list[int]] = {}
-
-    def skip_bad(buf: bytes, pos: int, top: bool) -> int:
-        """Resynchronise after a damaged record at ``pos``; return where to go on (or -1)."""
-        nxt = _resync(buf, pos + 1)
-        if nxt >= len(buf):
-            return -1
-        damage.bad_frames += 1
-        damage.bytes_skipped += nxt - pos
-        where = f"byte {pos}" if top else f"byte {pos} of a chunk"
-        damage.warn(f"damaged record at {where}; {nxt - pos} bytes skipped to the next record")
-        return nxt
-
-    def walk(buf: bytes, start: int, top: bool) -> int:
-        pos, n = start, len(buf)
-        while pos < n:
-            if pos + 4 > n:
-                if top:
-                    damage.truncated = True
-                return pos
-            (hlen,) = struct.unpack_from("<I", buf, pos)
-            if pos + 8 + hlen > n or hlen > _MAX_HEADER:
-                nxt = skip_bad(buf, pos, top)
-                if nxt < 0:
-                    if top:
-                        damage.truncated = True
-                    return pos
-                pos = nxt
-                continue
-            try:
-                h = _fields(buf[pos + 4 : pos + 4 + hlen])
-            except ValueError:
-                nxt = skip_bad(buf, pos, top)
-                if nxt < 0:
-                    return pos
-                pos = nxt
-                continue
-            (dlen,) = struct.unpack_from("<I", buf, pos + 4 + hlen)
-            dstart = pos + 8 + hlen
-            if dstart + dlen > n and not (top and h.get("op") == bytes([_OP_CHUNK])):
-                nxt = skip_bad(buf, pos, top)
-                if nxt >= 0:
-                    pos = nxt
-                    continue
-            if dstart + dlen > n:
-                if top:
-                    damage.truncated = True
-                # a cut chunk: try what can be decompressed
-                if h.get("op") == bytes([_OP_CHUNK]):
-                    _partial_chunk(h, buf[dstart:], walk, damage)
-                return pos
-            op = h.get("op", b"\x00")[:1]
-            try:
-                if op == bytes([_OP_CONN]):
-                    cid = _u32(h, "conn")
-                    ch = _fields(buf[dstart : dstart + dlen])
-                    if cid not in conns:
-                        conns[cid] = _Conn(
-                            cid,
-                            h["topic"].decode("utf-8", "replace"),
-                            _normalize_type(ch["type"].decode("utf-8", "replace")),
-                            ch.get("message_definition", b"").decode("utf-8", "replace"),
-                            ch.get("callerid", b"").decode("utf-8", "replace"),
-                        )
-                elif op == bytes([_OP_MSG]):
-                    cid = _u32(h, "conn")
-                    t = _time(h, "time")
-                    m = msgs.setdefault(cid, _Msgs())
-                    if not m.parts:
-                        m.parts.append([])
-                    part = m.parts[0]
-                    assert isinstance(part, list)
-                    part.append(buf[dstart : dstart + dlen])
-                    times.setdefault(cid, []).append(t)
-                elif op == bytes([_OP_CHUNK]) and top:
-                    comp = h.get("compression", b"none").decode("latin-1")
-                    try:
-                        inner = _decompressor(comp)(buf[dstart : dstart + dlen])
-                    except Exception as exc:  # bz2/lz4 raise several kinds on bad data
-                        damage.bad_frames += 1
-                        damage.warn(f"chunk at byte {pos} cannot be decompressed ({exc})")
-                        inner = b""
-                    end = walk(inner, 0, False)
-                    if end != len(inner):
-                        damage.bad_frames += 1
-                        damage.warn(f"chunk at byte {pos} is damaged after byte {end} of it")
-            except (ValueError, KeyError, UnicodeDecodeError) as exc:
-                damage.bad_frames += 1
-                damage.warn(f"record at byte {pos} is damaged ({exc}); skipped")
-            pos = dstart + dlen
-        return pos
-
-    end = walk(data, len(MAGIC), True)
-    if end < len(data) and not damage.truncated:
-        damage.bytes_skipped += len(data) - end
-        damage.warn(f"records unreadable from byte {end}; {len(data) - end} bytes skipped")
-    for cid, ts in times.items():
-        msgs[cid].times.append(np.array(ts, dtype=np.int64))
-    orphans = [cid for cid in msgs if cid not in conns]
-    for cid in orphans:
-        n = msgs.pop(cid).count()
-        damage.bad_frames += n
-        damage.warn(f"{n} message(s) of connection {cid} have no connection record; dropped")
-    return list(conns.values()), msgs
-
-
-def _partial_chunk(
-    h: dict[str, bytes], comp: bytes, walk: Callable[[bytes, int, bool], int], damage: Damage
-) -> None:
-    name = h.get("compression", b"none").decode("latin-1")
-    inner = b""
-    try:
-        if name == "none":
-            inner = comp
-        elif name == "bz2":
-            inner = bz2.BZ2Decompressor().decompress(comp)
-        elif name == "lz4":
-            import lz4.frame
-
-            d = lz4.frame.LZ4FrameDecompressor()
-            inner = d.decompress(comp)
-    except Exception:  # partial data: keep nothing from this chunk
-        inner = b""
-    if inner:
-        walk(inner, 0, False)
-        damage.warn("the last chunk is cut; kept the messages before the cut")
 
 
 # ---------------------------------------------------------------- reader
@@ -659,54 +372,3 @@ def _join_parts(parts: list[list[bytes] | np.ndarray]) -> list[bytes] | np.ndarr
 
 def _as_list(payloads: list[bytes] | np.ndarray) -> list[bytes]:
     return cdr.as_payloads(payloads) if isinstance(payloads, np.ndarray) else payloads
-
-
-# ---------------------------------------------------------------- writer
-
-
-def write(path: str | Path, topics: Sequence[Topic], meta: LogMeta | None = None) -> None:
-    """Write topics as a ROS 1 bag (uncompressed chunks, ROS 1 Noetic types).
-
-    Args:
-        path: The ``.bag`` file to write; an existing file is replaced.
-        topics: Topics in the cubelog schema naming; ROS 2 type names (``sensor_msgs/msg/Imu``)
-            are looked up in the Noetic store.
-        meta: Metadata, parameters and text, written as JSON on ``/cubelog/metadata``.
-
-    Raises:
-        IsADirectoryError: When ``path`` is a folder.
-        ValueError: For a topic whose type is unknown or whose columns are not its fields.
-    """
-    from rosbags.rosbag1 import Writer
-    from rosbags.typesys import Stores, get_typestore
-
-    meta = meta or LogMeta()
-    path = Path(path)
-    if path.is_dir():
-        raise IsADirectoryError(f"{path} is a folder")
-    store = get_typestore(Stores.ROS1_NOETIC)
-    encoded = [serialize_topic(store, t, ros1=True) for t in topics]
-    if path.exists():
-        path.unlink()  # like the other file writers: replace an existing file
-    doc = {
-        "metadata": {k: dict(v) for k, v in meta.metadata.items() if not k.startswith("rosbag")},
-        "params": {k: float(v) for k, v in meta.params.items()},
-        "text": [list(t) for t in meta.text],
-    }
-    String = store.types["std_msgs/msg/String"]
-    meta_raw = bytes(store.serialize_ros1(String(data=json.dumps(doc)), "std_msgs/msg/String"))
-    times = [np.asarray(t.time_ns, dtype=np.int64) for t in topics]
-    allt = np.concatenate(times) if times else np.zeros(0, np.int64)
-    t0 = int(allt.min()) if len(allt) else 0
-    with Writer(path) as writer:
-        mconn = writer.add_connection(METADATA_TOPIC, "std_msgs/msg/String", typestore=store)
-        writer.write(mconn, max(t0, 0), meta_raw)
-        conns = [writer.add_connection(t.name, t.type, typestore=store) for t in topics]
-        tid = np.concatenate([np.full(len(t), i) for i, t in enumerate(times)]) if times else allt
-        idx = np.concatenate([np.arange(len(t)) for t in times]) if times else allt
-        order = np.lexsort((tid, allt))
-        w = writer.write
-        for i, j, t in zip(
-            tid[order].tolist(), idx[order].tolist(), allt[order].tolist(), strict=True
-        ):
-            w(conns[i], t, encoded[i][j])

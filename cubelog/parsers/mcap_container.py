@@ -1,0 +1,254 @@
+"""MCAP container framing: record and chunk layout, decompression, message indexes.
+
+What the reader needs to cut messages out of an MCAP file without per-message Python: the
+opcodes, the bounded file the ``mcap`` library reads through, chunk decompression and CRC
+checks, and the two ways of splitting a chunk into per-channel blocks (by its message indexes,
+as one 2-D array per channel, or record by record). See :mod:`cubelog.parsers.mcap`.
+"""
+
+from __future__ import annotations
+
+import io
+import struct
+import zlib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from numba import njit
+
+MAGIC = b"\x89MCAP0\r\n"
+
+OP_MESSAGE = 0x05
+OP_CHUNK = 0x06
+OP_MESSAGE_INDEX = 0x07
+
+MAX_CHUNK = 4 * 2**30
+FOOTER_LEN = 1 + 8 + 20  # opcode, record length, summary_start, summary_offset_start, crc
+PARTS: dict[int, str] = {
+    0x01: "header",
+    0x02: "footer",
+    0x03: "schema",
+    0x04: "channel",
+    0x05: "message",
+    0x06: "chunk",
+    0x07: "message index",
+    0x08: "chunk index",
+    0x09: "attachment",
+    0x0A: "attachment index",
+    0x0B: "statistics",
+    0x0C: "metadata",
+    0x0D: "metadata index",
+    0x0E: "summary offset",
+    0x0F: "data end",
+}
+
+
+class BoundedFile:
+    """A read-only file whose ``read(n)`` never asks for more than what is left in the file.
+
+    The ``mcap`` library reads length fields and then ``read(length)``; on a damaged file a
+    length of 2**60 would otherwise make Python allocate that much before finding the end.
+    """
+
+    def __init__(self, f: io.BufferedReader, size: int) -> None:
+        self._f = f
+        self._size = size
+
+    def readable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def read(self, n: int | None = -1) -> bytes:
+        left = max(0, self._size - self._f.tell())
+        if n is None or n < 0 or n > left:
+            n = left
+        return self._f.read(n)
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        return self._f.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self._f.tell()
+
+
+class Damaged(Exception):
+    """A record that cannot be decoded (bad length, compression, CRC)."""
+
+
+@dataclass
+class Block:
+    """Messages of one channel from one chunk (or from top-level message records)."""
+
+    log_time: npt.NDArray[np.int64]
+    fixed: npt.NDArray[np.uint8] | None = None  # (n, size) when all payloads have one size
+    payloads: list[bytes] | None = None
+    first: int = 0  # offset of the first message in its chunk (for the order of topics)
+
+
+def decompress(compression: str, data: bytes, size: int) -> bytes:
+    if size > MAX_CHUNK:
+        raise Damaged(f"chunk claims {size} uncompressed bytes")
+    if compression == "":
+        out = data
+    elif compression == "zstd":
+        import zstandard
+
+        try:
+            out = zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+        except zstandard.ZstdError as exc:
+            raise Damaged(f"zstd: {exc}") from None
+    elif compression == "lz4":
+        import lz4.frame
+
+        try:
+            out = lz4.frame.decompress(data)
+        except RuntimeError as exc:
+            raise Damaged(f"lz4: {exc}") from None
+    else:
+        raise Damaged(f"unsupported chunk compression {compression!r}")
+    if len(out) != size:
+        raise Damaged(f"chunk decompresses to {len(out)} bytes, header says {size}")
+    return out
+
+
+def parse_chunk(rec: bytes) -> tuple[int, int, bytes]:
+    """A chunk record body -> (start time, crc, uncompressed records)."""
+    if len(rec) < 40:
+        raise Damaged("chunk record too short")
+    t0, _t1, usize, crc, clen = struct.unpack_from("<QQQII", rec, 0)
+    pos = 32
+    if pos + clen + 8 > len(rec):
+        raise Damaged("chunk compression name overruns the record")
+    comp = rec[pos : pos + clen].decode("utf-8", "replace")
+    pos += clen
+    (dlen,) = struct.unpack_from("<Q", rec, pos)
+    pos += 8
+    if pos + dlen > len(rec):
+        raise Damaged("chunk data overruns the record")
+    data = decompress(comp, rec[pos : pos + dlen], usize)
+    if crc and zlib.crc32(data) != crc:
+        raise Damaged("chunk CRC mismatch")
+    return t0, crc, data
+
+
+@njit(cache=True, nogil=True)
+def _gather_rows(arr: npt.NDArray[np.uint8], offs: npt.NDArray[np.int64], width: int) -> Any:
+    out = np.empty((len(offs), width), dtype=np.uint8)
+    for i in range(len(offs)):
+        o = offs[i]
+        for j in range(width):
+            out[i, j] = arr[o + j]
+    return out
+
+
+def gather(arr: npt.NDArray[np.uint8], offs: npt.NDArray[np.int64], width: int) -> np.ndarray:
+    """Rows ``arr[o : o + width]`` for each offset, as one C-contiguous (n, width) array
+    (a compiled copy loop: numpy's fancy indexing over a sliding window is 5x slower)."""
+    if width == 0 or len(offs) == 0:
+        return np.zeros((len(offs), width), dtype=np.uint8)
+    offs = np.ascontiguousarray(offs, dtype=np.int64)
+    if width < 0 or int(offs.min()) < 0 or int(offs.max()) + width > len(arr):
+        raise Damaged("message index points outside its chunk")
+    return _gather_rows(arr, offs, width)  # type: ignore[no-any-return]
+
+
+def split_indexed(
+    data: bytes, index: Mapping[int, npt.NDArray[np.int64]]
+) -> dict[int, Block] | None:
+    """Cut a chunk's messages out by its message indexes; None when the indexes do not fit."""
+    arr = np.frombuffer(data, dtype=np.uint8)
+    out: dict[int, Block] = {}
+    total = 0
+    for cid, offs in index.items():
+        if len(offs) == 0:
+            continue
+        offs = np.sort(offs)
+        if offs[-1] + 31 > len(data) or np.any(np.diff(offs) < 31):
+            return None
+        head = gather(arr, offs, 31)
+        if np.any(head[:, 0] != OP_MESSAGE):
+            return None
+        length = np.ascontiguousarray(head[:, 1:9]).view("<u8").ravel().astype(np.int64)
+        chan = np.ascontiguousarray(head[:, 9:11]).view("<u2").ravel()
+        log = np.ascontiguousarray(head[:, 15:23]).view("<u8").ravel().astype(np.int64)
+        if np.any(chan != cid) or np.any(length < 22) or np.any(offs + 9 + length > len(data)):
+            return None
+        total += len(offs)
+        size = int(length[0]) - 22
+        if np.all(length == length[0]) and size > 0:
+            out[cid] = Block(log, fixed=gather(arr, offs + 31, size), first=int(offs[0]))
+        else:
+            out[cid] = Block(
+                log,
+                payloads=[
+                    data[o + 31 : o + 9 + n]
+                    for o, n in zip(offs.tolist(), length.tolist(), strict=True)
+                ],
+                first=int(offs[0]),
+            )
+    return out
+
+
+def split_walk(data: bytes, partial: bool = False) -> tuple[dict[int, Block], list[Any]]:
+    """Walk a chunk's records one by one -> (blocks by channel, schema/channel records).
+
+    With ``partial`` (a chunk cut short), stop quietly at the first incomplete record.
+    """
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Channel, Schema
+
+    per: dict[int, tuple[list[int], list[bytes]]] = {}
+    firsts: dict[int, int] = {}
+    others: list[Any] = []
+    pos, end = 0, len(data)
+    while pos < end:
+        if pos + 9 > end:
+            if partial:
+                break
+            raise Damaged("chunk ends inside a record header")
+        op, length = struct.unpack_from("<BQ", data, pos)
+        body = pos + 9
+        if body + length > end:
+            if partial:
+                break
+            raise Damaged("record overruns its chunk")
+        if op == OP_MESSAGE:
+            if length < 22:
+                raise Damaged("message record too short")
+            cid, _seq, log, _pub = struct.unpack_from("<HIQQ", data, body)
+            firsts.setdefault(cid, pos)
+            times, pays = per.setdefault(cid, ([], []))
+            times.append(log)
+            pays.append(data[body + 22 : body + length])
+        elif op in (0x03, 0x04):
+            stream = ReadDataStream(io.BytesIO(data[body : body + length]))
+            others.append(Schema.read(stream) if op == 0x03 else Channel.read(stream))
+        pos = body + length
+    blocks = {
+        cid: Block(np.array(t, dtype=np.uint64).astype(np.int64), payloads=p, first=firsts[cid])
+        for cid, (t, p) in per.items()
+    }
+    return blocks, others
+
+
+def parse_message_indexes(blob: bytes) -> dict[int, npt.NDArray[np.int64]]:
+    out: dict[int, npt.NDArray[np.int64]] = {}
+    pos = 0
+    while pos + 15 <= len(blob):
+        op, length, cid, rlen = struct.unpack_from("<BQHI", blob, pos)
+        if op != OP_MESSAGE_INDEX or rlen % 16 or 6 + rlen > length:
+            raise Damaged("bad message index record")
+        start = pos + 15
+        if start + rlen > len(blob):
+            raise Damaged("message index overruns")
+        ent = np.frombuffer(blob, dtype="<u8", count=rlen // 8, offset=start).reshape(-1, 2)
+        out[cid] = ent[:, 1].astype(np.int64)
+        pos += 9 + length
+    return out
+
+

@@ -1,0 +1,204 @@
+"""ROS 1 bag recovery: a record-by-record scan of a bag rosbags cannot open.
+
+When the index is damaged or missing, or the bag is unindexed or truncated, :func:`_scan` walks
+the records (resynchronising on the next ``op=`` header field after garbage) and keeps every
+readable connection and message; the complete messages of a cut chunk are kept too. What is
+lost is counted in :class:`~cubelog.parsers.base.Damage`.
+"""
+
+from __future__ import annotations
+
+import bz2
+import struct
+from collections.abc import Callable
+
+import numpy as np
+
+from cubelog.parsers.base import Damage
+from cubelog.parsers.ros1_records import (
+    _OP_BAGHEADER,
+    _OP_CHUNK,
+    _OP_CONN,
+    _OP_IDX,
+    _OP_MSG,
+    MAGIC,
+    _Conn,
+    _decompressor,
+    _fields,
+    _Msgs,
+    _normalize_type,
+    _time,
+    _u32,
+)
+
+_OP_FIELD = b"\x04\x00\x00\x00op="
+_NEEDS = {_OP_MSG: ("conn", "time"), _OP_CONN: ("conn", "topic"), _OP_CHUNK: ("size",)}
+_MAX_HEADER = 1 << 16
+
+
+def _record_ok(buf: bytes, p: int) -> bool:
+    """Whether a well-formed record (header fields, op, required fields, lengths) starts at p."""
+    n = len(buf)
+    if p < 0 or p + 8 > n:
+        return False
+    (hlen,) = struct.unpack_from("<I", buf, p)
+    if not 6 <= hlen <= _MAX_HEADER or p + 8 + hlen > n:
+        return False
+    try:
+        h = _fields(buf[p + 4 : p + 4 + hlen])
+    except ValueError:
+        return False
+    op = h.get("op", b"")
+    if len(op) != 1 or op[0] not in (_OP_MSG, _OP_BAGHEADER, _OP_IDX, _OP_CHUNK, 6, _OP_CONN):
+        return False
+    if not all(k in h for k in _NEEDS.get(op[0], ())):
+        return False
+    (dlen,) = struct.unpack_from("<I", buf, p + 4 + hlen)
+    return p + 8 + hlen + dlen <= n
+
+
+def _resync(buf: bytes, start: int) -> int:
+    """The start of the next well-formed record at or after ``start`` (``len(buf)`` if none).
+
+    Every record header holds an ``op`` field (``04 00 00 00 'op='``); the record starts at most
+    a few fields before it.
+    """
+    q = buf.find(_OP_FIELD, start)
+    while q >= 0:
+        for p in range(max(start, q - 4 - 256), q - 3):
+            if _record_ok(buf, p):
+                return p
+        q = buf.find(_OP_FIELD, q + 1)
+    return len(buf)
+
+
+def _scan(data: bytes, damage: Damage) -> tuple[list[_Conn], dict[int, _Msgs]]:
+    """Walk the records of a (damaged) bag from the start, keeping all that can be read."""
+    conns: dict[int, _Conn] = {}
+    msgs: dict[int, _Msgs] = {}
+    times: dict[int, list[int]] = {}
+
+    def skip_bad(buf: bytes, pos: int, top: bool) -> int:
+        """Resynchronise after a damaged record at ``pos``; return where to go on (or -1)."""
+        nxt = _resync(buf, pos + 1)
+        if nxt >= len(buf):
+            return -1
+        damage.bad_frames += 1
+        damage.bytes_skipped += nxt - pos
+        where = f"byte {pos}" if top else f"byte {pos} of a chunk"
+        damage.warn(f"damaged record at {where}; {nxt - pos} bytes skipped to the next record")
+        return nxt
+
+    def walk(buf: bytes, start: int, top: bool) -> int:
+        pos, n = start, len(buf)
+        while pos < n:
+            if pos + 4 > n:
+                if top:
+                    damage.truncated = True
+                return pos
+            (hlen,) = struct.unpack_from("<I", buf, pos)
+            if pos + 8 + hlen > n or hlen > _MAX_HEADER:
+                nxt = skip_bad(buf, pos, top)
+                if nxt < 0:
+                    if top:
+                        damage.truncated = True
+                    return pos
+                pos = nxt
+                continue
+            try:
+                h = _fields(buf[pos + 4 : pos + 4 + hlen])
+            except ValueError:
+                nxt = skip_bad(buf, pos, top)
+                if nxt < 0:
+                    return pos
+                pos = nxt
+                continue
+            (dlen,) = struct.unpack_from("<I", buf, pos + 4 + hlen)
+            dstart = pos + 8 + hlen
+            if dstart + dlen > n and not (top and h.get("op") == bytes([_OP_CHUNK])):
+                nxt = skip_bad(buf, pos, top)
+                if nxt >= 0:
+                    pos = nxt
+                    continue
+            if dstart + dlen > n:
+                if top:
+                    damage.truncated = True
+                # a cut chunk: try what can be decompressed
+                if h.get("op") == bytes([_OP_CHUNK]):
+                    _partial_chunk(h, buf[dstart:], walk, damage)
+                return pos
+            op = h.get("op", b"\x00")[:1]
+            try:
+                if op == bytes([_OP_CONN]):
+                    cid = _u32(h, "conn")
+                    ch = _fields(buf[dstart : dstart + dlen])
+                    if cid not in conns:
+                        conns[cid] = _Conn(
+                            cid,
+                            h["topic"].decode("utf-8", "replace"),
+                            _normalize_type(ch["type"].decode("utf-8", "replace")),
+                            ch.get("message_definition", b"").decode("utf-8", "replace"),
+                            ch.get("callerid", b"").decode("utf-8", "replace"),
+                        )
+                elif op == bytes([_OP_MSG]):
+                    cid = _u32(h, "conn")
+                    t = _time(h, "time")
+                    m = msgs.setdefault(cid, _Msgs())
+                    if not m.parts:
+                        m.parts.append([])
+                    part = m.parts[0]
+                    assert isinstance(part, list)
+                    part.append(buf[dstart : dstart + dlen])
+                    times.setdefault(cid, []).append(t)
+                elif op == bytes([_OP_CHUNK]) and top:
+                    comp = h.get("compression", b"none").decode("latin-1")
+                    try:
+                        inner = _decompressor(comp)(buf[dstart : dstart + dlen])
+                    except Exception as exc:  # bz2/lz4 raise several kinds on bad data
+                        damage.bad_frames += 1
+                        damage.warn(f"chunk at byte {pos} cannot be decompressed ({exc})")
+                        inner = b""
+                    end = walk(inner, 0, False)
+                    if end != len(inner):
+                        damage.bad_frames += 1
+                        damage.warn(f"chunk at byte {pos} is damaged after byte {end} of it")
+            except (ValueError, KeyError, UnicodeDecodeError) as exc:
+                damage.bad_frames += 1
+                damage.warn(f"record at byte {pos} is damaged ({exc}); skipped")
+            pos = dstart + dlen
+        return pos
+
+    end = walk(data, len(MAGIC), True)
+    if end < len(data) and not damage.truncated:
+        damage.bytes_skipped += len(data) - end
+        damage.warn(f"records unreadable from byte {end}; {len(data) - end} bytes skipped")
+    for cid, ts in times.items():
+        msgs[cid].times.append(np.array(ts, dtype=np.int64))
+    orphans = [cid for cid in msgs if cid not in conns]
+    for cid in orphans:
+        n = msgs.pop(cid).count()
+        damage.bad_frames += n
+        damage.warn(f"{n} message(s) of connection {cid} have no connection record; dropped")
+    return list(conns.values()), msgs
+
+
+def _partial_chunk(
+    h: dict[str, bytes], comp: bytes, walk: Callable[[bytes, int, bool], int], damage: Damage
+) -> None:
+    name = h.get("compression", b"none").decode("latin-1")
+    inner = b""
+    try:
+        if name == "none":
+            inner = comp
+        elif name == "bz2":
+            inner = bz2.BZ2Decompressor().decompress(comp)
+        elif name == "lz4":
+            import lz4.frame
+
+            d = lz4.frame.LZ4FrameDecompressor()
+            inner = d.decompress(comp)
+    except Exception:  # partial data: keep nothing from this chunk
+        inner = b""
+    if inner:
+        walk(inner, 0, False)
+        damage.warn("the last chunk is cut; kept the messages before the cut")

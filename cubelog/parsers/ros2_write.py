@@ -1,0 +1,155 @@
+"""ROS 2 bag writer (sqlite3 storage, rosbags' writer) and per-topic serialisation.
+
+:func:`serialize_topic` serialises every row of a topic (bulk through a
+:class:`cubelog.parsers.cdr.Layout`, per message with rosbags for types that cannot be laid out
+flat); it is shared with the ROS 1 writer and the converters. :func:`write` writes a rosbag2
+folder (see :mod:`cubelog.parsers.ros2` for what goes where).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cubelog.parsers import cdr
+from cubelog.parsers.base import LogMeta
+from cubelog.table import Topic
+
+__all__ = ["serialize_topic", "write"]
+
+
+def serialize_topic(store: Any, topic: Topic, *, ros1: bool = False) -> list[bytes]:
+    """Serialise every row of a topic: bulk through a layout, else per message with rosbags.
+
+    Args:
+        store: rosbags typestore that knows ``topic.type``.
+        topic: The topic (cubelog schema naming; see :mod:`cubelog.parsers.cdr`).
+        ros1: ROS 1 serialisation.
+
+    Returns:
+        One serialised message per row.
+
+    Raises:
+        ValueError: When the type is unknown or a column is not a field of it.
+    """
+    try:
+        layout = cdr.layout_for_topic(store, topic, ros1=ros1)
+    except ValueError:
+        if topic.type not in store.fielddefs:
+            raise
+        layout = None
+    if layout is not None:
+        return cdr.as_payloads(cdr.encode_bulk(layout, topic))
+    return _serialize_each(store, topic, ros1)
+
+
+def _serialize_each(store: Any, topic: Topic, ros1: bool) -> list[bytes]:
+    """Slow path: build each message with rosbags (types that cannot be laid out flat)."""
+    seq: dict[str, int] = {}
+    for name in topic.columns:
+        for m in cdr._INDEX_RE.finditer(name):
+            key = name[: m.start()]
+            seq[key] = max(seq.get(key, 0), int(m.group(1)) + 1)
+    strings: dict[str, object] = dict(topic.static)
+    if topic.frame_id:
+        strings["header.frame_id"] = topic.frame_id
+    ser = store.serialize_ros1 if ros1 else store.serialize_cdr
+    out = []
+    for i in range(len(topic)):
+        msg = cdr.default_message(store, topic.type, seq, strings)
+        for col, values in topic.columns.items():
+            _set_path(msg, col, values[i])
+        if hasattr(msg, "header"):
+            t = int(topic.time_ns[i])
+            msg.header.stamp.sec = t // 1_000_000_000
+            msg.header.stamp.nanosec = t % 1_000_000_000
+        out.append(bytes(ser(msg, topic.type)))
+    return out
+
+
+def _set_path(msg: Any, path: str, value: Any) -> None:
+    parts = path.split(".")
+    obj = msg
+    for part in parts[:-1]:
+        obj = _get_part(obj, part)
+    last = parts[-1]
+    m = cdr._INDEX_RE.search(last)
+    if m:
+        arr = getattr(obj, last[: m.start()])
+        arr[int(m.group(1))] = value
+    else:
+        cur = getattr(obj, last)
+        setattr(obj, last, type(cur)(value))
+
+
+def _get_part(obj: Any, part: str) -> Any:
+    m = cdr._INDEX_RE.search(part)
+    if m:
+        return getattr(obj, part[: m.start()])[int(m.group(1))]
+    return getattr(obj, part)
+
+
+def write(path: str | Path, topics: Sequence[Topic], meta: LogMeta | None = None) -> None:
+    """Write topics as a rosbag2 folder (sqlite3 storage).
+
+    Args:
+        path: The bag folder to create; it must not exist (rosbags refuses to overwrite).
+        topics: Topics in the cubelog schema naming (ROS 2 types from the Humble store).
+        meta: Metadata and parameters, written to ``custom_data`` (see the module docstring).
+
+    Raises:
+        FileExistsError: When ``path`` exists.
+        ValueError: For a topic whose type is unknown or whose columns are not its fields.
+    """
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    meta = meta or LogMeta()
+    path = Path(path)
+    if path.exists():
+        raise FileExistsError(f"{path} exists already")
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    encoded = [serialize_topic(store, t) for t in topics]
+    writer = Writer(path, version=9)
+    for rec, kv in meta.metadata.items():
+        if rec.startswith("rosbag2"):
+            continue
+        for key, value in kv.items():
+            writer.set_custom_data(f"{rec}/{key}", str(value))
+    for pname, pvalue in meta.params.items():
+        writer.set_custom_data(f"cubelog.params/{pname}", repr(float(pvalue)))
+    with writer:
+        conns = [writer.add_connection(t.name, t.type, typestore=store) for t in topics]
+        times = [np.asarray(t.time_ns, dtype=np.int64) for t in topics]
+        allt = np.concatenate(times) if times else np.zeros(0, np.int64)
+        tid = np.concatenate([np.full(len(t), i) for i, t in enumerate(times)]) if times else allt
+        idx = np.concatenate([np.arange(len(t)) for t in times]) if times else allt
+        order = np.lexsort((tid, allt))
+        w = writer.write
+        for k in order.tolist():
+            i = int(tid[k])
+            j = int(idx[k])
+            w(conns[i], int(allt[k]), encoded[i][j])
+    _quote_custom_data(path / "metadata.yaml")
+
+
+def _quote_custom_data(path: Path) -> None:
+    """Rewrite ``custom_data`` values of a written metadata.yaml in double quotes, so that a
+    YAML 1.1 reader does not take ``on``, ``no`` or ``1.0`` for a boolean or a number."""
+    from ruamel.yaml import YAML
+    from ruamel.yaml.scalarstring import DoubleQuotedScalarString
+
+    yaml = YAML(typ="rt")
+    yaml.width = 4096
+    doc = yaml.load(path.read_text(encoding="utf-8"))
+    info = doc.get("rosbag2_bagfile_information", doc) if isinstance(doc, dict) else None
+    custom = info.get("custom_data") if isinstance(info, dict) else None
+    if not isinstance(custom, dict) or not custom:
+        return
+    for key in list(custom):
+        custom[key] = DoubleQuotedScalarString(str(custom[key]))
+    with path.open("w", encoding="utf-8") as f:
+        yaml.dump(doc, f)
