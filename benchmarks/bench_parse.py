@@ -6,8 +6,10 @@ written, then read by cubelog's bulk decoder and by the library's own per-messag
 ``benchmarks/parse_<format>.py``. A second process reads the file with cubelog alone and reports
 its peak RSS against the bytes of the decoded arrays.
 
-Prints a table, then one JSON line last with ``speedup_mcap``, ``speedup_ros2``,
-``speedup_ros1``, ``speedup_dataflash``, ``speedup_tlog`` and ``peak_rss_over_arrays``
+Prints a table, then one JSON line last with ``msgs_per_s_<format>`` (cubelog's rate: the
+whole ``Reader.read()``, which decodes every column of a fixed-layout topic), ``speedup_mcap``,
+``speedup_ros2``, ``speedup_ros1``, ``speedup_dataflash``, ``speedup_tlog`` (over the library's
+per-message path, warmed up on the file first) and ``peak_rss_over_arrays``
 (max over formats of (peak RSS - base RSS) / decoded array bytes, where the base is the RSS the
 probe process measures on itself after importing cubelog and the format's reader, before
 decoding), and ``base_rss_mb`` (the largest base).
@@ -98,8 +100,13 @@ def main() -> None:
             f"{arrays / 1e6:>11.1f}{base / 1e6:>13.1f}{peak / 1e6:>13.1f}{ratio:>7.2f}"
         )
     out: dict[str, object] = {
-        f"speedup_{f}": round(float(results[f]["speedup"]), 2) for f in FORMATS if f in results
+        f"msgs_per_s_{f}": int(float(results[f]["cubelog_msgs_per_s"]))
+        for f in FORMATS
+        if f in results
     }
+    out.update(
+        {f"speedup_{f}": round(float(results[f]["speedup"]), 2) for f in FORMATS if f in results}
+    )
     out["peak_rss_over_arrays"] = round(max(ratios), 3) if ratios else None
     out["base_rss_mb"] = round(max(bases), 1) if bases else None
     print(json.dumps(out))

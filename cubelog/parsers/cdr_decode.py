@@ -101,7 +101,7 @@ def decode_bulk(layout: Layout, payloads: Sequence[bytes]) -> dict[str, np.ndarr
     return None if cols is None else dict(cols)
 
 
-def _layout_of_first(typestore: Any, msgtype: str, first: bytes, ros1: bool) -> Layout | None:
+def layout_of_first(typestore: Any, msgtype: str, first: bytes, ros1: bool) -> Layout | None:
     deser = typestore.deserialize_ros1 if ros1 else typestore.deserialize_cdr
     try:
         msg = deser(first, msgtype)
@@ -201,7 +201,7 @@ def decode_auto(
         i0 = int(remaining[0])
         first = arr[i0].tobytes() if arr is not None else bytes(plist[i0])
         try:
-            layout = _layout_of_first(typestore, msgtype, first, ros1)
+            layout = layout_of_first(typestore, msgtype, first, ros1)
         except ValueError:
             if bad is None:
                 raise

@@ -11,6 +11,10 @@ Reading (:class:`Reader`):
 - With a summary (chunk indexes), each chunk is read at its offset, decompressed, and the
   messages of each channel are cut out of it by its message indexes as one 2-D array (no
   per-message Python); chunks without usable message indexes are walked record by record.
+  A channel whose messages all have the fixed layout of its first one (and whose count the
+  statistics give) is decoded in one compiled pass per chunk straight into its preallocated
+  columns (:mod:`cubelog.parsers.cdr_columns`), so its raw messages are never held whole; a
+  channel that changes shape later in the file is read again and decoded the general way.
   When the statistics count more messages than the indexes list, the chunks are walked.
 - Without a readable summary (no summary section, or a truncated / damaged end) the file is
   read front to back with the library's ``StreamReader`` (the machinery of
@@ -63,7 +67,7 @@ from cubelog.parsers.mcap_container import (
     split_indexed,
     split_walk,
 )
-from cubelog.parsers.mcap_decode import FORMAT, State, finish
+from cubelog.parsers.mcap_decode import FORMAT, Channel, State, finish
 from cubelog.parsers.mcap_recover import Recovery
 from cubelog.parsers.mcap_write import CHUNK_SIZE as CHUNK_SIZE
 from cubelog.parsers.mcap_write import LIBRARY as LIBRARY
@@ -232,6 +236,29 @@ class Reader(Recovery, ReaderBase):
         if not summary.metadata_indexes and (stats is None or stats.metadata_count):
             self._skim_metadata(meta, damage)
         chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+        st.enable_sinks()
+        self._read_chunks(chunks, st, damage, progress, use_index)
+        redo = [cid for cid, ch in st.channels.items() if ch.redo]
+        if redo:
+            # channels whose messages change shape in the file: read again, collecting blocks
+            again = State({st.channels[cid].topic for cid in redo})
+            again.schemas = st.schemas
+            for cid, ch in st.channels.items():
+                again.channels[cid] = Channel(ch.id, ch.topic, ch.encoding, ch.schema_id)
+                again.channels[cid].expected = ch.expected
+            self._read_chunks(chunks, again, Damage(), None, use_index)
+            for cid in redo:
+                st.channels[cid] = again.channels[cid]
+
+    def _read_chunks(
+        self,
+        chunks: list[Any],
+        st: State,
+        damage: Damage,
+        progress: Progress | None,
+        use_index: bool,
+    ) -> None:
+        """Read, decompress and cut out the chunks, in file order."""
         done = 0
         # Reading, decompressing and CRC-checking chunks release the GIL: two threads do that
         # ahead (a bounded window), while this thread cuts the messages out in file order.
@@ -307,9 +334,15 @@ class Reader(Recovery, ReaderBase):
             for cid, offs in index.items():  # nothing wanted here: only count
                 st.count_only(cid, len(offs))
             return
+        done: list[tuple[int, int, int]] = []
+        if index is not None and use_index:
+            # channels with a column sink are decoded straight from the chunk
+            done, index = st.sink_chunk(data, index)
         blocks = split_indexed(data, index) if index is not None and use_index else None
         if blocks is None:
             blocks, others = split_walk(data)
             st.add_records(others)
-        st.add_blocks(blocks)
+            taken = {cid for _f, cid, _n in done}
+            blocks = {cid: b for cid, b in blocks.items() if cid not in taken}
+        st.add_parts(done, blocks)
 

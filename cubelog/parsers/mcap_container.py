@@ -157,6 +157,54 @@ def gather(arr: npt.NDArray[np.uint8], offs: npt.NDArray[np.int64], width: int) 
     return _gather_rows(arr, offs, width)  # type: ignore[no-any-return]
 
 
+@njit(cache=True, nogil=True)
+def _message_heads(
+    data: npt.NDArray[np.uint8],
+    offs: npt.NDArray[np.int64],
+    chan: int,
+    size: int,
+    log_out: npt.NDArray[np.int64],
+) -> bool:
+    """Check that each record at ``offs`` (sorted) is a message of channel ``chan`` with a
+    ``size``-byte payload, and write its log time; False at the first that is not."""
+    end = len(data)
+    prev = -31
+    for i in range(len(offs)):
+        o = offs[i]
+        if o - prev < 31 or o + 31 + size > end or data[o] != OP_MESSAGE:
+            return False
+        prev = o
+        length = np.int64(0)
+        t = np.int64(0)
+        for b in range(8):
+            length |= np.int64(data[o + 1 + b]) << (8 * b)
+            t |= np.int64(data[o + 15 + b]) << (8 * b)
+        if length != 22 + size or (np.int64(data[o + 9]) | np.int64(data[o + 10]) << 8) != chan:
+            return False
+        log_out[i] = t
+    return True
+
+
+def sink_indexed(data: bytes, offs: npt.NDArray[np.int64], cid: int, sink: Any) -> bool:
+    """Decode one channel's messages of a chunk straight into its column sink.
+
+    Args:
+        data: The decompressed chunk.
+        offs: The channel's message offsets in it (from the message index).
+        cid: The channel id.
+        sink: A :class:`cubelog.parsers.cdr_columns.ColumnSink`.
+
+    Returns:
+        Whether they were decoded (False: they do not fit the sink, nothing was written).
+    """
+    arr = np.frombuffer(data, dtype=np.uint8)
+    offs = np.sort(offs)
+    log = np.empty(len(offs), dtype=np.int64)
+    if not _message_heads(arr, offs, cid, sink.layout.size, log):
+        return False
+    return bool(sink.add_at(arr, offs + 31, log))
+
+
 def split_indexed(
     data: bytes, index: Mapping[int, npt.NDArray[np.int64]]
 ) -> dict[int, Block] | None:

@@ -21,7 +21,8 @@ import numpy.typing as npt
 
 from cubelog.parsers import cdr
 from cubelog.parsers.base import Damage, LogMeta, ParsedLog, check_times
-from cubelog.parsers.mcap_container import Block
+from cubelog.parsers.cdr_columns import ColumnSink, start_sink
+from cubelog.parsers.mcap_container import Block, sink_indexed
 from cubelog.parsers.rostypes import normalise_msgtype
 from cubelog.table import Topic
 
@@ -50,6 +51,9 @@ class Channel:
     buf: npt.NDArray[np.uint8] | None = None  # same-size messages, preallocated
     buf_times: list[npt.NDArray[np.int64]] = field(default_factory=list)
     filled: int = 0
+    sink: ColumnSink | None = None  # fixed-layout messages decoded chunk by chunk
+    no_sink: bool = False  # the first message has no fixed layout: collect blocks
+    redo: bool = False  # a later chunk did not fit the sink: read this channel again
 
     def flush(self) -> None:
         """Move the preallocated buffer's rows into ``blocks`` (as one block)."""
@@ -165,14 +169,22 @@ def finish(path: Path, st: State, meta: LogMeta, damage: Damage) -> ParsedLog:
         ch.flush()
         schema = st.schemas.get(ch.schema_id)
         mtype = normalise_msgtype(schema.name) if schema is not None else ""
-        if ch.count == 0 or not ch.blocks:
+        sink, ch.sink = ch.sink, None
+        if ch.count == 0 or not (ch.blocks or sink is not None):
             result.undecoded[ch.topic] = (mtype, ch.count)
             continue
-        log = np.concatenate([b.log_time for b in ch.blocks])
+        if sink is not None:  # decoded chunk by chunk already
+            log = sink.log_time()
+        else:
+            log = np.concatenate([b.log_time for b in ch.blocks])
         starts.append(int(log.min()))
         bad: list[int] = []
+        cols: MutableMapping[str, np.ndarray]
         try:
-            cols, static = decode_channel(ch, schema, stores, bad)
+            if sink is not None:
+                cols, static = sink.columns(), sink.static()
+            else:
+                cols, static = decode_channel(ch, schema, stores, bad)
         except Undecodable as exc:
             ch.blocks = []
             result.undecoded[ch.topic] = (mtype, ch.count)
@@ -272,6 +284,48 @@ class State:
         self.first_seen: dict[int, int] = {}
         self.skipped: dict[str, tuple[str, int]] = {}
         self.summary_error = ""
+        self.sink_stores: dict[bool, tuple[Any, dict[str, str]]] | None = None
+
+    def enable_sinks(self) -> None:
+        """Decode fixed-layout channels chunk by chunk into their columns from now on (the
+        schemas and the channels' ``expected`` counts must be known)."""
+        self.sink_stores = build_stores(self.schemas)
+
+    def _start_sink(self, ch: Channel, first: bytes) -> ColumnSink | None:
+        """A sink for a channel from its first message (None: decode it the general way)."""
+        stores = self.sink_stores
+        schema = self.schemas.get(ch.schema_id)
+        if stores is None or schema is None or ch.encoding not in ("cdr", "ros1"):
+            return None
+        ros1 = ch.encoding == "ros1"
+        if ros1 not in stores:
+            return None
+        store, failed = stores[ros1]
+        msgtype = normalise_msgtype(schema.name)
+        if schema.name in failed or msgtype not in store.fielddefs:
+            return None
+        return start_sink(store, msgtype, first, ch.expected, ros1=ros1)
+
+    def _to_sink(self, ch: Channel, block: Block) -> bool:
+        """Decode a block into the channel's sink; False when the channel does not use one."""
+        if ch.no_sink or self.sink_stores is None or not ch.expected:
+            return False
+        rows = block.fixed
+        if ch.sink is None and ch.count == len(block.log_time) and not ch.blocks:
+            if rows is None or len(rows) == 0:
+                ch.no_sink = True
+                return False
+            ch.sink = self._start_sink(ch, rows[0].tobytes())
+            if ch.sink is None:
+                ch.no_sink = True
+                return False
+        if ch.sink is None:
+            return False
+        if rows is None or not ch.sink.add(rows, block.log_time):
+            # another shape later in the file: this channel is read again the general way
+            ch.redo = True
+            ch.sink = None
+        return True
 
     def add_channel(self, ch: Any) -> None:
         if ch.id not in self.channels:
@@ -299,6 +353,44 @@ class State:
     def counts(self) -> dict[int, int]:
         return {cid: ch.count for cid, ch in self.channels.items()}
 
+    def sink_chunk(
+        self, data: bytes, index: Mapping[int, npt.NDArray[np.int64]]
+    ) -> tuple[list[tuple[int, int, int]], dict[int, npt.NDArray[np.int64]]]:
+        """Decode the chunk's messages of every channel with a column sink straight into it.
+
+        Args:
+            data: The decompressed chunk.
+            index: Message offsets by channel (from the chunk's message indexes).
+
+        Returns:
+            (decoded, rest): (first offset, channel, count) of the channels decoded, and the
+            index of the others (to cut out the general way).
+        """
+        done: list[tuple[int, int, int]] = []
+        rest: dict[int, npt.NDArray[np.int64]] = {}
+        for cid, offs in index.items():
+            ch = self.channels.get(cid)
+            sink = ch.sink if ch is not None and not ch.redo else None
+            if sink is not None and len(offs) and sink_indexed(data, offs, cid, sink):
+                done.append((int(offs.min()), cid, len(offs)))
+                continue
+            rest[cid] = offs
+        return done, rest
+
+    def add_parts(
+        self, done: Sequence[tuple[int, int, int]], blocks: Mapping[int, Block]
+    ) -> None:
+        """Register a chunk's channels in the order of their first message: those decoded by
+        :meth:`sink_chunk` (counted) and the blocks cut out the general way."""
+        order = [(first, cid, n) for first, cid, n in done if cid not in blocks]
+        order += [(b.first, cid, -1) for cid, b in blocks.items()]
+        for _first, cid, n in sorted(order):
+            if n < 0:
+                self._add_block(cid, blocks[cid])
+            else:
+                self.first_seen.setdefault(cid, len(self.first_seen))
+                self.channels[cid].count += n
+
     def add_blocks(self, blocks: Mapping[int, Block]) -> None:
         for cid in sorted(blocks, key=lambda c: blocks[c].first):
             self._add_block(cid, blocks[cid])
@@ -310,6 +402,8 @@ class State:
         self.first_seen.setdefault(cid, len(self.first_seen))
         ch.count += len(block.log_time)
         if self.want is not None and ch.topic not in self.want:
+            return
+        if ch.redo or self._to_sink(ch, block):
             return
         rows = block.fixed
         if rows is not None and ch.expected:

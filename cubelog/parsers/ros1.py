@@ -40,6 +40,7 @@ import numpy as np
 from cubelog.errors import LogFormatError
 from cubelog.parsers import cdr
 from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, ReaderBase
+from cubelog.parsers.cdr_columns import start_sink
 from cubelog.parsers.ros1_records import (
     _OP_IDX,
     _OP_MSG,
@@ -53,7 +54,7 @@ from cubelog.parsers.ros1_records import (
 from cubelog.parsers.ros1_recover import _partial_chunk as _partial_chunk
 from cubelog.parsers.ros1_recover import _scan as _scan
 from cubelog.parsers.ros1_write import write
-from cubelog.parsers.ros_decode import decode_topic, typestore
+from cubelog.parsers.ros_decode import decode_topic, finish_topic, typestore
 
 FORMAT = "ros1"
 
@@ -159,10 +160,40 @@ def _extract(raw: bytes, offs: np.ndarray, conn_id: int) -> list[bytes] | np.nda
     return [raw[a:b] for a, b in zip(dstart.tolist(), dend.tolist(), strict=True)]
 
 
+def _sink_store(conns: list[_Conn], topics: Collection[str] | None) -> tuple[Any, set[int]]:
+    """The ROS 1 typestore of the bag and the connections that may be decoded straight into
+    columns (the only connection of a wanted topic with a known type)."""
+    defs: dict[str, tuple[str, str]] = {}
+    by_topic: dict[str, list[_Conn]] = {}
+    for c in conns:
+        if c.msgdef.strip():
+            defs.setdefault(c.msgtype, ("ros1msg", c.msgdef))
+        by_topic.setdefault(c.topic, []).append(c)
+    store, _failed = typestore(defs, ros1=True)
+    ok = {
+        g[0].id
+        for name, g in by_topic.items()
+        if len(g) == 1
+        and name != METADATA_TOPIC
+        and (topics is None or name in topics)
+        and g[0].msgtype in store.fielddefs
+    }
+    return store, ok
+
+
 def _read_indexed(
-    path: Path, damage: Damage, progress: Progress | None
+    path: Path,
+    damage: Damage,
+    progress: Progress | None,
+    topics: Collection[str] | None = None,
+    sinks: bool = True,
 ) -> tuple[list[_Conn], dict[int, _Msgs]]:
-    """Read a healthy indexed bag. Raises on any problem (the caller then scans)."""
+    """Read a healthy indexed bag. Raises on any problem (the caller then scans).
+
+    With ``sinks``, a connection whose messages all have the fixed layout of its first one is
+    decoded chunk by chunk straight into its columns (``_Msgs.sink``); one that changes shape
+    later is read again without.
+    """
     fast = _fast_reader_class()(path)
     fast.open()
     try:
@@ -184,6 +215,9 @@ def _read_indexed(
         for cid, entries in fast.np_index.items():
             if cid in msgs:
                 msgs[cid].total = sum(len(arr) for _pos, arr in entries)
+        store, can_sink = _sink_store(conns, topics) if sinks else (None, set())
+        types = {c.id: c.msgtype for c in conns}
+        redo: set[int] = set()
         total = len(by_chunk)
         for k, (pos, entries) in enumerate(sorted(by_chunk.items())):
             chunk = fast.chunks[pos]
@@ -200,12 +234,27 @@ def _read_indexed(
                 if got is None:
                     raise ValueError("indexed offsets do not point at message records")
                 t = arr["sec"].astype(np.int64) * 1_000_000_000 + arr["nsec"].astype(np.int64)
-                msgs[cid].times.append(t)
-                msgs[cid].add(got)
+                m = msgs[cid]
+                if cid in can_sink and cid not in redo and isinstance(got, np.ndarray):
+                    if m.sink is None and not m.parts and m.buf is None and len(got):
+                        m.sink = start_sink(store, types[cid], got[0].tobytes(), m.total, ros1=True)
+                    if m.sink is not None:
+                        if not m.sink.add(got, t):
+                            redo.add(cid)
+                            m.sink = None
+                        continue
+                if cid in redo:
+                    continue
+                m.times.append(t)
+                m.add(got)
             if progress:
                 progress(k + 1, total)
     finally:
         fast.close()
+    if redo:  # shapes that change within a connection: read those the general way
+        _conns, again = _read_indexed(path, Damage(), None, sinks=False)
+        for cid in redo:
+            msgs[cid] = again[cid]
     for m in msgs.values():
         m.flush()
     return conns, msgs
@@ -268,7 +317,7 @@ class Reader(ReaderBase):
     def _read(self, topics: Collection[str] | None, progress: Progress | None) -> ParsedLog:
         damage = Damage()
         try:
-            conns, msgs = _read_indexed(self.path, damage, progress)
+            conns, msgs = _read_indexed(self.path, damage, progress, topics)
         except Exception as exc:  # rosbags ReaderError, struct/Value/Assertion errors ...
             damage.warn(
                 f"the bag index cannot be used ({type(exc).__name__}: {exc}); "
@@ -309,6 +358,16 @@ class Reader(ReaderBase):
             msgtype = group[0].msgtype
             # Take the topic's parts out of ``msgs`` so that they are freed once joined.
             got = [msgs.pop(c.id, _Msgs()) for c in group]
+            sink = got[0].sink if len(got) == 1 else None
+            if sink is not None and sink.filled == got[0].total and msgtype in store.fielddefs:
+                # decoded chunk by chunk already
+                times = sink.log_time()
+                if len(times):
+                    first.append(int(times.min()))
+                cols, static = sink.columns(), sink.static()
+                topic = finish_topic(name, msgtype, times, cols, static, [], damage)
+                result.topics[name] = topic
+                continue
             times_l = [t for m in got for t in m.times]
             parts = [p for m in got for p in m.parts]
             del got

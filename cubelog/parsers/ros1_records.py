@@ -8,6 +8,7 @@ from __future__ import annotations
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -95,6 +96,8 @@ class _Msgs:
     buf: np.ndarray | None = None
     """Same-size messages copied straight into one preallocated ``(total, size)`` array."""
     filled: int = 0
+    sink: Any = None
+    """A :class:`cubelog.parsers.cdr_columns.ColumnSink` holding every message, decoded."""
 
     def add(self, got: list[bytes] | np.ndarray) -> None:
         """Append one chunk's messages; same-size arrays go into the preallocated buffer, so

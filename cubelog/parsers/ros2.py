@@ -4,16 +4,20 @@ Reading
     A bag is a folder with ``metadata.yaml`` and its storage files, or a lone ``.db3``.
     sqlite3 storage is read directly, not through rosbags: the ``topics`` table and, when
     present, the ``message_definitions`` table with the ``sqlite3`` module; the ``messages``
-    table by walking the database's B-tree pages with numpy (:func:`_fast_rows`: no Python
-    object per message), or with one ``sqlite3`` scan when the file is not in that plain shape
-    (overflow pages, a pending ``-wal``, damage). Messages are ordered per topic by receive
-    timestamp. The ``message_definitions`` are registered on top of the
-    ROS 2 Humble types (:func:`cubelog.parsers.rostypes.typestore_for`). This reads bags whose
-    ``metadata.yaml`` disagrees with the database (the ``talker`` test bag, which rosbags'
-    ``AnyReader`` reads as empty); the disagreement is reported in ``damage.warnings``. Every
-    ``.db3`` listed in ``metadata.yaml`` is read (by basename when the listed path does not
-    exist, as old rosbag2 wrote the folder name into it); topics spread over several files are
-    joined. mcap storage is delegated to :class:`cubelog.parsers.mcap.Reader`, file by file.
+    table by walking the database's B-tree pages in one compiled pass (:func:`_fast_rows`: no
+    Python object per message; the pages read are released behind, the file is never held
+    whole), or with one ``sqlite3`` scan when the file is not in that plain shape (overflow
+    pages, a pending ``-wal``, damage). In a bag of one storage file, a topic whose messages
+    all have the fixed layout of its first one is decoded from the file straight into its
+    columns (:mod:`cubelog.parsers.cdr_columns`); the others are decoded as below. Messages
+    are ordered per topic by receive timestamp. The ``message_definitions`` are registered on
+    top of the ROS 2 Humble types (:func:`cubelog.parsers.rostypes.typestore_for`). This reads
+    bags whose ``metadata.yaml`` disagrees with the database (the ``talker`` test bag, which
+    rosbags' ``AnyReader`` reads as empty); the disagreement is reported in
+    ``damage.warnings``. Every ``.db3`` listed in ``metadata.yaml`` is read (by basename when
+    the listed path does not exist, as old rosbag2 wrote the folder name into it); topics
+    spread over several files are joined. mcap storage is delegated to
+    :class:`cubelog.parsers.mcap.Reader`, file by file.
 
     Each topic is decoded with :func:`cdr.decode_auto`: messages grouped by shape, each group
     at once through a layout, leftovers one at a time through rosbags; messages rosbags cannot
@@ -55,7 +59,7 @@ from cubelog.parsers.ros2_bag import BagInfo, bag_info, custom_data, yaml_facts
 from cubelog.parsers.ros2_pages import TopicRows, split_fast
 from cubelog.parsers.ros2_pages import fast_rows as _fast_rows
 from cubelog.parsers.ros2_write import serialize_topic, write
-from cubelog.parsers.ros_decode import decode_topic, typestore
+from cubelog.parsers.ros_decode import decode_topic, finish_topic, typestore
 from cubelog.table import Topic
 
 FORMAT = "ros2"
@@ -261,7 +265,7 @@ class Reader(ReaderBase):
         errors: list[str] = []
         for f in bag.files:
             try:
-                self._read_db(f, want, rows, skipped, defs, damage)
+                self._read_db(f, want, rows, skipped, defs, damage, len(bag.files) == 1)
                 read_any = True
             except _NotABag as exc:
                 errors.append(f"{f.name}: {exc}")
@@ -291,6 +295,12 @@ class Reader(ReaderBase):
             times = np.concatenate(parts) if parts else np.zeros(0, np.int64)
             if len(times):
                 first_times.append(int(times.min()))
+            if tr.sink is not None and not (tr.times or tr.arrays or tr.lazy):
+                sink, tr.sink = tr.sink, None
+                cols, static = sink.columns(), sink.static()
+                topic = finish_topic(name, tr.msgtype, times, cols, static, [], damage)
+                result.topics[name] = topic
+                continue
             msgs = tr.messages()
             tr.payloads, tr.arrays = [], []
             topic = decode_topic(store, name, tr.msgtype, times, msgs, damage)
@@ -311,6 +321,7 @@ class Reader(ReaderBase):
         skipped: dict[str, tuple[str, int]],
         defs: dict[str, tuple[str, str]],
         damage: Damage,
+        single: bool = False,
     ) -> None:
         try:
             with f.open("rb") as fh:
@@ -359,7 +370,9 @@ class Reader(ReaderBase):
             if read_ids:
                 fast = _fast_rows(f, con)
                 if fast is not None:
-                    split_fast(fast, read_ids)
+                    # a lone storage file: fixed-layout topics go straight into columns
+                    store = typestore(defs)[0] if single else None
+                    split_fast(fast, read_ids, store)
                     del fast
                     # Cut every topic's rows out now and let the file mapping go: holding the
                     # mapped file while decoding costs more memory than the rows themselves.

@@ -9,14 +9,20 @@ returns None, and the reader falls back to one ``sqlite3`` scan.
 
 from __future__ import annotations
 
+import contextlib
+import mmap
 import sqlite3
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
+from numba import njit
 
 from cubelog.parsers import cdr
+from cubelog.parsers.cdr_columns import ColumnSink, start_sink
 
 
 @dataclass
@@ -32,6 +38,9 @@ class TopicRows:
 
     lazy: list[tuple[np.ndarray, np.ndarray, int]] = field(default_factory=list)
     """Fixed-size messages not cut out yet: (file bytes, positions, size); see ``arrays``."""
+
+    sink: ColumnSink | None = None
+    """The topic decoded by the page reader straight into its columns (all its messages)."""
 
     def cut(self) -> None:
         """Copy the fixed-size parts found by the page reader out of the file."""
@@ -54,6 +63,141 @@ class TopicRows:
         out.extend(self.payloads)
         return out
 
+
+
+_LEAF_BATCH = 4096  # leaf pages parsed at a time (16 MB of a 4 KiB-page file)
+_ROW_BATCH = 65536  # messages decoded into columns at a time
+
+
+def _release(mm: mmap.mmap, start: int, stop: int) -> None:
+    """Let the kernel drop the mapped file pages in ``[start, stop)`` from this process (they
+    are read back from the page cache if touched again): the RSS stays near the columns."""
+    page = mmap.PAGESIZE
+    a = start // page * page
+    b = min(len(mm), -(-stop // page) * page)
+    if b > a and hasattr(mmap, "MADV_DONTNEED"):
+        with contextlib.suppress(OSError, ValueError):
+            mm.madvise(mmap.MADV_DONTNEED, a, b - a)
+
+
+@njit(cache=True, nogil=True)
+def _varint(buf: npt.NDArray[np.uint8], p: int) -> tuple[int, int]:
+    """An SQLite varint at ``p`` -> (value, length); length 0 when it runs past ``buf``."""
+    v = np.int64(0)
+    for k in range(9):
+        if p + k >= len(buf):
+            return 0, 0
+        b = np.int64(buf[p + k])
+        if k < 8:
+            v = (v << 7) | (b & 0x7F)
+            if b < 0x80:
+                return v, k + 1  # type: ignore[return-value]
+        else:
+            v = (v << 8) | b
+    return v, 9  # type: ignore[return-value]
+
+
+@njit(cache=True, nogil=True)
+def _int_width(serial: int) -> int:
+    """Bytes of an SQLite integer of serial type 1-6, 8 or 9 (-1 for anything else)."""
+    if 1 <= serial <= 4:
+        return serial
+    if serial == 5:
+        return 6
+    if serial == 6:
+        return 8
+    if serial == 8 or serial == 9:
+        return 0
+    return -1
+
+
+@njit(cache=True, nogil=True)
+def _be_int(buf: npt.NDArray[np.uint8], p: int, serial: int) -> int:
+    """The big-endian signed integer of a serial type at ``p`` (bounds checked by the caller)."""
+    if serial == 8:
+        return 0
+    if serial == 9:
+        return 1
+    w = _int_width(serial)
+    v = np.int64(0)
+    for k in range(w):
+        v = (v << 8) | np.int64(buf[p + k])
+    if w < 8 and buf[p] >= 0x80:
+        v -= np.int64(1) << (8 * w)
+    return v  # type: ignore[return-value]
+
+
+@njit(cache=True, nogil=True)
+def _parse_leaves(
+    raw: npt.NDArray[np.uint8],
+    leaves: npt.NDArray[np.int64],
+    page_size: int,
+    usable: int,
+    row: int,
+    tids: npt.NDArray[np.int64],
+    times: npt.NDArray[np.int64],
+    dpos: npt.NDArray[np.int64],
+    dlen: npt.NDArray[np.int64],
+) -> int:
+    """Parse the cells of table leaf pages of the rosbag2 ``messages`` table.
+
+    Each cell must be a plain record ``(id INTEGER PRIMARY KEY, topic_id, timestamp, data
+    BLOB)`` without overflow pages; its topic id, timestamp and blob position and length are
+    written at ``row`` onwards.
+
+    Returns:
+        The next row, or -1 when a page or cell is not in that plain shape (or more rows come
+        than the arrays hold).
+    """
+    n = len(raw)
+    for li in range(len(leaves)):
+        page = leaves[li]
+        base = (page - 1) * page_size
+        hdr = base + (100 if page == 1 else 0)
+        if page < 1 or hdr + 8 > n or base + page_size > n or raw[hdr] != 0x0D:
+            return -1
+        ncell = (np.int64(raw[hdr + 3]) << 8) | np.int64(raw[hdr + 4])
+        if hdr + 8 + 2 * ncell > base + page_size:
+            return -1
+        for k in range(ncell):
+            if row >= len(tids):
+                return -1
+            at = hdr + 8 + 2 * k
+            cell = base + ((np.int64(raw[at]) << 8) | np.int64(raw[at + 1]))
+            plen, l1 = _varint(raw, cell)
+            _rowid, l2 = _varint(raw, cell + l1)
+            if l1 == 0 or l2 == 0 or plen < 0 or plen > usable - 35:
+                return -1  # overflow pages: let sqlite do it
+            rec = cell + l1 + l2
+            end = rec + plen
+            if end > base + page_size:
+                return -1
+            hlen, h1 = _varint(raw, rec)
+            s_id, a1 = _varint(raw, rec + h1)
+            s_tid, a2 = _varint(raw, rec + h1 + a1)
+            s_ts, a3 = _varint(raw, rec + h1 + a1 + a2)
+            s_data, a4 = _varint(raw, rec + h1 + a1 + a2 + a3)
+            if h1 == 0 or a1 == 0 or a2 == 0 or a3 == 0 or a4 == 0:
+                return -1
+            if h1 + a1 + a2 + a3 + a4 != hlen or s_id != 0:
+                return -1
+            if s_data < 12 or s_data % 2 != 0:
+                return -1  # data that is not a blob
+            w_tid = _int_width(s_tid)
+            w_ts = _int_width(s_ts)
+            if w_tid < 0 or w_ts < 0:
+                return -1
+            body = rec + hlen
+            dp = body + w_tid + w_ts
+            dl = (s_data - 12) // 2
+            if dp + dl != end or end > n:
+                return -1
+            tids[row] = _be_int(raw, body, s_tid)
+            times[row] = _be_int(raw, body + w_tid, s_ts)
+            dpos[row] = dp
+            dlen[row] = dl
+            row += 1
+    return row
 
 
 class NoFastPath(Exception):
@@ -147,8 +291,10 @@ def _leaf_pages(buf: np.ndarray, root: int, page_size: int, n_pages: int) -> lis
         kids = np.append(kid_b.view(">u4").reshape(-1).astype(np.int64), right)
         if kids.min() < 1 or kids.max() > n_pages:
             raise NoFastPath("bad child page number")
-        kinds = buf[(kids - 1) * page_size + np.where(kids == 1, 100, 0)]
-        if np.all(kinds == 0x0D):
+        # SQLite b-trees are balanced: when the first child is a leaf, all are (each leaf's
+        # type is checked when its cells are read, without touching every page here)
+        first_kid = int(kids[0])
+        if buf[(first_kid - 1) * page_size + (100 if first_kid == 1 else 0)] == 0x0D:
             leaves.extend(kids.tolist())
             seen += len(kids)
             continue
@@ -182,7 +328,9 @@ def fast_rows(
     except (sqlite3.Error, TypeError, ValueError, IndexError):
         return None
     try:
-        raw = np.asarray(np.memmap(path, dtype=np.uint8, mode="r"))
+        with path.open("rb") as fh:
+            mm = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+        raw = np.frombuffer(mm, dtype=np.uint8)
         if len(raw) < 100:
             return None
         page_size = int(raw[16]) << 8 | int(raw[17])
@@ -195,55 +343,19 @@ def fast_rows(
         leaves = np.array(_leaf_pages(raw, root, page_size, n_pages), dtype=np.int64)
         if len(leaves) == 0:
             return None
-        base = (leaves - 1) * page_size
-        hdr = base + np.where(leaves == 1, 100, 0)
-        ncell = (raw[hdr + 3].astype(np.int64) << 8) | raw[hdr + 4]
-        total = int(ncell.sum())
-        if total != expect:
-            return None
-        if total == 0:
-            z = np.zeros(0, np.int64)
-            return z, z, z, z, raw
-        page_of = np.repeat(np.arange(len(leaves)), ncell)
-        first = np.concatenate(([0], np.cumsum(ncell)[:-1]))
-        k = np.arange(total, dtype=np.int64) - first[page_of]
-        ptr_at = hdr[page_of] + 8 + 2 * k
-        ptrs = (raw[ptr_at].astype(np.int64) << 8) | raw[ptr_at + 1]
-        cell = base[page_of] + ptrs
-        del k, ptr_at, ptrs  # 1 M rows: every int64 temporary is 8 MB
-        plen, l1 = _varints(raw, cell)
-        _rowid, l2 = _varints(raw, cell + l1)
-        if np.any(plen > usable - 35) or np.any(plen < 0):
-            return None  # overflow pages: let sqlite do it
-        rec = cell + l1 + l2
-        end = rec + plen
-        if np.any(end > base[page_of] + page_size):
-            return None
-        del cell, l1, l2, _rowid, page_of
-        hlen, h1 = _varints(raw, rec)
-        s_id, a1 = _varints(raw, rec + h1)
-        s_tid, a2 = _varints(raw, rec + h1 + a1)
-        s_ts, a3 = _varints(raw, rec + h1 + a1 + a2)
-        s_data, a4 = _varints(raw, rec + h1 + a1 + a2 + a3)
-        if np.any(h1 + a1 + a2 + a3 + a4 != hlen) or np.any(s_id != 0):
-            return None
-        if np.any((s_data < 12) | (s_data % 2 != 0)):
-            return None  # data that is not a blob
-        sizes = {**_INT_SIZES, 0: 0, 8: 0, 9: 0}
-        size_of = np.vectorize(lambda s: sizes.get(int(s), -1), otypes=[np.int64])
-        u_tid, inv_tid = np.unique(s_tid, return_inverse=True)
-        u_ts, inv_ts = np.unique(s_ts, return_inverse=True)
-        w_tid = size_of(u_tid)[inv_tid]
-        w_ts = size_of(u_ts)[inv_ts]
-        if np.any(w_tid < 0) or np.any(w_ts < 0):
-            return None
-        body = rec + hlen
-        del rec, h1, a1, a2, a3, a4
-        tids = _be_ints(raw, body, s_tid)
-        times = _be_ints(raw, body + w_tid, s_ts)
-        dpos = body + w_tid + w_ts
-        dlen = (s_data - 12) // 2
-        if np.any(dpos + dlen != end):
+        tids = np.empty(expect, dtype=np.int64)
+        times = np.empty(expect, dtype=np.int64)
+        dpos = np.empty(expect, dtype=np.int64)
+        dlen = np.empty(expect, dtype=np.int64)
+        row = 0
+        # leaf pages in batches; the pages read are let go behind (the file is not held whole)
+        for a in range(0, len(leaves), _LEAF_BATCH):
+            part = leaves[a : a + _LEAF_BATCH]
+            row = _parse_leaves(raw, part, page_size, usable, row, tids, times, dpos, dlen)
+            if row < 0:
+                return None
+            _release(mm, int(part.min() - 1) * page_size, int(part.max()) * page_size)
+        if row != expect:
             return None
     except NoFastPath:
         return None
@@ -267,8 +379,17 @@ def _gather_rows(raw: np.ndarray, pos: np.ndarray, size: int) -> np.ndarray:
 def split_fast(
     fast: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
     topics: Mapping[int, TopicRows],
+    store: Any = None,
 ) -> None:
-    """Split the page reader's rows per topic, ordered by receive time (stable)."""
+    """Split the page reader's rows per topic, ordered by receive time (stable).
+
+    Args:
+        fast: What :func:`fast_rows` found.
+        topics: The wanted topics by topic id.
+        store: A typestore for the topics' types: a fixed-layout topic (one message size, and
+            the constant bytes of its first message in every message) found whole in this file
+            is then decoded straight into its columns (``TopicRows.sink``).
+    """
     tids, times, dpos, dlen, raw = fast
     if len(tids) == 0:
         return
@@ -278,6 +399,7 @@ def split_fast(
     starts = np.concatenate(([0], bounds))
     ends = np.concatenate((bounds, [len(st)]))
     mv = raw.data
+    sunk: dict[int, tuple[np.ndarray, np.ndarray, int]] = {}
     for s0, e0 in zip(starts.tolist(), ends.tolist(), strict=True):
         tr = topics.get(int(st[s0]))
         if tr is None:
@@ -285,11 +407,45 @@ def split_fast(
         idx = order[s0:e0]
         idx = idx[np.argsort(times[idx], kind="stable")]
         lens = dlen[idx]
+        if tr.sink is not None:  # a second topic id of the same name: decode it all later
+            tr.sink = None
+            tr.lazy.insert(0, sunk[id(tr)])
         if len(idx) and lens[0] > 0 and np.all(lens == lens[0]):
-            tr.lazy.append((raw, dpos[idx], int(lens[0])))
-            tr.array_times.append(times[idx])
+            pos, t = dpos[idx], times[idx]
+            if store is not None and not (tr.times or tr.array_times or tr.arrays):
+                tr.sink = _sink_rows(store, tr, raw, pos, int(lens[0]), t)
+                if tr.sink is not None:
+                    sunk[id(tr)] = (raw, pos, int(lens[0]))
+                    tr.array_times.append(t)
+                    continue
+            tr.lazy.append((raw, pos, int(lens[0])))
+            tr.array_times.append(t)
         else:
             tr.times.append(times[idx])
             tr.payloads.extend(
                 bytes(mv[a : a + n]) for a, n in zip(dpos[idx].tolist(), lens.tolist(), strict=True)
             )
+
+
+def _sink_rows(
+    store: Any, tr: TopicRows, raw: np.ndarray, pos: np.ndarray, size: int, t: np.ndarray
+) -> ColumnSink | None:
+    """A topic's same-size messages decoded straight from the file into a column sink (None
+    when they do not all have the layout of the first one)."""
+    if tr.fmt not in ("", "cdr") or tr.msgtype not in store.fielddefs:
+        return None
+    if len(pos) == 0 or int(pos.min()) < 0 or int(pos.max()) + size > len(raw):
+        return None
+    first = raw[int(pos[0]) : int(pos[0]) + size].tobytes()
+    sink = start_sink(store, tr.msgtype, first, len(pos))
+    if sink is None:
+        return None
+    owner = getattr(raw.base, "obj", raw.base)  # np.frombuffer(mmap) -> memoryview -> mmap
+    mm = owner if isinstance(owner, mmap.mmap) else None
+    for a in range(0, len(pos), _ROW_BATCH):  # file pages let go behind each batch
+        p = pos[a : a + _ROW_BATCH]
+        if not sink.add_at(raw, p, t[a : a + _ROW_BATCH]):
+            return None
+        if mm is not None:
+            _release(mm, int(p.min()), int(p.max()) + size)
+    return sink

@@ -1,0 +1,207 @@
+"""The column-sink fast paths (MCAP chunks and ROS 2 pages decoded straight into columns) give
+exactly what the general path (per-topic ``cdr.decode_auto``, rosbags for odd shapes) gives:
+on the real logs, and on files written by the ``mcap_ros2`` and ``rosbags`` writers, including
+topics whose messages change shape in the middle of the file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from cubelog.parsers import read_log
+from cubelog.parsers.base import ParsedLog
+
+REAL = Path(__file__).resolve().parent.parent / "../shared/data/real"
+
+
+def _general_mcap(monkeypatch: pytest.MonkeyPatch) -> None:
+    from cubelog.parsers import mcap_decode
+
+    monkeypatch.setattr(mcap_decode.State, "enable_sinks", lambda self: None)
+
+
+def _general_ros2(monkeypatch: pytest.MonkeyPatch) -> None:
+    from cubelog.parsers import ros2_pages
+
+    monkeypatch.setattr(ros2_pages, "_sink_rows", lambda *a: None)
+
+
+def _general_ros1(monkeypatch: pytest.MonkeyPatch) -> None:
+    from cubelog.parsers import ros1
+
+    monkeypatch.setattr(ros1, "start_sink", lambda *a, **k: None)
+
+
+def _assert_same(fast: ParsedLog, slow: ParsedLog) -> None:
+    assert list(fast.topics) == list(slow.topics)
+    for name, a in fast.topics.items():
+        b = slow.topics[name]
+        assert a.type == b.type and a.frame_id == b.frame_id, name
+        assert a.static == b.static, name
+        assert np.array_equal(a.time_ns, b.time_ns), name
+        assert list(a.columns) == list(b.columns), name
+        for k in a.columns:
+            x, y = np.asarray(a.columns[k]), np.asarray(b.columns[k])
+            assert x.dtype == y.dtype, (name, k)
+            assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), (name, k)
+    assert fast.undecoded == slow.undecoded
+    assert fast.damage.warnings == slow.damage.warnings
+    assert fast.damage.bad_frames == slow.damage.bad_frames
+    assert fast.meta.start_ns == slow.meta.start_ns
+
+
+def _both(
+    path: Path, general: object, monkeypatch: pytest.MonkeyPatch
+) -> tuple[ParsedLog, ParsedLog, int]:
+    """(fast read, general read, messages the fast read put straight into columns)."""
+    from cubelog.parsers.cdr_columns import ColumnSink
+
+    sunk = [0]
+    add_at = ColumnSink.add_at
+
+    def counting(self: ColumnSink, data: np.ndarray, pos: np.ndarray, t: np.ndarray) -> bool:
+        ok = add_at(self, data, pos, t)
+        sunk[0] += len(pos) if ok else 0
+        return ok
+
+    add = ColumnSink.add
+
+    def counting_rows(self: ColumnSink, rows: np.ndarray, t: np.ndarray) -> bool:
+        ok = add(self, rows, t)
+        sunk[0] += len(rows) if ok else 0
+        return ok
+
+    with monkeypatch.context() as m:
+        m.setattr(ColumnSink, "add_at", counting)
+        m.setattr(ColumnSink, "add", counting_rows)
+        fast = read_log(path)
+    with monkeypatch.context() as m:
+        general(m)  # type: ignore[operator]
+        slow = read_log(path)
+    return fast, slow, sunk[0]
+
+
+REAL_FILES = sorted(
+    [p for p in (REAL / "mcap").glob("*.mcap")]
+    + [p for p in (REAL / "ros2").iterdir()]
+    + [p for p in (REAL / "ros1").glob("*.bag")]
+)
+
+
+@pytest.mark.parametrize("path", REAL_FILES, ids=lambda p: p.name)
+def test_real_logs_fast_equals_general(path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    general = {".mcap": _general_mcap, ".bag": _general_ros1}.get(path.suffix, _general_ros2)
+    fast, slow, _sunk = _both(path, general, monkeypatch)
+    assert fast.topics  # something was decoded
+    _assert_same(fast, slow)
+
+
+IMU_DEF = (
+    "std_msgs/Header header\nfloat64[3] v\nuint32 n\n"
+    "================================================================================\n"
+    "MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n"
+    "================================================================================\n"
+    "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n"
+)
+
+
+def _library_mcap(path: Path, n: int, switch_at: int | None) -> None:
+    """An MCAP written by mcap_ros2's writer: ``/fixed`` keeps one shape, ``/changes`` gets
+    another frame id (another constant string) from message ``switch_at`` on."""
+    from mcap_ros2.writer import Writer
+
+    with path.open("wb") as f:
+        w = Writer(f, chunk_size=4096)
+        schema = w.register_msgdef("cubetest/msg/Vec", IMU_DEF)
+        for i in range(n):
+            t = 1_700_000_000_000_000_000 + i * 1_000_000
+            for topic in ("/fixed", "/changes"):
+                frame = "base" if topic == "/fixed" or switch_at is None or i < switch_at else "b2"
+                msg = {
+                    "header": {
+                        "stamp": {"sec": t // 10**9, "nanosec": t % 10**9},
+                        "frame_id": frame,
+                    },
+                    "v": [float(i), -float(i), 0.5 * i],
+                    "n": i,
+                }
+                w.write_message(topic, schema, msg, log_time=t, publish_time=t, sequence=i)
+        w.finish()
+
+
+@pytest.mark.parametrize("switch_at", [None, 1, 700, 1499])
+def test_library_mcap_fast_equals_general(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, switch_at: int | None
+) -> None:
+    p = tmp_path / "lib.mcap"
+    _library_mcap(p, 1500, switch_at)
+    fast, slow, sunk = _both(p, _general_mcap, monkeypatch)
+    _assert_same(fast, slow)
+    assert sunk >= 1500  # /fixed (and /changes before its switch) went the fast way
+    fixed = fast.topics["/fixed"]
+    assert np.array_equal(fixed.columns["v[1]"], -np.arange(1500.0))
+    assert np.array_equal(fixed.columns["n"], np.arange(1500, dtype=np.uint32))
+    assert fixed.frame_id == "base"
+    changes = fast.topics["/changes"]
+    assert len(changes) == 1500
+    assert np.array_equal(changes.columns["v[0]"], np.arange(1500.0))
+    if switch_at not in (None, 1):  # two frame ids: none is constant
+        assert changes.frame_id == ""
+
+
+@pytest.mark.parametrize("ros1", [False, True], ids=["ros2", "ros1"])
+@pytest.mark.parametrize("switch_at", [None, 300])
+def test_library_bag_fast_equals_general(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, switch_at: int | None, ros1: bool
+) -> None:
+    """A bag written by rosbags' writer (ROS 2 sqlite3 storage, or ROS 1 with small chunks),
+    one topic changing frame id."""
+    from rosbags.rosbag1 import Writer as Writer1
+    from rosbags.rosbag2 import Writer as Writer2
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    imu_t = store.types["sensor_msgs/msg/Imu"]
+    hdr_t = store.types["std_msgs/msg/Header"]
+    time_t = store.types["builtin_interfaces/msg/Time"]
+    quat_t = store.types["geometry_msgs/msg/Quaternion"]
+    vec_t = store.types["geometry_msgs/msg/Vector3"]
+    p = tmp_path / ("imu.bag" if ros1 else "bag")
+    n = 800
+    w: Any = Writer1(p) if ros1 else Writer2(p, version=9)
+    if ros1:
+        w.chunk_threshold = 8192  # many chunks (the attribute rosbags reads)
+    with w:
+        conn = w.add_connection("/imu", "sensor_msgs/msg/Imu", typestore=store)
+        for i in range(n):
+            t = 1_700_000_000_000_000_000 + i * 2_000_000
+            frame = "imu" if switch_at is None or i < switch_at else "imu_2"
+            header = (
+                hdr_t(i, time_t(t // 10**9, t % 10**9), frame)
+                if ros1
+                else hdr_t(time_t(t // 10**9, t % 10**9), frame)
+            )
+            msg = imu_t(
+                header,
+                quat_t(0.0, 0.0, float(i), 1.0),
+                np.zeros(9),
+                vec_t(float(i), 2.0 * i, 3.0),
+                np.zeros(9),
+                vec_t(-float(i), 0.0, 9.81),
+                np.full(9, 0.5),
+            )
+            ser = store.serialize_ros1 if ros1 else store.serialize_cdr
+            w.write(conn, t, ser(msg, "sensor_msgs/msg/Imu"))
+    fast, slow, sunk = _both(p, _general_ros1 if ros1 else _general_ros2, monkeypatch)
+    _assert_same(fast, slow)
+    if switch_at is None:
+        assert sunk == n  # all the fast way
+    elif not ros1:
+        assert sunk == 0  # one batch: none of it
+    imu = fast.topics["/imu"]
+    assert np.array_equal(imu.columns["angular_velocity.y"], 2.0 * np.arange(n))
+    assert np.array_equal(imu.columns["linear_acceleration_covariance[4]"], np.full(n, 0.5))
+    assert imu.frame_id == ("imu" if switch_at is None else "")
