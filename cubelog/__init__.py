@@ -24,7 +24,7 @@ import sys
 import types
 from typing import TYPE_CHECKING, Any
 
-__version__ = "0.1.0"
+from cubelog.version import __version__
 
 _API = ("load", "simulate", "replay", "compare", "report", "estimators")
 __all__ = ["__version__", "compare", "estimators", "load", "replay", "report", "simulate"]

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from cubelog import __version__
+from cubelog.version import __version__
 
 TABLE_VERSION = 1
 STATUSES = ("ok", "no-estimate", "error")

@@ -17,7 +17,7 @@ from typing import Annotated, NoReturn
 import typer
 from rich.console import Console
 
-from cubelog import __version__
+from cubelog.version import __version__
 
 app = typer.Typer(
     name="cubelog",

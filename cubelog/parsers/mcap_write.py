@@ -19,11 +19,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from cubelog import __version__
 from cubelog.parsers import cdr
 from cubelog.parsers.base import LogMeta
 from cubelog.parsers.mcap_container import MAGIC, OP_CHUNK, OP_MESSAGE, OP_MESSAGE_INDEX
 from cubelog.table import Topic
+from cubelog.version import __version__
 
 __all__ = ["CHUNK_SIZE", "LIBRARY", "OFFERED_QOS", "write"]
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 import datetime as _dt
 from collections.abc import Iterable
 
-from cubelog import __version__
 from cubelog.errors import CubelogError
 from cubelog.reports.data import ReportParts
 from cubelog.reports.sections.allocation import allocation_section
@@ -41,6 +40,7 @@ from cubelog.reports.sections.summary import summary_section
 from cubelog.reports.sections.sweep import sweep_parameters, sweep_section
 from cubelog.reports.sections.timebase import log_duration, log_range, log_t0
 from cubelog.reports.spec import Block, Document, Section
+from cubelog.version import __version__
 
 __all__ = [
     "COMPARISON_COLUMNS",

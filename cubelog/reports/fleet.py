@@ -276,8 +276,8 @@ def fleet_html(table: Any, out: Path, estimators: list[str] | None = None) -> Pa
     from markupsafe import Markup
     from plotly.offline import get_plotlyjs
 
-    from cubelog import __version__
     from cubelog.reports.html import CSS, plotly_div
+    from cubelog.version import __version__
 
     table = table.reset_index(drop=True)
     names = estimators or list(dict.fromkeys(table["estimator"].astype(str)))

@@ -17,13 +17,13 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from cubelog import __version__
 from cubelog import schema as S
 from cubelog.model.params import dumps_toml, to_dict
 from cubelog.parsers.base import LogMeta
 from cubelog.sim import kernel as K
 from cubelog.sim.simulate import SimResult
 from cubelog.table import Topic
+from cubelog.version import __version__
 
 FloatArray = npt.NDArray[np.float64]
 

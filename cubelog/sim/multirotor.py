@@ -32,7 +32,6 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from cubelog import __version__
 from cubelog import schema as S
 from cubelog.errors import SimulationError
 from cubelog.model.params import dumps_toml, to_dict
@@ -43,6 +42,7 @@ from cubelog.sim.simulate import min_jerk_setpoints
 from cubelog.table import Topic
 from cubelog.vehicle.description import Vehicle
 from cubelog.vehicle.file import LOG_METADATA_KEY, dumps_vehicle
+from cubelog.version import __version__
 
 FloatArray = npt.NDArray[np.float64]
 

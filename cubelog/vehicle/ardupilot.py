@@ -28,7 +28,7 @@ from collections.abc import Mapping
 from cubelog.model.params import VehicleParams
 from cubelog.vehicle.description import Servo, ThrustCurve, Thruster, Vehicle, cube
 from cubelog.vehicle.frames import CCW, CW, multirotor
-from cubelog.vehicle.fromlog import LogVehicle
+from cubelog.vehicle.record import LogVehicle
 
 FRAME_CLASSES: dict[int, str] = {
     0: "undefined",

@@ -29,7 +29,7 @@ from collections.abc import Collection, Mapping
 
 from cubelog.vehicle.description import Servo, ThrustCurve, Thruster, Vehicle
 from cubelog.vehicle.frames import FRAMES
-from cubelog.vehicle.fromlog import LogVehicle, structure_of
+from cubelog.vehicle.record import LogVehicle, structure_of
 
 CA_AIRFRAMES: dict[int, str] = {
     0: "multirotor",
