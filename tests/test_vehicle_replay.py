@@ -113,6 +113,33 @@ def test_quad_x_flight_replays_x_and_y_within_1_mm(quad_mcap: Path) -> None:
     assert "n/a]" in text.stdout  # z printed as not available, not as a number
 
 
+def test_quad_x_as_px4_would_log_it_replays_x_and_y_within_1_mm(tmp_path: Path) -> None:
+    """The same quad-x flight written as a PX4 ULog (its own topics, normalised motor outputs,
+    CA_* parameters): the vehicle comes from the log's parameters, no mapping, no vehicle file;
+    x and y within 1 mm, z unobservable, the thrust-ratio caveat printed."""
+    sc = tmp_path / "quad.toml"
+    sc.write_text(SCENARIO, encoding="utf-8")
+    out = tmp_path / "quad.ulg"
+    proc = _cli(
+        "simulate", "--scenario-file", str(sc), "--vehicle", "quad-x", "--format", "ulog",
+        "--dialect", "px4", "-o", str(out),
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    info = json.loads(_cli("info", str(out), "--json").stdout)
+    assert info["vehicle_from_log"][0].startswith("vehicle: PX4 multirotor from PX4 parameters")
+    assert info["missing_for_replay"] == []
+    truth = ",".join(f"{v:.9f}" for v in TRUTH)
+    for est in ("ident", "kf"):
+        proc = _cli("replay", str(out), "--estimator", est, "--truth", truth, "--json", "-q")
+        assert proc.returncode == 0, proc.stderr
+        s = json.loads(proc.stdout)
+        err = np.array(s["com"][:2]) - TRUTH[:2]
+        assert np.all(np.abs(err) < 1e-3), (est, err)
+        assert all(c is not None and 0 < c < 5.0 for c in s["ci95_mm"][:2])
+        assert s["com"][2] is None and not s["observable"][2]
+        assert sum(w.startswith("caveat:") for w in s["warnings"]) == 1
+
+
 def test_esc_and_allocation_say_the_quad_lacks_the_papers_structure(quad_mcap: Path) -> None:
     proc = _cli("replay", str(quad_mcap), "--estimator", "esc", "--json", "-q")
     assert proc.returncode == 0, proc.stderr

@@ -108,7 +108,9 @@ def simulate(
         if vehicle is not None and vehicle != "cube":
             from cubelog.sim.multirotor import fly_and_write
 
-            lines, summary = fly_and_write(sc, vehicle, out, SIM_FORMATS[fmt.value])
+            lines, summary = fly_and_write(
+                sc, vehicle, out, SIM_FORMATS[fmt.value], dialect.value
+            )
             if as_json:
                 print_json(summary)
             for line in [] if as_json else lines:

@@ -503,7 +503,7 @@ def summary_lines(s: dict[str, Any], out: str | Path) -> list[str]:
 
 
 def fly_and_write(
-    scenario: Scenario, vehicle: str | Path, out: str | Path, fmt: str
+    scenario: Scenario, vehicle: str | Path, out: str | Path, fmt: str, dialect: str = "cubelog"
 ) -> tuple[list[str], dict[str, Any]]:
     """``cubelog simulate --vehicle``: resolve the vehicle, fly, write the log.
 
@@ -512,6 +512,8 @@ def fly_and_write(
         vehicle: A vehicle name or file.
         out: The log to write.
         fmt: A :mod:`cubelog.parsers` format name.
+        dialect: ``cubelog`` (the log schema) or an autopilot's (``px4``: what PX4 would log,
+            :mod:`cubelog.sim.dialects`).
 
     Returns:
         The printed lines and the JSON summary.
@@ -524,7 +526,12 @@ def fly_and_write(
 
     veh = resolve_vehicle(vehicle)
     result = simulate_multirotor(scenario, veh)
-    write_multirotor_log(result, out, fmt)
+    if dialect == "cubelog":
+        write_multirotor_log(result, out, fmt)
+    else:
+        from cubelog.sim.dialects import write_dialect_log
+
+        write_dialect_log(result, out, fmt, dialect, veh)
     s = result.summary()
     s["com_est_final"] = None
     return summary_lines(s, out), s

@@ -8,9 +8,9 @@ writer is in :mod:`cubelog.sim.dialects.px4`, the ArduPilot DataFlash and tlog w
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from cubelog.errors import SimulationError
-from cubelog.sim.simulate import SimResult
 from cubelog.vehicle.description import Vehicle
 
 DIALECTS: dict[str, tuple[str, ...]] = {"px4": ("ulog",), "ardupilot": ("dataflash", "tlog")}
@@ -18,7 +18,7 @@ DIALECTS: dict[str, tuple[str, ...]] = {"px4": ("ulog",), "ardupilot": ("datafla
 
 
 def write_dialect_log(
-    result: SimResult,
+    result: Any,
     path: str | Path,
     fmt: str,
     dialect: str,
@@ -27,7 +27,8 @@ def write_dialect_log(
     """Write a simulation as an autopilot would have logged it.
 
     Args:
-        result: The simulation.
+        result: The simulation (the cube's ``SimResult``, or a standard multirotor's
+            ``MultirotorResult`` for the PX4 dialect).
         path: Output file.
         fmt: ``ulog`` (PX4), ``dataflash`` or ``tlog`` (ArduPilot).
         dialect: ``px4`` or ``ardupilot``.

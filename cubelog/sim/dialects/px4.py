@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -111,26 +112,42 @@ def _arr(prefix: str, values: FloatArray, width: int) -> dict[str, np.ndarray]:
 
 
 def actuator_commands(
-    result: SimResult, vehicle: Vehicle
+    result: Flown, vehicle: Vehicle, topics: dict[str, Topic] | None = None
 ) -> tuple[npt.NDArray[np.int64], FloatArray, FloatArray]:
     """Time, ``actuator_motors.control`` (n, N) and ``actuator_servos.control`` (n, S)."""
     vp = result.scenario.params.vehicle
-    topics = {t.name: t for t in sim_topics(result)}
+    topics = topics if topics is not None else _canonical(result)
     thr = topics[S.THRUST_CMD.name]
-    srv = topics[S.SERVO_CMD.name]
     f = np.column_stack([np.asarray(thr.columns[c], dtype=np.float64) for c in thr.columns])
-    a = np.column_stack([np.asarray(srv.columns[c], dtype=np.float64) for c in srv.columns])
     ct = np.array(thrust_scale(vehicle, vp))
     motors = np.clip(f / ct, 0.0, 1.0)
+    srv = topics.get(S.SERVO_CMD.name)
+    if srv is None or not vehicle.servos:
+        return np.asarray(thr.time_ns), motors, np.zeros((len(f), 0))
+    a = np.column_stack([np.asarray(srv.columns[c], dtype=np.float64) for c in srv.columns])
     lo = np.array([s.angle_min for s in vehicle.servos])
     hi = np.array([s.angle_max for s in vehicle.servos])
     servos = np.clip(2.0 * (a - lo) / (hi - lo) - 1.0, -1.0, 1.0)
     return np.asarray(thr.time_ns), motors, servos
 
 
-def px4_topics(result: SimResult, vehicle: Vehicle) -> list[Topic]:
+Flown = Any
+"""A :class:`~cubelog.sim.simulate.SimResult` (the cube) or a
+:class:`~cubelog.sim.multirotor.MultirotorResult` (a standard multirotor)."""
+
+
+def _canonical(result: Flown) -> dict[str, Topic]:
+    """The canonical (cubelog schema) topics of either simulator's result."""
+    if isinstance(result, SimResult):
+        return {t.name: t for t in sim_topics(result)}
+    from cubelog.sim.multirotor import multirotor_topics
+
+    return {t.name: t for t in multirotor_topics(result)}
+
+
+def px4_topics(result: Flown, vehicle: Vehicle) -> list[Topic]:
     """The PX4 topics of a simulation, in µs-since-boot time (ns in ``Topic.time_ns``)."""
-    topics = {t.name: t for t in sim_topics(result)}
+    topics = _canonical(result)
     boot = result.scenario.start_time_ns - BOOT_LEAD_NS
 
     def cols(t: Topic, names: list[str]) -> FloatArray:
@@ -190,7 +207,7 @@ def px4_topics(result: SimResult, vehicle: Vehicle) -> list[Topic]:
             {a: _f32(pos[:, i]) for i, a in enumerate("xyz")},
         )
     )
-    t_act, motors, servos = actuator_commands(result, vehicle)
+    t_act, motors, servos = actuator_commands(result, vehicle, topics)
     t_act = t_act - boot
     na = len(t_act)
     samp = (t_act // 1000).astype(np.uint64)
@@ -233,7 +250,7 @@ def px4_topics(result: SimResult, vehicle: Vehicle) -> list[Topic]:
     return out
 
 
-def write_ulog(result: SimResult, path: str | Path, vehicle: Vehicle | None = None) -> None:
+def write_ulog(result: Flown, path: str | Path, vehicle: Vehicle | None = None) -> None:
     """Write a simulation as a PX4 ULog (see the module docstring).
 
     Args:
@@ -245,7 +262,7 @@ def write_ulog(result: SimResult, path: str | Path, vehicle: Vehicle | None = No
         OSError: When the file cannot be written.
     """
     vp = result.scenario.params.vehicle
-    v = vehicle or cube(vp)
+    v = vehicle or getattr(result, "vehicle", None) or cube(vp)
     meta = LogMeta(params=ca_params(v, vp))
     meta.metadata["ulog.info"] = {
         "sys_name": "PX4",
