@@ -89,6 +89,17 @@ def run(n_messages: int, workdir: Path, fmt: str = "tlog") -> dict[str, Any]:
     n = sum(len(x) for x in log.topics.values())
     array_bytes = sum(int(c.nbytes) for x in log.topics.values() for c in x.columns.values())
 
+    warm: Any = (  # warm up: pymavlink's first messages of each type
+        mavutil.mavlink_connection(str(path))
+        if fmt == "tlog"
+        else DFReader.DFReader_binary(str(path))
+    )
+    for _ in range(2000):
+        if warm.recv_match() is None:
+            break
+    if fmt == "tlog":
+        warm.close()
+    del warm
     t = time.perf_counter()
     conn: Any = (
         mavutil.mavlink_connection(str(path))

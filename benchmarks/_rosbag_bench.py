@@ -72,6 +72,11 @@ def library_rate(path: Path, ros1: bool) -> tuple[int, float, bool]:
     from rosbags.typesys import Stores, get_typestore
 
     store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    with AnyReader([path], default_typestore=store) as reader:  # warm up: the deserialisers
+        for k, (conn, _ts, raw) in enumerate(reader.messages()):  # are generated at first use
+            reader.deserialize(raw, conn.msgtype)
+            if k >= 2000:
+                break
     count = 0
     stopped = False
     t = time.perf_counter()

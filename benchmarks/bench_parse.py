@@ -9,7 +9,7 @@ its peak RSS against the bytes of the decoded arrays.
 Prints a table, then one JSON line last with ``msgs_per_s_<format>`` (cubelog's rate: the
 whole ``Reader.read()``, which decodes every column of a fixed-layout topic), ``speedup_mcap``,
 ``speedup_ros2``, ``speedup_ros1``, ``speedup_dataflash``, ``speedup_tlog`` (over the library's
-per-message path, timed in the same run) and ``peak_rss_over_arrays``
+per-message path, warmed up on the file first) and ``peak_rss_over_arrays``
 (max over formats of (peak RSS - base RSS) / decoded array bytes, where the base is the RSS the
 probe process measures on itself after importing cubelog and the format's reader, before
 decoding), and ``base_rss_mb`` (the largest base).

@@ -103,6 +103,11 @@ def run(n_messages: int, workdir: Path, library_budget_s: float = 30.0) -> dict[
     if decoded != total:
         raise RuntimeError(f"cubelog decoded {decoded} of {total} messages")
 
+    with path.open("rb") as f:  # warm up: mcap_ros2 builds its decoders at first use
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for k, _item in enumerate(reader.iter_decoded_messages(log_time_order=False)):
+            if k >= 2000:
+                break
     count = 0
     t = time.perf_counter()
     with path.open("rb") as f:
