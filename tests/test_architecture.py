@@ -131,10 +131,10 @@ def test_no_import_circle() -> None:
     assert not cycles, "import circles: " + "; ".join(" <-> ".join(c) for c in cycles)
 
 
-def test_imports_point_down_the_layers() -> None:
-    mods = _modules()
+def _bad_edges(edges: dict[str, set[str]]) -> list[str]:
+    """The imports the layer table does not allow."""
     bad = []
-    for src, targets in sorted(_imports(mods).items()):
+    for src, targets in sorted(edges.items()):
         ls = _layer(src)
         for dst in sorted(targets):
             ld = _layer(dst)
@@ -142,6 +142,11 @@ def test_imports_point_down_the_layers() -> None:
                 continue
             if ls == "base" or ld == "top" or ld not in ALLOWED.get(ls or "", set()):
                 bad.append(f"{src} -> {dst}")
+    return bad
+
+
+def test_imports_point_down_the_layers() -> None:
+    bad = _bad_edges(_imports(_modules()))
     assert not bad, "imports the architecture table does not allow: " + ", ".join(bad)
 
 
@@ -149,8 +154,15 @@ def test_the_check_sees_a_circle_and_an_upward_import() -> None:
     """The checks themselves can fail: a made-up circle and an upward import are caught."""
     edges = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
     assert _cycles(edges, ["a", "b", "c", "d"]) == [["a", "b", "c"]]
-    assert _layer("cubelog.parsers.mcap") == "parsers"
-    assert "replay" not in ALLOWED["parsers"]
+    upward = {
+        "cubelog.parsers.mcap": {"cubelog.replay.run", "cubelog.errors"},
+        "cubelog.replay.run": {"cubelog.log.flightlog"},
+        "cubelog.model.esc": {"cubelog"},
+    }
+    assert _bad_edges(upward) == [
+        "cubelog.model.esc -> cubelog",
+        "cubelog.parsers.mcap -> cubelog.replay.run",
+    ]
 
 
 MAX_LINES = 600

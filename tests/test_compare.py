@@ -87,7 +87,8 @@ def test_compare_log_missing_signals(real_dir: Path) -> None:
     # the PX4 quad's thrusts come from actuator_outputs through its vehicle, and its motors
     # never spun (900 us all along, disarmed on the ground): one line saying so
     assert r.returncode == 2 and "never flew" in r.stderr and len(r.stderr.splitlines()) == 1
-    assert len(r.stderr.strip().splitlines()) == 1
+    info = run_cli("info", str(real_dir / "ulog" / "sample.ulg"), "--json")
+    assert json.loads(info.stdout)["never_flew"] is True  # info says it too
 
 
 def test_bench_draws_are_reproducible() -> None:

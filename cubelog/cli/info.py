@@ -87,6 +87,9 @@ def info(
     d["vehicle"] = None if veh is None else vehicle_summary(veh)
     d["no_vehicle"] = no_vehicle or None
     d["missing_for_replay"] = missing_for(log, veh)
+    thrust = None if "thrust_cmd" in d["missing_for_replay"] else log.signal("thrust_cmd")
+    # replay refuses a log whose thrust is zero throughout (it never flew): say so here too
+    d["never_flew"] = bool(thrust is not None and not (thrust.values > 0.0).any())
     if as_json:
         print_json(d)
         return
@@ -119,7 +122,9 @@ def info(
         lines += ["replay uses: " + vehicle_lines(veh)[0], *vehicle_lines(veh)[1:]]
     for line in lines:
         c.print(escape(line), highlight=False)
-    if d["missing_for_replay"]:
+    if d["never_flew"]:
+        c.print("replay: not possible: no thrust anywhere in the log (the vehicle never flew)")
+    elif d["missing_for_replay"]:
         c.print("replay needs, missing: " + ", ".join(d["missing_for_replay"]))
     else:
         c.print("replay: every input is present")

@@ -215,6 +215,18 @@ def truth_of(log: FlightLog, truth: TruthArg) -> FloatArray | None:
     return np.asarray(sig.values[-1], dtype=np.float64)
 
 
+def autopilot_assumptions(log: FlightLog, vehicle: Vehicle | None) -> list[str]:
+    """What the vehicle built from the log's autopilot parameters assumed or lacks (an assumed
+    arm length scales the CoM estimate with it; a missing mass or thrust curve changes the
+    scale), as warnings for every replay that uses it, not only ``cubelog info``."""
+    lv = getattr(log, "log_vehicle", None)
+    if lv is None or vehicle is None or lv.vehicle is not vehicle:
+        return []
+    return [f"vehicle {vehicle.name!r}: assumed: {n}" for n in lv.notes] + [
+        f"vehicle {vehicle.name!r}: missing: {m}" for m in lv.missing
+    ]
+
+
 def replay(
     log: FlightLog,
     estimator: str = "esc",
@@ -261,7 +273,7 @@ def replay(
         )
     veh = inputs.vehicle if inputs.vehicle is not None else vehicle
     out: EstimatorOutput = get_estimator(estimator).run(inputs, params)
-    warnings = list(inputs.warnings) + list(out.warnings)
+    warnings = list(inputs.warnings) + list(out.warnings) + autopilot_assumptions(log, veh)
     obs = np.array(out.observable, dtype=bool)
     other = veh is not None and not is_cube(veh, params.vehicle)
     if other:

@@ -531,7 +531,7 @@ def fly_and_write(
     else:
         from cubelog.sim.dialects import write_dialect_log
 
-        write_dialect_log(result, out, fmt, dialect, veh)
+        write_dialect_log(result, out, fmt, dialect, veh, multirotor_topics(result))
     s = result.summary()
     s["com_est_final"] = None
     return summary_lines(s, out), s

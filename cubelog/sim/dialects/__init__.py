@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from cubelog.errors import SimulationError
+from cubelog.table import Topic
 from cubelog.vehicle.description import Vehicle
 
 DIALECTS: dict[str, tuple[str, ...]] = {"px4": ("ulog",), "ardupilot": ("dataflash", "tlog")}
@@ -23,6 +24,7 @@ def write_dialect_log(
     fmt: str,
     dialect: str,
     vehicle: Vehicle | None = None,
+    canonical: list[Topic] | None = None,
 ) -> None:
     """Write a simulation as an autopilot would have logged it.
 
@@ -33,6 +35,8 @@ def write_dialect_log(
         fmt: ``ulog`` (PX4), ``dataflash`` or ``tlog`` (ArduPilot).
         dialect: ``px4`` or ``ardupilot``.
         vehicle: The vehicle flown (default: the cube of the scenario's parameters).
+        canonical: The flight's canonical topics, for a standard multirotor's result (the
+            PX4 dialect; see :func:`cubelog.sim.dialects.px4.px4_topics`).
 
     Raises:
         SimulationError: For a dialect that does not write ``fmt``, or an unwritable file.
@@ -44,7 +48,7 @@ def write_dialect_log(
         if dialect == "px4":
             from cubelog.sim.dialects.px4 import write_ulog
 
-            write_ulog(result, path, vehicle)
+            write_ulog(result, path, vehicle, canonical)
         elif fmt == "dataflash":
             from cubelog.sim.dialects.ardupilot import write_dataflash
 

@@ -29,7 +29,6 @@ from cubelog.model.params import VehicleParams
 from cubelog.parsers.base import LogMeta
 from cubelog.parsers.ulog import write as write_ulog_file
 from cubelog.sim.logs import sim_topics
-from cubelog.sim.simulate import SimResult
 from cubelog.table import Topic
 from cubelog.vehicle.description import Vehicle, cube
 
@@ -137,17 +136,23 @@ Flown = Any
 
 
 def _canonical(result: Flown) -> dict[str, Topic]:
-    """The canonical (cubelog schema) topics of either simulator's result."""
-    if isinstance(result, SimResult):
-        return {t.name: t for t in sim_topics(result)}
-    from cubelog.sim.multirotor import multirotor_topics
-
-    return {t.name: t for t in multirotor_topics(result)}
+    """The canonical (cubelog schema) topics of the cube simulator's result."""
+    return {t.name: t for t in sim_topics(result)}
 
 
-def px4_topics(result: Flown, vehicle: Vehicle) -> list[Topic]:
-    """The PX4 topics of a simulation, in µs-since-boot time (ns in ``Topic.time_ns``)."""
-    topics = _canonical(result)
+def px4_topics(
+    result: Flown, vehicle: Vehicle, canonical: list[Topic] | None = None
+) -> list[Topic]:
+    """The PX4 topics of a simulation, in µs-since-boot time (ns in ``Topic.time_ns``).
+
+    Args:
+        result: The simulation.
+        vehicle: The vehicle flown.
+        canonical: Its canonical (cubelog schema) topics, when the caller has them (a standard
+            multirotor's, :func:`cubelog.sim.multirotor.multirotor_topics`); default: the cube
+            simulator's.
+    """
+    topics = _canonical(result) if canonical is None else {t.name: t for t in canonical}
     boot = result.scenario.start_time_ns - BOOT_LEAD_NS
 
     def cols(t: Topic, names: list[str]) -> FloatArray:
@@ -250,13 +255,19 @@ def px4_topics(result: Flown, vehicle: Vehicle) -> list[Topic]:
     return out
 
 
-def write_ulog(result: Flown, path: str | Path, vehicle: Vehicle | None = None) -> None:
+def write_ulog(
+    result: Flown,
+    path: str | Path,
+    vehicle: Vehicle | None = None,
+    canonical: list[Topic] | None = None,
+) -> None:
     """Write a simulation as a PX4 ULog (see the module docstring).
 
     Args:
         result: The simulation.
         path: The ``.ulg`` file (overwritten).
         vehicle: The vehicle flown (default: the cube of the scenario's parameters).
+        canonical: The flight's canonical topics (see :func:`px4_topics`).
 
     Raises:
         OSError: When the file cannot be written.
@@ -269,4 +280,4 @@ def write_ulog(result: Flown, path: str | Path, vehicle: Vehicle | None = None) 
         "ver_hw": "CUBELOG_SIM",
         "ver_sw": "cubelog-simulator",
     }
-    write_ulog_file(Path(path), px4_topics(result, v), meta, native=True)
+    write_ulog_file(Path(path), px4_topics(result, v, canonical), meta, native=True)
