@@ -213,12 +213,17 @@ def sim_meta(result: SimResult) -> LogMeta:
     truth = plant_truth(result)
     if truth is not None:
         meta.metadata["cubelog.plant_truth"] = {"json": json.dumps(truth, sort_keys=True)}
-    meta.metadata["cubelog.schema"] = {
+    meta.metadata["cubelog.schema"] = schema_record()
+    return meta
+
+
+def schema_record() -> dict[str, str]:
+    """The ``cubelog.schema`` metadata record every simulated log carries."""
+    return {
         "name": S.SCHEMA_NAME,
         "version": str(S.SCHEMA_VERSION),
         "writer": f"cubelog {__version__}",
     }
-    return meta
 
 
 def write_sim_log(result: SimResult, path: str | Path, fmt: str = "mcap") -> None:
@@ -226,6 +231,16 @@ def write_sim_log(result: SimResult, path: str | Path, fmt: str = "mcap") -> Non
 
     Raises:
         SimulationError: When the output cannot be written.
+    """
+    write_topics(path, fmt, sim_topics(result), sim_meta(result))
+
+
+def write_topics(path: str | Path, fmt: str, topics: list[Topic], meta: LogMeta) -> None:
+    """Write simulated topics and metadata with the writer of format ``fmt`` (``csv``: the
+    parquet export's CSV kind); shared by the cube's and the multirotor simulator's logs.
+
+    Raises:
+        SimulationError: For a format without a writer, or an output that cannot be written.
     """
     from cubelog.errors import SimulationError
     from cubelog.parsers import format_module
@@ -241,6 +256,6 @@ def write_sim_log(result: SimResult, path: str | Path, fmt: str = "mcap") -> Non
     if writer is None:
         raise SimulationError(f"{path}: no writer for format {fmt!r}")
     try:
-        writer(Path(path), sim_topics(result), sim_meta(result), **kwargs)
+        writer(Path(path), topics, meta, **kwargs)
     except OSError as exc:
         raise SimulationError(f"{path}: cannot write the log ({exc.strerror or exc})") from None

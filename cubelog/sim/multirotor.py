@@ -37,12 +37,12 @@ from cubelog.errors import SimulationError
 from cubelog.model.params import dumps_toml, to_dict
 from cubelog.parsers.base import LogMeta
 from cubelog.sim import multirotor_kernel as K
+from cubelog.sim.logs import schema_record, write_topics
 from cubelog.sim.scenario import Scenario
 from cubelog.sim.simulate import min_jerk_setpoints
 from cubelog.table import Topic
 from cubelog.vehicle.description import Vehicle
 from cubelog.vehicle.file import LOG_METADATA_KEY, dumps_vehicle
-from cubelog.version import __version__
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -453,11 +453,7 @@ def multirotor_meta(result: MultirotorResult) -> LogMeta:
         "crashed": str(result.crashed).lower(),
         "excitation": json.dumps(dataclasses.asdict(EXCITATION)),
     }
-    meta.metadata["cubelog.schema"] = {
-        "name": S.SCHEMA_NAME,
-        "version": str(S.SCHEMA_VERSION),
-        "writer": f"cubelog {__version__}",
-    }
+    meta.metadata["cubelog.schema"] = schema_record()
     return meta
 
 
@@ -467,22 +463,7 @@ def write_multirotor_log(result: MultirotorResult, path: str | Path, fmt: str = 
     Raises:
         SimulationError: When the output cannot be written.
     """
-    from cubelog.parsers import format_module
-
-    kwargs: dict[str, str] = {}
-    if fmt == "csv":
-        fmt, kwargs = "parquet", {"kind": "csv"}
-    try:
-        module = format_module(fmt)
-    except (KeyError, ModuleNotFoundError):
-        raise SimulationError(f"{path}: no writer for format {fmt!r}") from None
-    writer = getattr(module, "write", None)
-    if writer is None:
-        raise SimulationError(f"{path}: no writer for format {fmt!r}")
-    try:
-        writer(Path(path), multirotor_topics(result), multirotor_meta(result), **kwargs)
-    except OSError as exc:
-        raise SimulationError(f"{path}: cannot write the log ({exc.strerror or exc})") from None
+    write_topics(path, fmt, multirotor_topics(result), multirotor_meta(result))
 
 
 def summary_lines(s: dict[str, Any], out: str | Path) -> list[str]:
