@@ -95,8 +95,13 @@ class ReplayOptions:
             ConfigError: For an unknown vehicle name or a bad vehicle file.
         """
         vehicle = replay_vehicle(log, self.vehicle)
-        if self.vehicle is not None and log.log_vehicle.autopilot in AUTOPILOTS:
-            # the autopilot's outputs go through the given vehicle's curves
+        if (
+            self.vehicle is not None
+            and log.log_vehicle.autopilot in AUTOPILOTS
+            and log.log_vehicle.vehicle != vehicle
+        ):
+            # the autopilot's outputs go through the given vehicle's curves (once: switching
+            # drops the log's cached signals, and params, inputs and reports all ask)
             log.use_vehicle(vehicle, f"from --vehicle {self.vehicle}")
         return vehicle
 
