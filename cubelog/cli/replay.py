@@ -33,7 +33,7 @@ from cubelog.errors import CubelogError
 @app.command()
 def replay(
     log_path: Annotated[Path, typer.Argument(metavar="LOG", help="Log file or bag folder.")],
-    estimator: Annotated[str, typer.Option(help="Estimator: esc, kf, ekf or batch.")] = "esc",
+    estimator: Annotated[str, typer.Option(help="Estimator: esc, kf, ekf, batch, ident.")] = "esc",
     check: Annotated[
         bool,
         typer.Option(

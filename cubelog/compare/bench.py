@@ -107,16 +107,27 @@ def draw_runs(runs: int, seed: int, vary: tuple[str, ...]) -> list[RunSpec]:
     return specs
 
 
-def run_one(spec: RunSpec, estimators: list[str], duration: float) -> list[dict[str, Any]]:
-    """Fly one run and score every estimator on it (one row per estimator)."""
+@dataclasses.dataclass
+class Flight:
+    """One bench run flown: its log, the estimators' parameters and inputs, and the truth."""
+
+    log: Any  # FlightLog
+    params: Any  # Params the estimators get (J_hat scaled by the run's j_hat_scale)
+    inputs: Any  # ReplayInputs
+    truth: Any  # (3,) true CoM, m
+    inertia: Any  # (3, 3) true inertia about the true CoM, kg m^2
+    crashed: bool
+    sim_s: float
+
+
+def fly(spec: RunSpec, duration: float) -> Flight:
+    """Fly one bench run (hover-com with the run's payload, noise and model errors)."""
     import time
 
-    from cubelog.compare.metrics import estimator_metrics
     from cubelog.log.flightlog import FlightLog
     from cubelog.model.params import Params
     from cubelog.parsers.base import ParsedLog
     from cubelog.replay.inputs import build_inputs
-    from cubelog.replay.run import replay
     from cubelog.sim.logs import sim_meta, sim_topics
     from cubelog.sim.scenario import Payload, builtin
     from cubelog.sim.simulate import simulate
@@ -150,7 +161,24 @@ def run_one(spec: RunSpec, estimators: list[str], duration: float) -> list[dict[
         Params(), esc=dataclasses.replace(p.esc, j_hat=(jx, jy, jz)), vehicle=p.vehicle
     )
     inputs = build_inputs(log, est_params)
-    truth = np.asarray(result.mass.com)
+    return Flight(
+        log,
+        est_params,
+        inputs,
+        np.asarray(result.mass.com),
+        np.asarray(result.mass.inertia),
+        bool(result.crashed),
+        sim_s,
+    )
+
+
+def run_one(spec: RunSpec, estimators: list[str], duration: float) -> list[dict[str, Any]]:
+    """Fly one run and score every estimator on it (one row per estimator)."""
+    from cubelog.compare.metrics import estimator_metrics
+    from cubelog.replay.run import replay
+
+    f = fly(spec, duration)
+    log, est_params, inputs, truth = f.log, f.params, f.inputs, f.truth
     rows = []
     spec_cols = dataclasses.asdict(spec)
     spec_cols.pop("plant_errors")
@@ -161,8 +189,8 @@ def run_one(spec: RunSpec, estimators: list[str], duration: float) -> list[dict[
         row: dict[str, Any] = {
             **spec_cols,
             "estimator": name,
-            "crashed": result.crashed,
-            "sim_s": sim_s,
+            "crashed": f.crashed,
+            "sim_s": f.sim_s,
         }
         t0 = int(res.trace.time_ns[0]) if len(res.trace.time_ns) else 0
         start_ns = dither_start_ns(res.summary, t0, inputs.time_ns[inputs.active])

@@ -3,43 +3,57 @@
 A real vehicle never matches its model: its inertia differs from J_hat, its thrusters from
 their commands, a canted rotor adds a torque, the rotors and the IMU lag the commands. Each of
 these biases an estimator that takes the model as exact by about a millimetre. This estimator
-identifies what the data can separate, in two linear least-squares steps over the whole flight
-(an offline smoother; the trace is its growing-window solution):
+identifies what the data can separate from two balances over the whole flight (an offline
+smoother; the trace is its growing-window solution):
 
-1. **Thrust gains** from the accelerometer. The total force ties the per-thruster gains s_i to
-   the known mass: m f = sum_i s_i u_i(theta) F_i + m b_a, with f the specific force, F_i the
-   thrust command through the rotor lag and b_a the accelerometer bias. Thrusters 1/3 and 2/4
-   share a direction; their differential commands (the attitude loop's torque) separate them.
-   A uniform gain error (or a wrong mass) scales every term of step 2 alike and leaves the CoM
-   unchanged.
-2. **CoM, inertia and torque bias** from the torque balance about the body origin, which is
-   linear in all of them: sum_i s_i M_i(theta) F_i - w x (J_hat w) = p x F + J dw - b, with
-   F = sum_i s_i u_i F_i, J = diag(J) plus its products (an off-centre payload adds them) and b
-   a constant unmodelled torque.
+- **The force balance**, seen by the accelerometer: m (f - a_lever) = sum_i s_i u_i(theta) F_i
+  + m b_a, with f the specific force, F_i the thrust command through the rotor lag, s_i each
+  thruster's gain, b_a the accelerometer bias and a_lever = ([dw]x + [w]x [w]x)(r_imu - p) the
+  lever-arm acceleration of an accelerometer at r_imu from the CoM p. The known mass ties the
+  gains to newtons; a uniform gain error (or a wrong mass) scales every torque term alike and
+  leaves the CoM unchanged.
+- **The torque balance** about the body origin: sum_i s_i M_i(theta) F_i - w x (J_hat w) =
+  p x F + J dw - b, with F = sum_i s_i u_i F_i, J = diag(J) plus its products (an off-centre
+  payload adds them) and b a constant unmodelled torque.
+
+Two linear least-squares steps (the gains from the force balance with the lever arm at the
+current CoM, then the CoM, J and b from the torque balance with those gains) find the rotor lag,
+the IMU delay, the weights and a starting point. The final estimate is one fit of both balances
+together (:func:`cubelog.replay.ident_data.joint_design`), because the CoM is in both:
+thrusters 1/3 and 2/4 share a direction, and a differential gain between them moves the
+accelerometer as a CoM offset does through the lever arm (both follow the angular acceleration)
+and the torque balance as a CoM offset does through p x F. One step after the other converges
+to the joint answer only slowly, and three rounds of it left up to 4 % of gain error, and 2.4 mm
+of CoM error, on the bench. p x F is bilinear in p and the gains; the joint fit is linearised at
+the previous round's estimate (Gauss-Newton, ``JOINT_ROUNDS`` rounds from the two steps').
 
 Every regressor is averaged to about 100 Hz and passes the same zero-phase low-pass
-(2nd-order Butterworth at 8 Hz, forward-backward) before the gyro is differentiated, so every
-term sees the same filter. The rotor lag and how late the IMU's stamps are against the
-actuators' (a pure delay) are found by a coordinate search on the residual (lag grid, delay grid
-at that lag, lag grid again), each with a parabolic refinement, on the middle two minutes of the
-flight. A servo's zero offset (true tilt = logged angle + d) enters both steps, to first order,
-through the regressors' derivatives by the servo angle.
+(2nd-order Butterworth, forward-backward) before the gyro is differentiated, so every term sees
+the same filter. Its corner is 2 Hz, or 2.5 times the faster dither frequency if that is higher
+(:func:`cubelog.replay.ident_data.ident_corner_hz`): above it the differentiated gyro noise is an
+error in the J dw regressor, which attenuates J and, in the joint fit, the gains with it. The
+rotor lag and how late the IMU's stamps are against the actuators' (a pure delay) are found by a
+coordinate search on the residual (lag grid, delay grid at that lag, lag grid again), each with a
+parabolic refinement, on the middle two minutes of the flight. A servo's zero offset (true tilt
+= logged angle + d) enters both balances, to first order, through the regressors' derivatives by
+the servo angle.
 
-Intervals (:mod:`cubelog.replay.intervals`): HAC sandwich covariances from block scores, plus
-the propagated uncertainty of the gains (step 1's covariance, or the documented gain spread
-when the log has no accelerometer) and of the lag (from the residual's curvature), plus a
-model-error term of ``UNMODELLED.ident_com`` per axis for what the identification cannot see in
-its residuals: differential thrust gains that the accelerometer separates only weakly from a CoM
-offset (their estimate can be a few per cent off with a consistent residual), the accelerometer's
-unknown position, unmodelled aerodynamics. Priors: the
-torque bias N(0, (10 mN m)^2) per axis (the documented size of the unmodelled torque), J around
-J_hat within 30 %, products within 10 g m^2, the CoM within 0.1 m of ``esc.p0``: all weak against
-a dithered flight, and what keeps x and y honest in a flight with no excitation.
+Intervals (:mod:`cubelog.replay.intervals`): HAC sandwich covariances from block scores (the
+joint fit's covariance carries the gains'; without an accelerometer the gains stay at 1 and
+their documented spread is propagated), plus the lag's uncertainty (from the residual's
+curvature), plus a model-error term of ``UNMODELLED.ident_com`` per axis for what the
+identification cannot see in its residuals: what is left of the gyro noise in J dw, the
+accelerometer's unknown position, unmodelled couplings and aerodynamics. Priors: the torque
+bias N(0, (10 mN m)^2) per axis (the documented size of the unmodelled torque), J around J_hat
+within 30 %, products within 10 g m^2, the gains within 3 %, the servo offsets within 10 mrad,
+the CoM within 0.1 m of ``esc.p0``: all weak against a dithered flight, and what keeps x and y
+honest in a flight with no excitation.
 
 The data are closed-loop. Least squares ignores that; on the bundled simulator and on an
 independent one (``shared/notes/identification.md``) nothing unmodelled correlates with the
-inputs, and the bench's coverage figure measures the effect (``cubelog bench --disturbances
-realistic``). An instrumental-variable variant is not implemented.
+inputs below the low-pass corner, and the bench's coverage figure measures the effect
+(``cubelog bench --disturbances realistic``). An instrumental-variable variant was tried and is
+not used (docs/identification.md).
 """
 
 from __future__ import annotations
@@ -54,7 +68,6 @@ import numpy.typing as npt
 
 from cubelog.model.params import Params
 from cubelog.replay.ident_data import (
-    LOWPASS_HZ,
     N2,
     P_B,
     P_COM,
@@ -63,9 +76,12 @@ from cubelog.replay.ident_data import (
     Preparer,
     Regressors,
     gains_design,
+    ident_corner_hz,
+    joint_design,
     p_servo,
     torque_design,
 )
+from cubelog.replay.ident_fit import Fit, fit_weighted, hac_cov, hac_inflation, scores, solve
 from cubelog.replay.ident_kernel import (
     blocked_normal_equations,
     filtfilt_rows,
@@ -77,11 +93,8 @@ from cubelog.replay.intervals import (
     BLOCK_S,
     OBSERVABLE_CI95_M,
     UNMODELLED,
-    block_sums,
     cumulative_hac_meat,
-    hac_meat,
     half_width,
-    sandwich,
     t_quantile95,
 )
 from cubelog.replay.protocol import EstimatorOutput, Trace
@@ -99,66 +112,8 @@ SERVO_OFFSET_SD = 0.01
 """Prior std of a servo's zero offset, rad."""
 LAG_WINDOW_S = 120.0
 """The rotor lag is searched on at most this much of the flight (its middle), s."""
-
-
-@dataclass
-class Fit:
-    """A weighted least-squares fit with its per-block normal equations."""
-
-    theta: FloatArray
-    a_blocks: FloatArray  # (B, p, p) data information per block
-    b_blocks: FloatArray  # (B, p) right-hand side per block
-    prior_prec: FloatArray  # (p, p)
-    prior_rhs: FloatArray  # (p,)
-    cost: float  # weighted SSR
-    resid_sd: FloatArray  # (3,) robust residual std
-    colour: FloatArray  # (3,) long-run over white variance of the residual (>= 1)
-
-
-def _blocked(
-    phi: FloatArray, y: FloatArray, w: FloatArray, block: int
-) -> tuple[FloatArray, FloatArray, float]:
-    """Per-block A = sum Phi' W Phi, b = sum Phi' W y, and y' W y, for (n, 3, p) Phi, (n, 3) y,
-    (3,) w (compiled: :func:`blocked_normal_equations`)."""
-    n, _, p = phi.shape
-    nb = (n + block - 1) // block
-    a = np.empty((nb, p, p))
-    b = np.empty((nb, p))
-    yy = blocked_normal_equations(
-        np.ascontiguousarray(phi),
-        np.ascontiguousarray(y),
-        np.ascontiguousarray(w, float),
-        block,
-        a,
-        b,
-    )
-    return a, b, float(yy)
-
-
-def _fit(
-    phi: FloatArray,
-    y: FloatArray,
-    w: FloatArray,
-    block: int,
-    prior_mean: FloatArray,
-    prior_sd: FloatArray,
-    robust: bool = True,
-) -> Fit:
-    a_b, b_b, yy = _blocked(phi, y, w, block)
-    prec = np.diag(1.0 / prior_sd**2)
-    rhs0 = prec @ prior_mean
-    a, b = a_b.sum(axis=0), b_b.sum(axis=0)
-    theta = np.linalg.solve(a + prec, b + rhs0)
-    cost = float(max(yy - 2.0 * theta @ b + theta @ a @ theta, 0.0))
-    sd = np.ones(3)
-    colour = np.ones(3)
-    if robust:
-        res = y - np.einsum("kli,i->kl", phi, theta)
-        med = np.median(res, axis=0)
-        sd = 1.482602218505602 * np.median(np.abs(res - med), axis=0)
-        g = block_sums(res, block)
-        colour = np.maximum(np.diag(hac_meat(g)) / np.maximum(np.sum(res**2, axis=0), 1e-300), 1.0)
-    return Fit(np.asarray(theta), a_b, b_b, prec, rhs0, cost, np.maximum(sd, 1e-12), colour)
+JOINT_ROUNDS = 2
+"""Gauss-Newton rounds of the joint fit (p x F linearised at the previous round)."""
 
 
 @dataclass
@@ -168,8 +123,9 @@ class IdentResult:
     reg: Regressors
     step1: Fit | None
     step2: Fit
-    gains: FloatArray  # step 1's nuisances: four gains, two servo offsets
-    cov_gains: FloatArray  # (6, 6)
+    gains: FloatArray  # the N thrust gains, then the S servo offsets (the cube: 4 + 2)
+    cov_gains: FloatArray  # (N + S, N + S)
+    joint: bool = False  # step2 is the joint fit of both balances (its equations: force, torque)
 
 
 IMU_POSITION = (0.0, 0.0, 0.0)
@@ -245,20 +201,62 @@ class IdentEstimator:
                     [phi1[:, :, :nt].sum(axis=2, keepdims=True), phi1[:, :, nt:]], 2
                 )
                 m1, sd1 = m1[nt - 1 :], sd1[nt - 1 :]
-            step1 = _fit(phi1, y1, np.ones(3) if w1 is None else w1, reg.block, m1, sd1)
+            step1 = fit_weighted(phi1, y1, np.ones(3) if w1 is None else w1, reg.block, m1, sd1)
             if prep.parallel:
                 q = np.full(nt, step1.theta[0])
-                cov_q = np.full((nt, nt), _hac_cov(step1)[0, 0])
+                cov_q = np.full((nt, nt), hac_cov(step1)[0, 0])
             else:
                 pick = np.r_[0:nt, nt + 3 : nt + 3 + ns]
                 q = step1.theta[pick]
-                cov_q = _hac_cov(step1)[np.ix_(pick, pick)]
+                cov_q = hac_cov(step1)[np.ix_(pick, pick)]
             sd[p_sv] = 1e-9  # known from step 1
         elif self._hover_only:
             sd[p_sv] = 1e-9
         phi2, y2 = torque_design(reg, q, j_hat)
-        step2 = _fit(phi2, y2, np.ones(3) if w2 is None else w2, reg.block, mean, sd)
+        step2 = fit_weighted(phi2, y2, np.ones(3) if w2 is None else w2, reg.block, mean, sd)
         return IdentResult(reg, step1, step2, q, cov_q)
+
+    def _joint(
+        self,
+        prep: Preparer,
+        reg: Regressors,
+        w1: FloatArray,
+        w2: FloatArray,
+        gains0: FloatArray,
+        com0: FloatArray,
+    ) -> IdentResult:
+        """Both balances in one fit (:func:`joint_design`), linearised at ``gains0`` (N,) and
+        ``com0`` (3,), with the two steps' weights ``w1`` (force) and ``w2`` (torque)."""
+        params = prep.params
+        nt, ns = prep.nt, prep.ns
+        p_sv = p_servo(ns)
+        mean, sd = self._priors(params, ns)
+        n2 = len(mean)
+        ng = 1 if prep.parallel else nt
+        mean = np.concatenate([mean, np.ones(ng), np.zeros(3)])
+        sd = np.concatenate([sd, np.full(ng, UNMODELLED.thrust_gain_rel), np.full(3, 0.5)])
+        g0 = np.full(nt, float(np.mean(gains0))) if prep.parallel else gains0
+        phi, y = joint_design(
+            reg,
+            np.ascontiguousarray(g0, dtype=np.float64),
+            np.asarray(com0, dtype=np.float64),
+            np.asarray(params.esc.j_hat, dtype=np.float64),
+            params.vehicle.mass,
+            np.asarray(IMU_POSITION, dtype=np.float64),
+            prep.parallel,
+        )
+        fit = fit_weighted(phi, y, np.concatenate([w1, w2]), reg.block, mean, sd)
+        cov = hac_cov(fit)
+        gsl = slice(n2, n2 + ng)
+        if prep.parallel:
+            gains = np.full(nt, fit.theta[n2])
+            cov_g = np.full((nt, nt), cov[n2, n2])
+        else:
+            gains, cov_g = fit.theta[gsl], cov[gsl, gsl]
+        cov_q = np.zeros((nt + ns, nt + ns))
+        cov_q[:nt, :nt] = cov_g
+        cov_q[nt:, nt:] = cov[p_sv, p_sv]
+        return IdentResult(reg, None, fit, np.concatenate([gains, fit.theta[p_sv]]), cov_q, True)
 
     def run(self, inputs: ReplayInputs, params: Params, stride: int = 1) -> EstimatorOutput:
         """Identify the CoM and the nuisance parameters over the log.
@@ -275,7 +273,7 @@ class IdentEstimator:
 
         _warm_kernels()
         t0 = time.perf_counter()
-        prep = Preparer(inputs, params)
+        prep = Preparer(inputs, params, ident_corner_hz(params))
         n_rows = prep.rows.stop - prep.rows.start
         if n_rows < MIN_FLIGHT_S * prep.fs:
             why = (
@@ -360,20 +358,30 @@ class IdentEstimator:
         com = it.step2.theta[P_COM]
         w1, w2 = weights(it)
         best = self._evaluate(prep, lag, w1, w2, com, None, delay)
-        cov_stat = _hac_cov(best.step2)
-        inflation = _inflation(best.step2, cov_stat)
+        if best.step1 is not None and w1 is not None:
+            # the two steps gave the lag, the delay, the weights and the starting point; the
+            # joint fit separates the gains from the CoM (module docstring), Gauss-Newton on
+            # p x F from the two steps' estimate
+            for _ in range(JOINT_ROUNDS):
+                gains, com = best.gains[: prep.nt], best.step2.theta[P_COM]
+                best = self._joint(prep, best.reg, w1, w2, gains, com)
+        cov_stat = hac_cov(best.step2)
+        inflation = hac_inflation(best.step2, cov_stat)
         # propagate the gains' and the lag's uncertainty to the CoM
         j_hat = np.asarray(params.esc.j_hat, dtype=np.float64)
         nt, ns = prep.nt, prep.ns
-        n2 = N2 - 2 + ns  # step 2's parameters (the cube: N2)
+        n2 = len(best.step2.theta)  # step 2's parameters (the cube: N2), or the joint fit's
+        # the joint fit's covariance carries the gains' uncertainty; the torque balance alone
+        # takes the gains (at 1 without an accelerometer) with their covariance, propagated
         jac = np.zeros((n2, nt + ns))
-        for i in range(nt + ns):
+        for i in range(0 if best.joint else nt + ns):
             g = best.gains.copy()
             g[i] += 0.01 if i < nt else 0.001
             phi2, y2 = torque_design(best.reg, g, j_hat)
-            th = _solve(best.step2, phi2, y2, w2, best.reg.block)
+            th = solve(best.step2, phi2, y2, w2, best.reg.block)
             jac[:, i] = (th - best.step2.theta) / (g[i] - best.gains[i])
         cov_gain_term = jac @ best.cov_gains @ jac.T
+        dp_dlag = np.concatenate([dp_dlag, np.zeros(n2 - len(dp_dlag))])
         lag_term = np.outer(dp_dlag, dp_dlag) * lag_var * inflation
         # what the identification cannot see in its residuals (module docstring)
         floor = np.zeros((n2, n2))
@@ -390,7 +398,7 @@ class IdentEstimator:
                         UNMODELLED.inertia_rel * j_hat[j],
                     ),
                 ):
-                    th = _solve(best.step2, phi2, y2 + size * dy, w2, best.reg.block)
+                    th = solve(best.step2, phi2, y2 + size * dy, w2, best.reg.block)
                     d = th - best.step2.theta
                     cov = cov + np.outer(d, d)
                     cov_gain_term = cov_gain_term + np.outer(d, d)
@@ -439,7 +447,9 @@ class IdentEstimator:
             "lag_s": float(lag),
             "lag_sd_s": float(math.sqrt(lag_var)),
             "imu_delay_s": delay,
-            "accel_bias": None
+            "accel_bias": [float(v) for v in th[-3:]]
+            if best.joint
+            else None
             if best.step1 is None
             else [float(v) for v in best.step1.theta[nt : nt + 3]],
             "hac_inflation": float(inflation),
@@ -448,7 +458,7 @@ class IdentEstimator:
         notes = [
             f"ident: {len(best.reg.time_ns)} rows at {prep.fs:.0f} Hz "
             f"({nb} blocks of {BLOCK_S:g} s), "
-            f"low-pass {min(LOWPASS_HZ, 0.3 * prep.fs):g} Hz zero phase; lag {1000 * lag:.1f} ms "
+            f"low-pass {prep.corner_hz:.3g} Hz zero phase; lag {1000 * lag:.1f} ms "
             f"(grid {', '.join(f'{1000 * v:g}' for v in self.lag_grid)} ms); gains ["
             + ", ".join(f"{v:.4f}" for v in best.gains[:nt])
             + "]; J diag ["
@@ -543,38 +553,6 @@ def _total_cost(e: IdentResult) -> float:
     return e.step2.cost + (0.0 if e.step1 is None else e.step1.cost)
 
 
-def _solve(fit: Fit, phi: FloatArray, y: FloatArray, w: FloatArray, block: int) -> FloatArray:
-    a_b, b_b, _ = _blocked(phi, y, w, block)
-    return np.asarray(
-        np.linalg.solve(a_b.sum(axis=0) + fit.prior_prec, b_b.sum(axis=0) + fit.prior_rhs)
-    )
-
-
-def _scores(fit: Fit, theta: FloatArray) -> FloatArray:
-    """Block scores g_b = b_b - A_b theta (B, p)."""
-    return np.asarray(fit.b_blocks - np.einsum("bij,j->bi", fit.a_blocks, theta))
-
-
-def _hac_cov(fit: Fit) -> FloatArray:
-    """The HAC sandwich (A + P)^-1 (S + P) (A + P)^-1 of a fit with prior precision P.
-
-    S is the data's block-score meat. P in the meat is the prior's part: where the data say
-    little, the estimate is pulled toward the prior mean, and its error is then the prior's
-    (the regularisation bias (A + P)^-1 P (theta - mu), of covariance (A + P)^-1 P (A + P)^-1
-    over the prior), which the data's scores cannot show.
-    """
-    a_inv = np.linalg.inv(fit.a_blocks.sum(axis=0) + fit.prior_prec)
-    return sandwich(a_inv, hac_meat(_scores(fit, fit.theta)) + fit.prior_prec)
-
-
-def _inflation(fit: Fit, hac: FloatArray) -> float:
-    """How much larger the HAC variance ``hac`` (:func:`_hac_cov`) of the CoM is than the
-    white-noise one (>= 1)."""
-    white = np.linalg.inv(fit.a_blocks.sum(axis=0) + fit.prior_prec)  # weights: 1 / variance
-    ratio = np.diag(hac)[P_COM] / np.maximum(np.diag(white)[P_COM], 1e-300)
-    return float(max(1.0, np.median(ratio)))
-
-
 def _trace(
     best: IdentResult, gain_term: FloatArray, lag_term: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
@@ -585,7 +563,7 @@ def _trace(
     cum_b = np.cumsum(fit.b_blocks, axis=0) + fit.prior_rhs
     theta = np.linalg.solve(cum_a, cum_b[:, :, None])[:, :, 0]
     a_inv = np.linalg.inv(cum_a)
-    meat = cumulative_hac_meat(_scores(fit, fit.theta)) + fit.prior_prec[None]
+    meat = cumulative_hac_meat(scores(fit, fit.theta)) + fit.prior_prec[None]
     cov = np.asarray(a_inv @ meat @ a_inv)
     scale = nb / np.arange(1, nb + 1)
     cov = cov + gain_term[None] * scale[:, None, None] + lag_term[None] * scale[:, None, None]

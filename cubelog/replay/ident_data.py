@@ -4,8 +4,9 @@ steps' designs (see :mod:`cubelog.replay.ident` for the model).
 :class:`Preparer` averages the 1 kHz inputs to about 100 Hz, filters them with one zero-phase
 low-pass, differentiates the gyro, finds the airborne rows, and builds the lag-dependent
 per-thruster force and moment regressors on demand (compiled: :mod:`cubelog.replay.ident_kernel`),
-for a rotor lag, a window of rows and an IMU delay. :func:`gains_design` and
-:func:`torque_design` turn them into the two least-squares problems.
+for a rotor lag, a window of rows and an IMU delay. :func:`joint_design` turns them into one
+least-squares problem over both balances, :func:`torque_design` into the torque balance alone
+(a log without an accelerometer).
 """
 
 from __future__ import annotations
@@ -19,7 +20,12 @@ import numpy.typing as npt
 from cubelog.model.geometry import geo_array
 from cubelog.model.params import Params
 from cubelog.replay.actuators import is_cube, thruster_regressors_vehicle
-from cubelog.replay.ident_kernel import filtfilt_rows, thruster_regressors, torque_rows
+from cubelog.replay.ident_kernel import (
+    filtfilt_rows,
+    joint_rows,
+    thruster_regressors,
+    torque_rows,
+)
 from cubelog.replay.inputs import ReplayInputs
 from cubelog.replay.intervals import BLOCK_S
 
@@ -28,7 +34,17 @@ FloatArray = npt.NDArray[np.float64]
 IDENT_RATE_HZ = 100.0
 """Rate the regressors are averaged to."""
 LOWPASS_HZ = 8.0
-"""Corner of the zero-phase Butterworth low-pass."""
+"""Corner of the zero-phase Butterworth low-pass of the fixed-model intervals
+(:mod:`cubelog.replay.model_interval`)."""
+IDENT_LOWPASS_HZ = 2.0
+"""Least corner of the identification estimator's low-pass; it is at least
+``DITHER_CORNER_RATIO`` times the faster dither frequency. Above it the gyro's noise, once
+differentiated, is an error in the J dw regressor (it attenuated J by up to 70 % at 8 Hz with
+the bench's noisiest gyros, and the joint fit then moved the gains to make up for it), and the
+loop's reaction to that noise is correlated with the inputs; below it is where the dither and the
+manoeuvres put their information (docs/identification.md)."""
+DITHER_CORNER_RATIO = 2.5
+"""The identification low-pass's corner over the faster dither frequency (at least)."""
 EDGE_S = 1.0
 """Trimmed at each end of the airborne part (the filters' edge transients), s."""
 WARMUP_S = 2.0
@@ -38,9 +54,9 @@ WARMUP_S = 2.0
 P_COM, P_J, P_JP, P_B = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 P_SERVO = slice(12, 14)
 N2 = 14
-N1 = 9  # step 1: four gains, three accelerometer biases, two servo offsets
-# Any vehicle (N thrusters, S servos): step 2 has 12 + S parameters (the servo offsets from 12),
-# step 1 N + 3 + S (N gains, three accelerometer biases, S servo offsets); the cube's are above.
+# Any vehicle (N thrusters, S servos): the torque balance has 12 + S parameters (the servo
+# offsets from 12); the joint problem adds the N thrust gains (one scale for parallel thrusters)
+# and three accelerometer biases after them.
 
 
 def p_servo(n_servos: int) -> slice:
@@ -74,13 +90,26 @@ class Regressors:
     accel: FloatArray | None
     block: int
 
+    def kernel_arrays(
+        self,
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """force, moment, dforce, dmoment, gyro and dgyro, contiguous, for the kernels."""
+        return (
+            self.force,
+            self.moment,
+            self.dforce,
+            self.dmoment,
+            np.ascontiguousarray(self.gyro),
+            np.ascontiguousarray(self.dgyro),
+        )
 
-def _lowpass(x: FloatArray, fs: float) -> FloatArray:
+
+def _lowpass(x: FloatArray, fs: float, corner_hz: float) -> FloatArray:
     """The zero-phase 2nd-order Butterworth low-pass of each column of ``x`` ((n, channels)),
     as ``scipy.signal.sosfiltfilt`` computes it (compiled: :func:`filtfilt_rows`)."""
     from scipy.signal import butter, sosfilt_zi
 
-    fc = min(LOWPASS_HZ, 0.3 * fs)
+    fc = min(corner_hz, 0.3 * fs)
     sos = butter(2, fc, fs=fs, output="sos")
     c = np.array([sos[0, 0], sos[0, 1], sos[0, 2], sos[0, 4], sos[0, 5]], dtype=np.float64)
     zi = np.ascontiguousarray(sosfilt_zi(sos)[0], dtype=np.float64)
@@ -92,7 +121,7 @@ def _lowpass(x: FloatArray, fs: float) -> FloatArray:
 class Preparer:
     """Averages and filters the inputs once; builds the lag-dependent regressors on demand."""
 
-    def __init__(self, inputs: ReplayInputs, params: Params) -> None:
+    def __init__(self, inputs: ReplayInputs, params: Params, corner_hz: float = LOWPASS_HZ) -> None:
         self.inputs = inputs
         self.params = params
         self.geo = geo_array(params.vehicle)
@@ -106,6 +135,7 @@ class Preparer:
         self.parallel = self.vehicle is not None and self.vehicle.common_axis() is not None
         self.dec = max(1, round(1.0 / (IDENT_RATE_HZ * inputs.dt)))
         self.fs = 1.0 / (self.dec * inputs.dt)
+        self.corner_hz = min(corner_hz, 0.3 * self.fs)
         n = len(inputs) // self.dec
         self.n = n
         cut = n * self.dec
@@ -114,10 +144,12 @@ class Preparer:
         def mean(x: FloatArray) -> FloatArray:
             return np.asarray(x[:cut].reshape(n, self.dec, -1).mean(axis=1), dtype=np.float64)
 
-        self.gyro = _lowpass(mean(inputs.gyro), self.fs) if n > 8 else mean(inputs.gyro)
+        self.gyro = (
+            _lowpass(mean(inputs.gyro), self.fs, self.corner_hz) if n > 8 else mean(inputs.gyro)
+        )
         self.dgyro = np.gradient(self.gyro, self.dec * inputs.dt, axis=0) if n > 2 else self.gyro
         acc = inputs.accel
-        self.accel = None if acc is None or n <= 8 else _lowpass(mean(acc), self.fs)
+        self.accel = None if acc is None or n <= 8 else _lowpass(mean(acc), self.fs, self.corner_hz)
         self.rows = self._usable_rows()
         self._cache: dict[tuple[float, int, int], tuple[FloatArray, ...]] = {}
 
@@ -200,6 +232,7 @@ class Preparer:
                 [fo.reshape(nw, a), mo.reshape(nw, a), dfo.reshape(nw, b), dmo.reshape(nw, b)], 1
             ),
             self.fs,
+            self.corner_hz,
         )
         k = slice(r.start - lo, r.stop - lo)
         nk = r.stop - r.start
@@ -236,6 +269,12 @@ class Preparer:
         )
 
 
+def ident_corner_hz(params: Params) -> float:
+    """The identification estimator's low-pass corner for ``params``' dither, Hz."""
+    fastest = max(abs(params.esc.w1), abs(params.esc.w2)) / (2.0 * math.pi)
+    return max(IDENT_LOWPASS_HZ, DITHER_CORNER_RATIO * fastest)
+
+
 def cross_rows(v: FloatArray) -> FloatArray:
     """[v]x for every row: (n, 3) -> (n, 3, 3)."""
     h = np.zeros((v.shape[0], 3, 3))
@@ -267,25 +306,76 @@ def gains_design(reg: Regressors, mass: float, lever: FloatArray) -> tuple[Float
     return phi, mass * (reg.accel - a_lever)
 
 
+def joint_design(
+    reg: Regressors,
+    gains: FloatArray,
+    com: FloatArray,
+    j_hat: FloatArray,
+    mass: float,
+    imu: FloatArray,
+    parallel: bool,
+) -> tuple[FloatArray, FloatArray]:
+    """Both balances as one least-squares problem: Phi (n, 6, 12 + S + G + 3) and y (n, 6).
+
+    Rows 0-2 are the force balance seen by the accelerometer at ``imu`` (body, m):
+    m (f - A r_imu) = sum s_i u_i F_i + m b_a + dF d - m A p, with A = [dw]x + [w]x [w]x, the
+    accelerometer's lever-arm acceleration about the CoM p. Rows 3-5 are the torque balance
+    (:func:`torque_design`) with the gains moved into the regressors. Its p x F is bilinear
+    in the CoM and the gains; one Gauss-Newton step at (p0, s0) makes it linear:
+    p x F(s) = p x F(s0) + p0 x F(s) - p0 x F(s0), so a gain's regressor is its thruster's
+    moment about p0, (r_i - p0) x u_i F_i. That keeps the torque balance blind, as it is, to a
+    common scale of the gains, J and b, which only the accelerometer (the mass) fixes.
+
+    Parameters: step 2's layout (CoM, J diag, products, torque bias, the S servo offsets),
+    then G thrust gains (N; one common scale when ``parallel``), then the accelerometer's
+    bias (3). The CoM enters both balances: the accelerometer's lever arm and a differential
+    thrust gain both follow the angular acceleration, so estimating them one after the other
+    leaves the gain's error in the CoM.
+
+    Args:
+        reg: The regressors (with an accelerometer).
+        gains: (N,) the gains s0 p x F is linearised at.
+        com: (3,) the CoM p0 it is linearised at, m.
+        j_hat: Model inertia diagonal (the gyroscopic term), kg m^2.
+        mass: Vehicle mass, kg.
+        imu: Accelerometer position in the body frame, m.
+        parallel: One common thrust scale instead of N gains (see :class:`Preparer`).
+    """
+    assert reg.accel is not None
+    n, nt = reg.force.shape[0], reg.force.shape[1]
+    ns = reg.dforce.shape[1]
+    ng = 1 if parallel else nt
+    phi = np.empty((n, 6, 12 + ns + ng + 3))
+    y = np.empty((n, 6))
+    joint_rows(
+        *reg.kernel_arrays(),
+        np.ascontiguousarray(reg.accel),
+        np.ascontiguousarray(gains, dtype=np.float64),
+        np.ascontiguousarray(com, dtype=np.float64),
+        np.ascontiguousarray(j_hat, dtype=np.float64),
+        float(mass),
+        np.ascontiguousarray(imu, dtype=np.float64),
+        parallel,
+        phi,
+        y,
+    )
+    return phi, y
+
+
 def torque_design(
     reg: Regressors, q: FloatArray, j_hat: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
-    """Step 2: Phi (n, 3, 12 + S; the cube: 14) and y (n, 3) of the torque balance (module
+    """Phi (n, 3, 12 + S; the cube: 14) and y (n, 3) of the torque balance (module
     docstring).
 
-    ``q`` holds step 1's nuisances: the N thrust gains and the S servo offsets (applied to
+    ``q`` holds the N thrust gains and the S servo offsets (applied to
     first order to the moment and the force).
     """
     n = reg.force.shape[0]
     phi = np.empty((n, 3, 12 + reg.dforce.shape[1]))
     y = np.empty((n, 3))
     torque_rows(
-        reg.force,
-        reg.moment,
-        reg.dforce,
-        reg.dmoment,
-        np.ascontiguousarray(reg.gyro),
-        np.ascontiguousarray(reg.dgyro),
+        *reg.kernel_arrays(),
         np.ascontiguousarray(q, dtype=np.float64),
         np.ascontiguousarray(j_hat, dtype=np.float64),
         phi,

@@ -111,9 +111,9 @@ def blocked_normal_equations(
     """Per-block A = sum Phi' W Phi, b = sum Phi' W y, and the total y' W y.
 
     Args:
-        phi: (n, 3, p) regressors.
-        y: (n, 3) measurements.
-        w: (3,) weights per measurement row.
+        phi: (n, m, p) regressors (m equations per row: 3, or 6 for both balances).
+        y: (n, m) measurements.
+        w: (m,) weights per equation.
         block: Rows per block.
         a_out: (ceil(n / block), p, p) output.
         b_out: (ceil(n / block), p) output.
@@ -122,13 +122,14 @@ def blocked_normal_equations(
         sum over rows of y' W y (for the weighted residual sum of squares).
     """
     n = phi.shape[0]
+    m = phi.shape[1]
     p = phi.shape[2]
     a_out[:] = 0.0
     b_out[:] = 0.0
     yy = 0.0
     for k in range(n):
         bk = k // block
-        for l in range(3):
+        for l in range(m):
             wl = w[l]
             yl = y[k, l]
             yy += wl * yl * yl
@@ -187,6 +188,42 @@ def filtfilt_rows(x: FloatArray, c: FloatArray, zi: FloatArray, padlen: int) -> 
     return out
 
 
+@njit(cache=True, inline="always")
+def _torque_columns(
+    phi: FloatArray,
+    k: int,
+    r0: int,
+    f0: float,
+    f1: float,
+    f2: float,
+    dgyro: FloatArray,
+    dmoment: FloatArray,
+) -> None:
+    """The torque balance's regressors of row ``k`` into equations ``r0 .. r0 + 2`` of ``phi``:
+    p x F (F = (f0, f1, f2)), J diag, products, the torque bias and the servo offsets."""
+    ns = dmoment.shape[1]
+    phi[k, r0, 1] = f2
+    phi[k, r0, 2] = -f1
+    phi[k, r0 + 1, 0] = -f2
+    phi[k, r0 + 1, 2] = f0
+    phi[k, r0 + 2, 0] = f1
+    phi[k, r0 + 2, 1] = -f0
+    dw0, dw1, dw2 = dgyro[k, 0], dgyro[k, 1], dgyro[k, 2]
+    phi[k, r0, 3] = dw0
+    phi[k, r0 + 1, 4] = dw1
+    phi[k, r0 + 2, 5] = dw2
+    phi[k, r0, 6] = dw1
+    phi[k, r0, 7] = dw2
+    phi[k, r0 + 1, 6] = dw0
+    phi[k, r0 + 1, 8] = dw2
+    phi[k, r0 + 2, 7] = dw0
+    phi[k, r0 + 2, 8] = dw1
+    for j in range(3):
+        phi[k, r0 + j, 9 + j] = -1.0
+        for i in range(ns):
+            phi[k, r0 + j, 12 + i] = -dmoment[k, i, j]
+
+
 @njit(cache=True)
 def torque_rows(
     force: FloatArray,
@@ -223,28 +260,86 @@ def torque_rows(
                 b += dmoment[k, i, j] * q[nt + i]
             f[j] = a
             mv[j] = b
-        phi[k, 0, 1] = f[2]
-        phi[k, 0, 2] = -f[1]
-        phi[k, 1, 0] = -f[2]
-        phi[k, 1, 2] = f[0]
-        phi[k, 2, 0] = f[1]
-        phi[k, 2, 1] = -f[0]
-        dw0, dw1, dw2 = dgyro[k, 0], dgyro[k, 1], dgyro[k, 2]
-        phi[k, 0, 3] = dw0
-        phi[k, 1, 4] = dw1
-        phi[k, 2, 5] = dw2
-        phi[k, 0, 6] = dw1
-        phi[k, 0, 7] = dw2
-        phi[k, 1, 6] = dw0
-        phi[k, 1, 8] = dw2
-        phi[k, 2, 7] = dw0
-        phi[k, 2, 8] = dw1
-        for j in range(3):
-            phi[k, j, 9 + j] = -1.0
-            for i in range(ns):
-                phi[k, j, 12 + i] = -dmoment[k, i, j]
+        _torque_columns(phi, k, 0, f[0], f[1], f[2], dgyro, dmoment)
         w0, w1, w2 = gyro[k, 0], gyro[k, 1], gyro[k, 2]
         h0, h1, h2 = w0 * j_hat[0], w1 * j_hat[1], w2 * j_hat[2]
         y[k, 0] = mv[0] - (w1 * h2 - w2 * h1)
         y[k, 1] = mv[1] - (w2 * h0 - w0 * h2)
         y[k, 2] = mv[2] - (w0 * h1 - w1 * h0)
+
+
+@njit(cache=True)
+def joint_rows(
+    force: FloatArray,
+    moment: FloatArray,
+    dforce: FloatArray,
+    dmoment: FloatArray,
+    gyro: FloatArray,
+    dgyro: FloatArray,
+    accel: FloatArray,
+    gains: FloatArray,
+    com: FloatArray,
+    j_hat: FloatArray,
+    mass: float,
+    imu: FloatArray,
+    parallel: bool,
+    phi: FloatArray,
+    y: FloatArray,
+) -> None:
+    """Both balances' regressors of :func:`cubelog.replay.ident_data.joint_design`, compiled.
+
+    ``phi`` (n, 6, 12 + S + G + 3) and ``y`` (n, 6) are filled in full (G = 1 when
+    ``parallel``, else N).
+    """
+    n = force.shape[0]
+    nt = force.shape[1]
+    ns = dforce.shape[1]
+    n2 = 12 + ns
+    ng = 1 if parallel else nt
+    phi[:] = 0.0
+    f0 = np.empty(3)
+    lev = np.empty((3, 3))
+    for k in range(n):
+        for j in range(3):
+            a = 0.0
+            for i in range(nt):
+                a += force[k, i, j] * gains[i]
+            f0[j] = a
+        # force balance: m (f - A r_imu) = sum s_i f_i + m b_a + dF d - m A p
+        w0, w1, w2 = gyro[k, 0], gyro[k, 1], gyro[k, 2]
+        d0, d1, d2 = dgyro[k, 0], dgyro[k, 1], dgyro[k, 2]
+        ww = w0 * w0 + w1 * w1 + w2 * w2
+        lev[0, 0] = w0 * w0 - ww
+        lev[0, 1] = -d2 + w0 * w1
+        lev[0, 2] = d1 + w0 * w2
+        lev[1, 0] = d2 + w1 * w0
+        lev[1, 1] = w1 * w1 - ww
+        lev[1, 2] = -d0 + w1 * w2
+        lev[2, 0] = -d1 + w2 * w0
+        lev[2, 1] = d0 + w2 * w1
+        lev[2, 2] = w2 * w2 - ww
+        for j in range(3):
+            ar = 0.0
+            for l in range(3):
+                phi[k, j, l] = -mass * lev[j, l]
+                ar += lev[j, l] * imu[l]
+            y[k, j] = mass * (accel[k, j] - ar)
+            for s in range(ns):
+                phi[k, j, 12 + s] = dforce[k, s, j]
+            for i in range(nt):
+                c = n2 if parallel else n2 + i
+                phi[k, j, c] += force[k, i, j]
+            phi[k, j, n2 + ng + j] = mass
+        # torque balance: -w x (J_hat w) + p0 x F0 = p x F0 + J dw - b - dM d - sum s_i m_i,
+        # m_i = M_i + f_i x p0 (the moment about p0)
+        _torque_columns(phi, k, 3, f0[0], f0[1], f0[2], dgyro, dmoment)
+        for i in range(nt):
+            c = n2 if parallel else n2 + i
+            fx, fy, fz = force[k, i, 0], force[k, i, 1], force[k, i, 2]
+            phi[k, 3, c] -= moment[k, i, 0] + (fy * com[2] - fz * com[1])
+            phi[k, 4, c] -= moment[k, i, 1] + (fz * com[0] - fx * com[2])
+            phi[k, 5, c] -= moment[k, i, 2] + (fx * com[1] - fy * com[0])
+        h0, h1, h2 = w0 * j_hat[0], w1 * j_hat[1], w2 * j_hat[2]
+        y[k, 3] = -(w1 * h2 - w2 * h1) + (com[1] * f0[2] - com[2] * f0[1])
+        y[k, 4] = -(w2 * h0 - w0 * h2) + (com[2] * f0[0] - com[0] * f0[2])
+        y[k, 5] = -(w0 * h1 - w1 * h0) + (com[0] * f0[1] - com[1] * f0[0])

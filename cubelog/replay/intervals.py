@@ -49,15 +49,15 @@ class Unmodelled:
         thrust_gain_rel: Relative error of each thruster's gain (command to thrust).
         lag_s: Error of the rotor lag and IMU-to-actuator delay together, s.
         ident_com: What the identification estimator cannot see in its residuals, m per axis
-            (docs/identification.md: measured on the bench, where without it its interval held
-            the truth in 77 % of the flight-axes).
+            (docs/identification.md: chosen on the bench's seed 1, where without it its
+            interval held the truth in 30 % of the flight-axes, and checked on seed 2).
     """
 
     torque_bias: float = 0.01
     inertia_rel: float = 0.15
     thrust_gain_rel: float = 0.03
     lag_s: float = 0.006
-    ident_com: float = 0.0004
+    ident_com: float = 0.00025
 
 
 UNMODELLED = Unmodelled()
