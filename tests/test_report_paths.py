@@ -277,3 +277,102 @@ def test_robust_range_equals_the_plain_percentiles() -> None:
             assert all(_same(v, b) for v, b in zip(vs, before, strict=True))  # inputs kept
     for fixed in ([], [3.0]):
         assert robust_range([np.full(4, np.nan)], fixed) == plain([np.full(4, np.nan)], fixed)
+
+
+def _plain_envelope(t: np.ndarray, y: np.ndarray, buckets: int) -> tuple[np.ndarray, np.ndarray]:
+    """``envelope`` as it was: a NaN mask of the whole trace decides the NaN-aware search."""
+    tt = np.asarray(t, dtype=np.float64).ravel()
+    yy = np.asarray(y, dtype=np.float64).ravel()
+    n = len(yy)
+    if n <= 2 * buckets:
+        return tt, yy
+    k = -(-n // buckets)
+    full = n // k
+    parts = []
+    for start, stop in ((0, full * k), (full * k, n)):
+        if stop <= start:
+            continue
+        seg = yy[start:stop].reshape(-1, min(k, stop - start))
+        if np.isnan(seg).any():
+            nan = np.isnan(seg)
+            imin = np.argmin(np.where(nan, np.inf, seg), axis=1)
+            imax = np.argmax(np.where(nan, -np.inf, seg), axis=1)
+        else:
+            imin, imax = np.argmin(seg, axis=1), np.argmax(seg, axis=1)
+        base = start + np.arange(seg.shape[0]) * seg.shape[1]
+        imin, imax = imin + base, imax + base
+        parts.append(np.column_stack([np.minimum(imin, imax), np.maximum(imin, imax)]))
+    idx = np.concatenate(parts).ravel()
+    return tt[idx], yy[idx]
+
+
+def test_envelope_equals_the_plain_nan_search(hover: FlightLog) -> None:
+    """Downsampled traces (found NaN-free by their minima) equal the whole-trace NaN mask's,
+    on a logged signal's columns (strided views) with and without NaN runs, in the last
+    partial bucket too."""
+    from cubelog.reports.spec import envelope
+
+    gyro = hover.signal("gyro")
+    assert gyro is not None
+    t = (gyro.time_ns - gyro.time_ns[0]) * 1e-9
+    cases: list[np.ndarray] = [gyro.values[:, i] for i in range(3)]
+    holed = gyro.values[:, 0].copy()
+    holed[1000:1003] = np.nan  # inside one bucket
+    holed[5000:9000] = np.nan  # whole buckets of NaN
+    holed[-1] = np.nan  # the last, partial bucket
+    cases.append(holed)
+    for y in cases:
+        for buckets in (7, 2000, 3001):
+            got = envelope(t, y, buckets)
+            want = _plain_envelope(t, y, buckets)
+            assert _same(got[0], want[0]) and _same(got[1], want[1])
+
+
+def test_allocation_split_over_cpus_equals_one_block(
+    hover: FlightLog, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The allocation rerun cut into row blocks in threads gives the one-block numbers, and
+    the report's allocation summary is the same either way."""
+    import cubelog.replay.allocation as allocation
+    from cubelog.model.allocation import limits_array
+    from cubelog.model.geometry import geo_array
+    from cubelog.model.params import Params
+
+    p = Params()
+    w, sv, est = hover.signal("wrench_des"), hover.signal("servo_meas"), hover.signal("com_est")
+    assert w is not None and sv is not None and est is not None
+    t = w.time_ns
+    args = (
+        np.ascontiguousarray(w.values),
+        _plain_hold(est.time_ns, est.values, t)[0],
+        _plain_hold(sv.time_ns, sv.values, t)[0],
+        geo_array(p.vehicle),
+        limits_array(p.vehicle),
+    )
+    n = len(t)
+    one = (np.empty((n, 4)), np.empty((n, 2)), np.empty(n, dtype=np.int64))
+    allocation._allocate_into(*args, *one)
+    whole = allocation.replay_allocation(hover, p)
+    monkeypatch.setattr(allocation, "PARALLEL_MIN_ROWS", 1000)
+    monkeypatch.setattr(allocation, "_cpus", lambda: 3)  # uneven blocks, more than the cores
+    split = allocation._allocate_all(*args)
+    for a, b in zip(split, one, strict=True):
+        assert _same(a, b)
+    assert allocation.replay_allocation(hover, p) == whole
+
+
+def test_topic_spans_equal_the_masked_search(hover: FlightLog) -> None:
+    """A topic's first and last non-zero stamp, taken without a mask when none is zero, equal
+    the masked search's; with zero stamps the masked search is kept."""
+    from cubelog.log.flightlog import _span
+
+    def plain(t: np.ndarray) -> tuple[int, int] | None:
+        valid = t[t > 0]
+        return None if len(valid) == 0 else (int(valid.min()), int(valid.max()))
+
+    stamps = [topic.time_ns for topic in hover.topics.values()]
+    zeroed = stamps[0].copy()
+    zeroed[:10] = 0
+    shuffled = stamps[0][::-1].copy()
+    for t in [*stamps, zeroed, shuffled, np.zeros(5, dtype=np.int64), np.empty(0, np.int64)]:
+        assert _span(t) == plain(t)

@@ -53,6 +53,9 @@ class TopicStats:
 
 def _span(t: npt.NDArray[np.int64]) -> tuple[int, int] | None:
     """First and last non-zero timestamp (None when every stamp is 0)."""
+    lo = t.min() if len(t) else 0
+    if lo > 0:  # every stamp counts: no masked copy
+        return int(lo), int(t.max())
     valid = t[t > 0]
     if len(valid) == 0:
         return None

@@ -4,6 +4,7 @@ intervals of servo or thrust saturation."""
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -11,8 +12,8 @@ import numpy.typing as npt
 from numba import njit
 
 from cubelog.errors import ReplayError
-from cubelog.log.flightlog import FlightLog, hold
-from cubelog.model.allocation import SERVO_SAT, THRUST_SAT, allocate, limits_array
+from cubelog.log.flightlog import FlightLog, _same_clock, hold
+from cubelog.model.allocation import SERVO_SAT, THRUST_SAT, allocate_sc, limits_array
 from cubelog.model.esc import geometry_terms_all
 from cubelog.model.geometry import geo_array
 from cubelog.model.params import Params
@@ -22,37 +23,106 @@ from cubelog.vehicle.description import Vehicle
 FloatArray = npt.NDArray[np.float64]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
+def _allocate_into(
+    wrench: FloatArray,
+    phat: FloatArray,
+    servo: FloatArray,
+    geo: FloatArray,
+    lim: FloatArray,
+    c1: FloatArray,
+    c2: FloatArray,
+    flags: npt.NDArray[np.int64],
+) -> None:
+    """:func:`allocate` on every row, into ``c1`` (N, 4), ``c2`` (N, 2) and ``flags`` (N)."""
+    # allocate's arithmetic without its three new arrays per sample: one scratch matrix for
+    # every step, the thrusts written straight into their row.
+    m = np.empty((4, 4))
+    limits = (lim[0], lim[1], lim[2])
+    for k in range(wrench.shape[0]):
+        th1 = servo[k, 0]
+        th2 = servo[k, 1]
+        a, b, f = allocate_sc(
+            (wrench[k, 0], wrench[k, 1], wrench[k, 2]),
+            (wrench[k, 3], wrench[k, 4], wrench[k, 5]),
+            (phat[k, 0], phat[k, 1], phat[k, 2]),
+            (np.sin(th1), np.cos(th1), np.sin(th2), np.cos(th2)),
+            geo,
+            limits,
+            m,
+            c1[k],
+        )
+        c2[k, 0] = a
+        c2[k, 1] = b
+        flags[k] = f
+
+
+PARALLEL_MIN_ROWS = 200_000
+"""Rows from which the allocation rerun is split over the CPUs (each row stands alone)."""
+
+
 def _allocate_all(
     wrench: FloatArray, phat: FloatArray, servo: FloatArray, geo: FloatArray, lim: FloatArray
 ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.int64]]:
+    """:func:`allocate` on every row of the desired wrench: (C1 (N, 4), C2 (N, 2), flags (N)).
+
+    A long log is cut into one block of rows per CPU, allocated in threads (the kernel releases
+    the GIL; every row depends only on its own inputs, so the numbers are the same)."""
     n = wrench.shape[0]
     c1 = np.empty((n, 4))
     c2 = np.empty((n, 2))
     flags = np.empty(n, dtype=np.int64)
-    # One set of input buffers for every step (allocate reads them and keeps nothing), not
-    # three new arrays per sample.
-    tq = np.empty(3)
-    fd = np.empty(3)
-    ph = np.empty(3)
-    for k in range(n):
-        for i in range(3):
-            tq[i] = wrench[k, i]
-            fd[i] = wrench[k, 3 + i]
-            ph[i] = phat[k, i]
-        a, b, f = allocate(
-            tq,
-            fd,
-            ph,
-            servo[k, 0],
-            servo[k, 1],
-            geo,
-            lim,
-        )
-        c1[k] = a
-        c2[k] = b
-        flags[k] = f
+    workers = min(_cpus(), max(1, n // PARALLEL_MIN_ROWS))
+    if workers < 2:
+        _allocate_into(wrench, phat, servo, geo, lim, c1, c2, flags)
+        return c1, c2, flags
+    from concurrent.futures import ThreadPoolExecutor
+
+    edges = [n * i // workers for i in range(workers + 1)]
+    with ThreadPoolExecutor(workers) as pool:
+        jobs = [
+            pool.submit(
+                _allocate_into,
+                wrench[a:b],
+                phat[a:b],
+                servo[a:b],
+                geo,
+                lim,
+                c1[a:b],
+                c2[a:b],
+                flags[a:b],
+            )
+            for a, b in itertools.pairwise(edges)
+        ]
+        for job in jobs:
+            job.result()
     return c1, c2, flags
+
+
+def _cpus() -> int:
+    """CPUs this process may run on."""
+    import os
+
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def _on_clock(t_src: npt.NDArray[np.int64], v: FloatArray, t: npt.NDArray[np.int64]) -> FloatArray:
+    """``v`` held on ``t`` (:func:`hold`): ``v`` itself, not a copy, when ``t`` is its own
+    clock (read only here)."""
+    if _same_clock(t_src, t):
+        return v
+    return hold(t_src, v, t)[0]
+
+
+def _max_and_rms(d: FloatArray) -> tuple[float, float]:
+    """``max(|d|)`` and ``sqrt(mean(d**2))`` (the same numbers), with one scratch array."""
+    scratch = np.abs(d)
+    peak = float(np.max(scratch))
+    np.square(d, out=scratch)
+    return peak, float(np.sqrt(np.mean(scratch)))
 
 
 def produced_wrench(
@@ -124,31 +194,32 @@ def replay_allocation(
     t = w.time_ns
     servo, _ = hold(sv.time_ns, sv.values, t)
     est = log.signal("com_est")
-    phat = (
-        hold(est.time_ns, est.values, t)[0]
-        if est is not None
-        else np.tile(params.esc.p0, (len(t), 1))
-    )
-    # The allocation at step k uses the estimate of step k-1 (updated after allocating).
-    phat = np.vstack([np.asarray(params.esc.p0, float)[None, :], phat[:-1]])
+    # The allocation at step k uses the estimate of step k-1 (updated after allocating); the
+    # parameters' initial estimate at the first step (and at every step without a logged one).
+    p0 = np.asarray(params.esc.p0, float)
+    phat = np.empty((len(t), 3))
+    phat[:1] = p0
+    phat[1:] = _on_clock(est.time_ns, est.values, t)[:-1] if est is not None else p0
     a1, a2, flags = _allocate_all(
         np.ascontiguousarray(w.values),
-        np.ascontiguousarray(phat),
+        phat,
         np.ascontiguousarray(servo),
         geo_array(params.vehicle),
         limits_array(params.vehicle),
     )
-    l1 = hold(c1.time_ns, c1.values, t)[0]
-    l2 = hold(c2.time_ns, c2.values, t)[0]
-    d1 = a1 - l1
-    d2 = a2 - l2
+    del phat, servo
+    a1 -= _on_clock(c1.time_ns, c1.values, t)  # the differences, in place
+    a2 -= _on_clock(c2.time_ns, c2.values, t)
+    thrust_max, thrust_rms = _max_and_rms(a1)
+    servo_max, servo_rms = _max_and_rms(a2)
+    del a1, a2
     ts = (t - t[0]) * 1e-9
     return AllocationReplay(
         len(t),
-        float(np.max(np.abs(d1))),
-        float(np.sqrt(np.mean(d1**2))),
-        float(np.max(np.abs(d2))),
-        float(np.sqrt(np.mean(d2**2))),
+        thrust_max,
+        thrust_rms,
+        servo_max,
+        servo_rms,
         intervals(ts, (flags & SERVO_SAT) != 0),
         intervals(ts, (flags & THRUST_SAT) != 0),
     )

@@ -64,12 +64,14 @@ def envelope(
         if stop <= start:
             continue
         seg = yy[start:stop].reshape(-1, min(k, stop - start))
-        if np.isnan(seg).any():
+        imin = np.argmin(seg, axis=1)
+        # argmin stops at a run's first NaN: a run holds a NaN exactly when its minimum is one
+        # (found without a NaN mask of the whole trace)
+        if np.isnan(seg[np.arange(seg.shape[0]), imin]).any():
             nan = np.isnan(seg)
             imin = np.argmin(np.where(nan, np.inf, seg), axis=1)
             imax = np.argmax(np.where(nan, -np.inf, seg), axis=1)
         else:
-            imin = np.argmin(seg, axis=1)
             imax = np.argmax(seg, axis=1)
         base = start + np.arange(seg.shape[0]) * seg.shape[1]
         imin = imin + base
