@@ -47,7 +47,10 @@ def report(
 
     A log given without saved results is replayed with --estimators and the replay options."""
     from cubelog.compare import parse_estimators
+    from cubelog.memtune import tune_memory
     from cubelog.reports import check_suffix, report_from_paths
+
+    tune_memory()  # a long log's arrays: cheap fresh pages for this process
 
     try:
         check_suffix(out)
@@ -61,9 +64,7 @@ def report(
             fail(f"{p}: no such file or folder")
     try:
         with progress_bar("report", quiet):
-            path = report_from_paths(
-                inputs, out, estimators=names, options=opts, mapping=mapping
-            )
+            path = report_from_paths(inputs, out, estimators=names, options=opts, mapping=mapping)
     except CubelogError as exc:
         fail(exc.one_line())
     except OSError as exc:
