@@ -7,6 +7,18 @@ Prints a table, then one JSON line last, e.g.
   a warm compile cache: ``load_s`` (reading the log, every topic) + ``collect_s`` (the replays:
   ESC and allocation) + ``html_s`` (the report itself). Target: at most 12 s for the 1-hour,
   1.2 GB MCAP.
+- ``load_s`` is what the user waits for the log: ``load(LOG)``, every topic decoded, as
+  ``cubelog report`` reads it. The report needs every topic: its topics table shows each one's
+  count, rate and span, and its summary and figures show every canonical signal the log has.
+  ``report_topics`` / ``log_topics`` say how many of the log's topics feed those signals (all
+  11 of the simulated log: a ``topics=`` selection would read the same).
+- As ``cubelog report`` does, the run first calls :func:`cubelog.memtune.tune_memory` (cheap
+  fresh pages; ``memory_tuning`` says what it changed); ``--no-tune`` leaves the defaults.
+- Memory: ``peak_rss_gb`` (the process's peak resident set), ``base_rss_gb`` (after the
+  imports, before the load), ``decoded_gb`` (the decoded arrays: every column and timestamp
+  array of the log) and ``peak_rss_over_decoded`` (``(peak - base) / decoded``: what the whole
+  report needs per byte of decoded log). The peak is read before the baseline's pass, which
+  copies out any column still held lazily.
 - ``collect_s`` in parts: ``collect_signals_s`` (the canonical signals replay reads, built
   from the topics), ``collect_inputs_s`` (aligned on the gyro clock), ``collect_replay_esc_s``
   (the estimator and its summary) and ``collect_allocation_s`` (the allocation rerun).
@@ -18,7 +30,8 @@ Prints a table, then one JSON line last, e.g.
   numpy pass over every decoded column, what any work on every sample costs at least), and
   ``end_to_end_over_floor`` (``end_to_end_html_s`` over their sum).
 
-Usage: ``python benchmarks/bench_report.py [--log LOG] [--duration S] [--no-pdf] [--keep DIR]``.
+Usage: ``python benchmarks/bench_report.py [--log LOG] [--duration S] [--no-pdf] [--keep DIR]
+[--no-tune]``.
 """
 
 from __future__ import annotations
@@ -26,6 +39,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import resource
 import sys
 import tempfile
 import time
@@ -80,13 +94,59 @@ def floor_pass(log: FlightLog) -> float:
     return time.perf_counter() - t0
 
 
+def rss_gb() -> float:
+    """The process's resident set now, GB (from ``/proc/self/statm``; 0 where there is none)."""
+    import os
+
+    try:
+        with open("/proc/self/statm") as fh:
+            pages = int(fh.read().split()[1])
+    except (OSError, ValueError, IndexError):
+        return 0.0
+    return pages * os.sysconf("SC_PAGE_SIZE") / 1e9
+
+
+def peak_rss_gb() -> float:
+    """The process's peak resident set so far, GB (``ru_maxrss`` is in KiB on Linux)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e9
+
+
+def decoded_gb(log: FlightLog) -> float:
+    """GB of the log's decoded arrays: every column and timestamp array (a column still held
+    lazily is copied out here: call it after reading the peak RSS)."""
+    import numpy as np
+
+    total = 0
+    for topic in log.topics.values():
+        total += topic.time_ns.nbytes + sum(
+            np.asarray(topic.columns[c]).nbytes for c in topic.columns
+        )
+    return total / 1e9
+
+
+def report_topics(log: FlightLog) -> int:
+    """How many of the log's topics the report's signals read (every canonical signal)."""
+    from cubelog.log.mapping import CANONICAL
+
+    return len({s.topic for n in CANONICAL if (s := log.signal(n)) is not None})
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--log", type=Path, help="an existing log (default: simulate one)")
     ap.add_argument("--duration", type=float, default=3600.0, help="simulated flight, s")
     ap.add_argument("--no-pdf", action="store_true", help="skip the PDF")
     ap.add_argument("--keep", type=Path, help="write the log and reports here and keep them")
+    ap.add_argument(
+        "--no-tune",
+        action="store_true",
+        help="leave the memory settings as they are (cubelog report tunes them)",
+    )
     args = ap.parse_args()
+
+    from cubelog.memtune import tune_memory
+
+    tuning = None if args.no_tune else tune_memory()  # what `cubelog report` does first
 
     from cubelog.log import load
     from cubelog.reports import collect
@@ -104,6 +164,7 @@ def main() -> None:
             if not log_path.exists():
                 sim_s = make_log(log_path, args.duration)
         floor_read(log_path)  # into the page cache, as for the load below
+        base_rss = rss_gb()
         t0 = time.perf_counter()
         log = load(log_path)
         load_s = time.perf_counter() - t0
@@ -128,6 +189,8 @@ def main() -> None:
             pdf = write_pdf(pdf_doc, out_dir / "report.pdf")
             pdf_s = time.perf_counter() - t0
             pdf_bytes = pdf.stat().st_size
+        peak_rss = peak_rss_gb()
+        decoded = decoded_gb(log)
         read_s = min(floor_read(log_path) for _ in range(2))
         pass_s = min(floor_pass(log) for _ in range(2))
         end_to_end = load_s + collect_s + html_s
@@ -146,6 +209,13 @@ def main() -> None:
             "pdf_s": None if pdf_s is None else round(pdf_s, 2),
             "pdf_document_s": None if pdf_document_s is None else round(pdf_document_s, 2),
             "pdf_bytes": pdf_bytes,
+            "memory_tuning": None if tuning is None else dataclasses.asdict(tuning),
+            "report_topics": report_topics(log),
+            "log_topics": len(log.topics),
+            "base_rss_gb": round(base_rss, 3),
+            "peak_rss_gb": round(peak_rss, 3),
+            "decoded_gb": round(decoded, 3),
+            "peak_rss_over_decoded": round((peak_rss - base_rss) / max(decoded, 1e-9), 2),
             "end_to_end_html_s": round(end_to_end, 2),
             "floor_read_s": round(read_s, 3),
             "floor_pass_s": round(pass_s, 3),
@@ -166,6 +236,13 @@ def main() -> None:
     if pdf_s is not None and pdf_bytes is not None:
         rows.append(("PDF report (s)", f"{pdf_s:.2f}"))
         rows.append(("PDF size (MB)", f"{pdf_bytes / 1e6:.2f}"))
+    rows.append(
+        ("topics the report reads / in the log", f"{result['report_topics']}/{len(log.topics)}")
+    )
+    rows.append(("decoded arrays (GB)", f"{decoded:.3f}"))
+    rows.append(("RSS after imports (GB)", f"{base_rss:.3f}"))
+    rows.append(("peak RSS (GB)", f"{peak_rss:.3f}"))
+    rows.append(("(peak - imports) / decoded", result["peak_rss_over_decoded"]))
     rows.append(("end to end, HTML (s)", f"{end_to_end:.2f}"))
     rows.append(("baseline: read the file's bytes (s)", f"{read_s:.3f}"))
     rows.append(("baseline: one pass over the arrays (s)", f"{pass_s:.3f}"))
