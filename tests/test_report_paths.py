@@ -307,9 +307,9 @@ def _plain_envelope(t: np.ndarray, y: np.ndarray, buckets: int) -> tuple[np.ndar
 
 
 def test_envelope_equals_the_plain_nan_search(hover: FlightLog) -> None:
-    """Downsampled traces (found NaN-free by their minima) equal the whole-trace NaN mask's,
-    on a logged signal's columns (strided views) with and without NaN runs, in the last
-    partial bucket too."""
+    """Downsampled traces (one compiled pass) equal the plain search's (a whole-trace NaN
+    mask, argmin and argmax of each bucket), on a logged signal's columns (strided views) with
+    and without NaN runs, in the last partial bucket too, drawn at a scale or not."""
     from cubelog.reports.spec import envelope
 
     gyro = hover.signal("gyro")
@@ -321,11 +321,20 @@ def test_envelope_equals_the_plain_nan_search(hover: FlightLog) -> None:
     holed[5000:9000] = np.nan  # whole buckets of NaN
     holed[-1] = np.nan  # the last, partial bucket
     cases.append(holed)
+    odd = gyro.values[:, 1].copy()
+    odd[0:4] = [np.nan, np.inf, -np.inf, np.nan]  # NaN before infinities: argmin's ties
+    odd[200:260] = 0.0
+    odd[230] = -0.0  # equal minima: the first wins
+    cases += [odd, np.full(len(t), np.nan), gyro.values[:, 2].copy()]  # contiguous too
     for y in cases:
-        for buckets in (7, 2000, 3001):
+        for buckets in (1, 7, 2000, 3001, len(t) // 2 - 1):
             got = envelope(t, y, buckets)
             want = _plain_envelope(t, y, buckets)
             assert _same(got[0], want[0]) and _same(got[1], want[1])
+            for scale in (1.0, 1000.0, -2.5):  # drawn scaled: as if the trace were scaled first
+                got = envelope(t, y, buckets, scale=scale)
+                want = _plain_envelope(t, y * scale, buckets)
+                assert _same(got[0], want[0]) and _same(got[1], want[1])
 
 
 def test_allocation_split_over_cpus_equals_one_block(

@@ -33,7 +33,7 @@ PALETTE = (
 
 
 def envelope(
-    t: npt.ArrayLike, y: npt.ArrayLike, buckets: int = MAX_BUCKETS
+    t: npt.ArrayLike, y: npt.ArrayLike, buckets: int = MAX_BUCKETS, scale: float | None = None
 ) -> tuple[FloatArray, FloatArray]:
     """Downsample a trace for display so that its peaks survive.
 
@@ -46,39 +46,25 @@ def envelope(
         t: Sample times (1-D, sorted).
         y: Values (1-D, as long as ``t``).
         buckets: Number of runs.
+        scale: Draw ``y * scale`` (the same numbers as scaling ``y`` first, without a scaled
+            copy of the whole trace).
 
     Returns:
         (times, values), float64, at most ``2 * buckets`` long.
     """
     tt = np.asarray(t, dtype=np.float64).ravel()
-    yy = np.asarray(y, dtype=np.float64).ravel()
-    n = len(yy)
+    yy = np.asarray(y, dtype=np.float64)
+    n = yy.size
     if len(tt) != n:
         raise ValueError(f"envelope: {len(tt)} times for {n} values")
     if buckets < 1 or n <= 2 * buckets:
-        return tt, yy
-    k = -(-n // buckets)  # samples per run
-    full = n // k
-    idx_parts = []
-    for start, stop in ((0, full * k), (full * k, n)):
-        if stop <= start:
-            continue
-        seg = yy[start:stop].reshape(-1, min(k, stop - start))
-        imin = np.argmin(seg, axis=1)
-        # argmin stops at a run's first NaN: a run holds a NaN exactly when its minimum is one
-        # (found without a NaN mask of the whole trace)
-        if np.isnan(seg[np.arange(seg.shape[0]), imin]).any():
-            nan = np.isnan(seg)
-            imin = np.argmin(np.where(nan, np.inf, seg), axis=1)
-            imax = np.argmax(np.where(nan, -np.inf, seg), axis=1)
-        else:
-            imax = np.argmax(seg, axis=1)
-        base = start + np.arange(seg.shape[0]) * seg.shape[1]
-        imin = imin + base
-        imax = imax + base
-        idx_parts.append(np.column_stack([np.minimum(imin, imax), np.maximum(imin, imax)]))
-    idx = np.concatenate(idx_parts).ravel()
-    return tt[idx], yy[idx]
+        return tt, yy.ravel() if scale is None else yy.ravel() * scale
+    from cubelog.reports.downsample import envelope_index
+
+    flat = yy if yy.ndim == 1 else yy.ravel()  # a strided column as it is: no copy
+    k = -(-n // buckets)
+    idx = envelope_index(flat, k, 1.0 if scale is None else scale, scale is not None)
+    return tt[idx], flat[idx] if scale is None else flat[idx] * scale
 
 
 MAX_INTERVALS = 300
@@ -136,9 +122,11 @@ class Line:
         color: str | None = None,
         dash: bool = False,
         buckets: int = MAX_BUCKETS,
+        scale: float | None = None,
     ) -> Line:
-        """A line from full-rate samples, downsampled with :func:`envelope`."""
-        tt, yy = envelope(t, y, buckets)
+        """A line from full-rate samples (times ``scale`` when given), downsampled with
+        :func:`envelope`."""
+        tt, yy = envelope(t, y, buckets, scale)
         return cls(name, tt, yy, color, dash)
 
 

@@ -32,7 +32,9 @@ def _lines(
     scale: float = 1.0,
 ) -> list[Line]:
     return [
-        Line.of(f"{name} {lab}" if name else lab, t, values[:, i] * scale, PALETTE[i % 10], dash)
+        Line.of(
+            f"{name} {lab}" if name else lab, t, values[:, i], PALETTE[i % 10], dash, scale=scale
+        )
         for i, lab in enumerate(labels)
     ]
 
