@@ -21,7 +21,9 @@ Prints a table, then one JSON line last, e.g.
   copies out any column still held lazily.
 - ``collect_s`` in parts: ``collect_signals_s`` (the canonical signals replay reads, built
   from the topics), ``collect_inputs_s`` (aligned on the gyro clock), ``collect_replay_esc_s``
-  (the estimator and its summary) and ``collect_allocation_s`` (the allocation rerun).
+  (the estimator and its summary) and ``collect_allocation_s`` (the allocation rerun, its own
+  time: it runs in a second thread beside the replays, so the parts overlap;
+  ``collect_allocation_wait_s`` is what ``collect`` still waited for it after the replays).
 - ``html_s`` in parts: ``document_s`` (sections, tables and the downsampled figures) and
   ``html_write_s`` (plotly figures and the page); ``pdf_s`` likewise for the PDF. Targets of
   the HTML itself: at most 10 MB, made in at most 30 s.

@@ -385,3 +385,20 @@ def test_topic_spans_equal_the_masked_search(hover: FlightLog) -> None:
     shuffled = stamps[0][::-1].copy()
     for t in [*stamps, zeroed, shuffled, np.zeros(5, dtype=np.int64), np.empty(0, np.int64)]:
         assert _span(t) == plain(t)
+
+
+def test_allocation_beside_the_replays_equals_it_alone(hover: FlightLog) -> None:
+    """The allocation rerun in its thread beside the estimators' replays gives what it gives
+    alone, and the report's notes and the log's warnings are those of a run without it."""
+    from cubelog.replay.allocation import replay_allocation
+
+    both = collect(load(hover.path), estimators=("esc", "kf"))
+    alone = load(hover.path)
+    params = both.params
+    assert params is not None and both.allocation is not None
+    assert both.allocation == replay_allocation(alone, params)
+    replays_only = collect(load(hover.path), estimators=("esc", "kf"), allocation=False)
+    assert both.notes == replays_only.notes
+    assert [r.summary for r in both.replays] == [r.summary for r in replays_only.replays]
+    assert both.log is not None and replays_only.log is not None
+    assert both.log.damage.warnings == replays_only.log.damage.warnings

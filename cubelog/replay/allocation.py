@@ -170,6 +170,10 @@ class AllocationReplay:
         }
 
 
+ALLOCATION_SIGNALS = ("wrench_des", "thrust_cmd", "servo_meas", "servo_cmd", "com_est")
+"""The signals :func:`replay_allocation` reads."""
+
+
 def replay_allocation(
     log: FlightLog, params: Params, vehicle: Vehicle | None = None
 ) -> AllocationReplay | None:

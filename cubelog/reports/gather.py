@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import time
 import zipfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -18,6 +19,9 @@ from cubelog.reports.report import ReportData
 if TYPE_CHECKING:
     from cubelog.compare.options import ReplayOptions
     from cubelog.log.flightlog import FlightLog
+    from cubelog.model.params import Params
+    from cubelog.replay.allocation import AllocationReplay
+    from cubelog.vehicle.description import Vehicle
 
 
 def collect(
@@ -43,6 +47,9 @@ def collect(
         timings: When given, receives the seconds each step took: ``signals_s`` (the
             canonical signals replay reads, built from the topics), ``inputs_s``,
             ``replay_<estimator>_s`` and ``allocation_s`` (for ``benchmarks/bench_report.py``).
+            When the estimators replay, the allocation reruns meanwhile in a second thread
+            (its kernel releases the GIL): ``allocation_s`` is then its own time, overlapping
+            the others.
 
     Returns:
         The report data with ``log``, ``replays``, ``allocation`` and ``params`` set.
@@ -50,7 +57,7 @@ def collect(
     from cubelog.compare.options import ReplayOptions
     from cubelog.log.flightlog import REPLAY_SIGNALS
     from cubelog.model.params import Params
-    from cubelog.replay.allocation import replay_allocation
+    from cubelog.replay.allocation import ALLOCATION_SIGNALS, replay_allocation
     from cubelog.replay.inputs import missing_for
 
     clock = _Clock(timings)
@@ -80,26 +87,58 @@ def collect(
         out.notes.append(f"Replay not possible: {exc.one_line()}")
         return out
     missing = missing_for(log, vehicle)
-    if not missing and estimators:
-        try:
-            inputs = opts.inputs(log, params)
-        except CubelogError as exc:
-            out.notes.append(f"Replay not possible: {exc.one_line()}")
-        else:
-            clock.lap("inputs_s")
-            for name in estimators:
-                try:
-                    out.replays.append(opts.replay(log, name, False, (params, origin), inputs))
-                except CubelogError as exc:
-                    out.notes.append(f"Replay of {name} failed: {exc.one_line()}")
-                clock.lap(f"replay_{name}_s")
-    if allocation:
-        try:
-            out.allocation = replay_allocation(log, params, vehicle)
-        except CubelogError as exc:
-            out.notes.append(f"Allocation replay failed: {exc.one_line()}")
-        clock.lap("allocation_s")
+    replays = not missing and bool(estimators)
+    pool = job = None
+    if allocation and replays:
+        # the allocation reruns in a second thread while the estimators replay; its signals
+        # are built here first, so that the thread only reads the log's cache
+        for sig in ALLOCATION_SIGNALS:
+            log.signal(sig)
+        pool = ThreadPoolExecutor(1, thread_name_prefix="cubelog-allocation")
+        job = pool.submit(_timed, replay_allocation, log, params, vehicle)
+    try:
+        if replays:
+            try:
+                inputs = opts.inputs(log, params)
+            except CubelogError as exc:
+                out.notes.append(f"Replay not possible: {exc.one_line()}")
+            else:
+                clock.lap("inputs_s")
+                for name in estimators:
+                    try:
+                        out.replays.append(opts.replay(log, name, False, (params, origin), inputs))
+                    except CubelogError as exc:
+                        out.notes.append(f"Replay of {name} failed: {exc.one_line()}")
+                    clock.lap(f"replay_{name}_s")
+                del inputs
+        if allocation:
+            try:
+                if job is None:
+                    out.allocation = replay_allocation(log, params, vehicle)
+                    clock.lap("allocation_s")
+                else:
+                    out.allocation, seconds = job.result()
+                    clock.lap("allocation_wait_s")
+                    if timings is not None:
+                        timings["allocation_s"] = seconds
+            except CubelogError as exc:
+                out.notes.append(f"Allocation replay failed: {exc.one_line()}")
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True)
     return out
+
+
+def _timed(
+    fn: Callable[[FlightLog, Params, Vehicle | None], AllocationReplay | None],
+    log: FlightLog,
+    params: Params,
+    vehicle: Vehicle | None,
+) -> tuple[AllocationReplay | None, float]:
+    """``fn(log, params, vehicle)`` and the seconds it took."""
+    t0 = time.perf_counter()
+    result = fn(log, params, vehicle)
+    return result, time.perf_counter() - t0
 
 
 class _Clock:
