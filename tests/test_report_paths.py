@@ -402,3 +402,39 @@ def test_allocation_beside_the_replays_equals_it_alone(hover: FlightLog) -> None
     assert [r.summary for r in both.replays] == [r.summary for r in replays_only.replays]
     assert both.log is not None and replays_only.log is not None
     assert both.log.damage.warnings == replays_only.log.damage.warnings
+
+
+class _LaterExecutor:
+    """A stand-in for the flight section's thread: the work runs when its result is asked
+    for, after every other section (the order the thread must not matter to)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        pass
+
+    def submit(self, fn: Any, *args: Any) -> Any:
+        class _Later:
+            def result(self) -> Any:
+                return fn(*args)
+
+        return _Later()
+
+    def shutdown(self, wait: bool = True) -> None:
+        pass
+
+
+@pytest.mark.parametrize("rel", [*REAL_LOGS, None])
+def test_document_with_the_flight_thread_equals_one_thread(
+    real_dir: Path, hover: FlightLog, rel: str | None, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The report document with the flight figures drawn in a second thread equals the one
+    drawn after every other section in one thread, warnings (e.g. dropped quaternions) and
+    notes included, on real logs and the simulated flight."""
+    import cubelog.reports.content as content
+
+    path = hover.path if rel is None else real_dir / rel
+    threaded = _fingerprint(build_document(collect(load(path))))
+    monkeypatch.setattr(content, "ThreadPoolExecutor", _LaterExecutor)
+    one = _fingerprint(build_document(collect(load(path))))
+    assert len(threaded) == len(one)
+    for a, b in zip(threaded, one, strict=True):
+        assert a == b

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import datetime as _dt
 from collections.abc import Iterable
+from concurrent.futures import Future, ThreadPoolExecutor
 
 from cubelog.errors import CubelogError
 from cubelog.reports.data import ReportParts
@@ -80,20 +81,30 @@ def build_document(data: ReportParts) -> Document:
                 params = params_for_log(data.log)[0]
             except CubelogError:  # the flight data is still worth drawing
                 params = Params()
-    sections = [
-        s
-        for s in (
-            answer_section(data),
-            summary_section(data),
-            flight_section(data, params),
+    flight: Future[Section | None] | None = None
+    pool = None
+    if data.log is not None:
+        # The flight figures (most of the work: every full-rate trace downsampled, in compiled
+        # passes that release the GIL) are drawn in a second thread while the other sections
+        # are made. Every signal is built here first (what the summary does first anyway, in
+        # the same order): the sections then only read the log's cache.
+        data.log.available_signals()
+        pool = ThreadPoolExecutor(1, thread_name_prefix="cubelog-flight")
+        flight = pool.submit(flight_section, data, params)
+    try:
+        first = [answer_section(data), summary_section(data)]
+        rest = [
             internals_section(data),
             com_section(data),
             comparison_section(data),
             allocation_section(data),
             sweep_section(data),
-        )
-        if s is not None
-    ]
+        ]
+        middle = [flight.result() if flight is not None else flight_section(data, params)]
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True)
+    sections = [s for s in (*first, *middle, *rest) if s is not None]
     if data.title:
         title = data.title
     elif data.log is not None:
