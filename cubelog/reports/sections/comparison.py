@@ -58,7 +58,9 @@ def comparison_rows(df: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
             cols += [(f"{base}_{a}", header.format(a=a), scale, spec) for a in XYZ]
         else:
             cols.append((base, header, scale, spec))
-    present = [c for c in cols if c[0] in frame.columns and frame[c[0]].astype(float).notna().any()]
+    present = [
+        c for c in cols if c[0] in frame.columns and frame[c[0]].astype(float).notna().any()
+    ]
     rows = []
     for name, rec in frame.iterrows():
         cells = [str(name)]
