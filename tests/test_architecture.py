@@ -27,9 +27,9 @@ ALLOWED: dict[str, set[str]] = {
     "batch": {"compare", "replay", "reports", "sim", "log", "model", "vehicle", "parsers"},
 }
 """Layer -> the layers below it that it may import (docs/architecture.md). The top (the
-package's ``__init__``, ``api``, ``cli``, ``precompile``) may import anything."""
+package's ``__init__``, ``api``, ``cli``, ``memtune``, ``precompile``) may import anything."""
 
-TOP = {"cubelog", "cubelog.api", "cubelog.cli", "cubelog.precompile"}
+TOP = {"cubelog", "cubelog.api", "cubelog.cli", "cubelog.memtune", "cubelog.precompile"}
 
 
 def _modules() -> dict[str, Path]:
