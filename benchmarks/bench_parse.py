@@ -11,8 +11,11 @@ whole ``Reader.read()``, which decodes every column of a fixed-layout topic), ``
 ``speedup_ros2``, ``speedup_ros1``, ``speedup_dataflash``, ``speedup_tlog`` (over the library's
 per-message path, warmed up on the file first) and ``peak_rss_over_arrays``
 (max over formats of (peak RSS - base RSS) / decoded array bytes, where the base is the RSS the
-probe process measures on itself after importing cubelog and the format's reader, before
-decoding), and ``base_rss_mb`` (the largest base).
+probe process measures on itself after importing cubelog and the format's reader and reading a
+200-message log of that format, so that the reader's compiled kernels are loaded: the first
+numba kernel call in a process costs some 40 MB whatever the file, before decoding),
+``peak_rss_over_arrays_cold`` (the same over the RSS right after the import),
+``rss_ratio_<format>`` and ``base_rss_mb`` (the largest base).
 
 Usage: ``python benchmarks/bench_parse.py [N]``
 """
@@ -29,20 +32,37 @@ HERE = Path(__file__).resolve().parent
 FORMATS = ("mcap", "ros2", "ros1", "dataflash", "tlog")
 
 RSS_PROBE = r"""
-import json, resource, sys
+import json, resource, sys, tempfile
 from pathlib import Path
 import numpy as np
 from cubelog.parsers import detect_format, format_module, read_log
-format_module(detect_format(Path(sys.argv[1])))  # the reader and its libraries imported
-base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # RSS before decoding
-log = read_log(Path(sys.argv[1]))
+from cubelog.parsers.base import LogMeta
+sys.path.insert(0, sys.argv[2])
+from _mavlink_bench import synthetic_topics
+
+def hwm():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+target = Path(sys.argv[1])
+fmt = detect_format(target)
+module = format_module(fmt)  # the reader and its libraries imported
+imported = hwm()
+# the reader's compiled kernels loaded: one read of a tiny log of the same format
+ext = {"mcap": ".mcap", "ros1": ".bag", "ros2": "", "dataflash": ".bin", "tlog": ".tlog"}[fmt]
+with tempfile.TemporaryDirectory() as tmp:
+    warm = Path(tmp) / f"warm{ext}"
+    module.write(warm, synthetic_topics(200), LogMeta())
+    read_log(warm)
+base = hwm()  # RSS before decoding the target
+log = read_log(target)
 nbytes = 0
 for t in log.topics.values():
     nbytes += t.time_ns.nbytes
     for k in list(t.columns):
         nbytes += np.asarray(t.columns[k]).nbytes
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-print(json.dumps({"peak_rss": peak, "import_rss": base, "array_bytes": nbytes}))
+peak = hwm()
+print(json.dumps({"peak_rss": peak, "import_rss": base, "imported_rss": imported,
+                  "array_bytes": nbytes}))
 """
 
 
@@ -66,10 +86,14 @@ def bench_format(fmt: str, n: int, tmp: Path) -> dict[str, object] | None:
     if files:
         target = max(files, key=lambda p: p.stat().st_size if p.is_file() else 1 << 62)
         probe = subprocess.run(
-            [sys.executable, "-c", RSS_PROBE, str(target)], capture_output=True, text=True
+            [sys.executable, "-c", RSS_PROBE, str(target), str(HERE)],
+            capture_output=True,
+            text=True,
         )
         if probe.returncode == 0:
             res.update(json.loads(probe.stdout.strip().splitlines()[-1]))
+        else:
+            print(f"{fmt}: RSS probe failed:\n{probe.stderr[-2000:]}", file=sys.stderr)
     return res
 
 
@@ -83,22 +107,33 @@ def main() -> None:
                 results[fmt] = r
     print(
         f"{'format':<10}{'messages':>10}{'cubelog msg/s':>15}{'library msg/s':>15}"
-        f"{'speedup':>9}{'arrays MB':>11}{'base RSS MB':>13}{'peak RSS MB':>13}{'ratio':>7}"
+        f"{'speedup':>9}{'arrays MB':>11}{'import MB':>11}{'base RSS MB':>13}"
+        f"{'peak RSS MB':>13}{'ratio':>7}{'cold':>7}"
     )
-    ratios = []
+    ratios: dict[str, float] = {}
+    colds: dict[str, float] = {}
     bases = []
     for fmt, r in results.items():
         arrays = float(r.get("array_bytes", 0) or 0)
         peak = float(r.get("peak_rss", 0) or 0)
         base = float(r.get("import_rss", 0) or 0)
+        imported = float(r.get("imported_rss", 0) or 0)
         bases.append(base / 1e6)
         ratio = max(0.0, peak - base) / arrays if arrays and peak else float("nan")
-        ratios.append(ratio)
+        cold = max(0.0, peak - imported) / arrays if arrays and peak else float("nan")
+        ratios[fmt] = ratio
+        colds[fmt] = cold
         print(
             f"{fmt:<10}{r['messages']:>10}{float(r['cubelog_msgs_per_s']):>15,.0f}"
             f"{float(r['library_msgs_per_s']):>15,.0f}{float(r['speedup']):>9.1f}"
-            f"{arrays / 1e6:>11.1f}{base / 1e6:>13.1f}{peak / 1e6:>13.1f}{ratio:>7.2f}"
+            f"{arrays / 1e6:>11.1f}{imported / 1e6:>11.1f}{base / 1e6:>13.1f}"
+            f"{peak / 1e6:>13.1f}{ratio:>7.2f}{cold:>7.2f}"
         )
+    print(
+        "ratio = (peak RSS - base RSS) / decoded array bytes; the base is measured in the probe "
+        "process after importing the reader and reading a 200-message log of the same format "
+        "(its compiled kernels loaded); cold = the same over the RSS right after the import"
+    )
     out: dict[str, object] = {
         f"msgs_per_s_{f}": int(float(results[f]["cubelog_msgs_per_s"]))
         for f in FORMATS
@@ -107,7 +142,9 @@ def main() -> None:
     out.update(
         {f"speedup_{f}": round(float(results[f]["speedup"]), 2) for f in FORMATS if f in results}
     )
-    out["peak_rss_over_arrays"] = round(max(ratios), 3) if ratios else None
+    out.update({f"rss_ratio_{f}": round(v, 3) for f, v in ratios.items()})
+    out["peak_rss_over_arrays"] = round(max(ratios.values()), 3) if ratios else None
+    out["peak_rss_over_arrays_cold"] = round(max(colds.values()), 3) if colds else None
     out["base_rss_mb"] = round(max(bases), 1) if bases else None
     print(json.dumps(out))
 

@@ -19,7 +19,7 @@ from helpers import BYTE_OPS, apply_ops, read_survives, schema_topics
 from cubelog import schema
 from cubelog.errors import LogFormatError
 from cubelog.parsers import dataflash, detect_format, read_log
-from cubelog.parsers.base import LogMeta
+from cubelog.parsers.base import FileWindows, LogMeta
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 REAL = SHARED / "data" / "real" / "dataflash"
@@ -245,8 +245,8 @@ def test_write_roundtrip(tmp_path: Path) -> None:
     assert log.meta.params == {"MASS": 1.5, "A_VERY_LONG_PARA": 2.25}
     assert log.meta.start_ns == min(int(t.time_ns[0]) for t in topics) // 1000 * 1000
     # records are interleaved in time order in the file
-    with dataflash.Reader(p) as r:
-        offs, *_ = dataflash._scan(r._data)  # type: ignore[arg-type]
+    with FileWindows(p, dataflash.WINDOW) as fw:
+        offs = dataflash._scan_windows(fw, None).off
     assert offs.size == sum(len(x) for x in log.topics.values())
 
 

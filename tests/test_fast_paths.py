@@ -205,3 +205,62 @@ def test_library_bag_fast_equals_general(
     assert np.array_equal(imu.columns["angular_velocity.y"], 2.0 * np.arange(n))
     assert np.array_equal(imu.columns["linear_acceleration_covariance[4]"], np.full(n, 0.5))
     assert imu.frame_id == ("imu" if switch_at is None else "")
+
+
+# ------------------------------------------------- tlog and DataFlash: windowed decoding
+
+MAV_FILES = sorted((REAL / "tlog").glob("*.tlog")) + sorted((REAL / "dataflash").iterdir())
+
+
+def _damaged(data: bytes, seed: int) -> bytes:
+    """``data`` with bit flips, inserted garbage and deleted runs (the same for a seed)."""
+    rng = np.random.default_rng(seed)
+    b = bytearray(data)
+    for _ in range(30):
+        i = int(rng.integers(len(b)))
+        op = int(rng.integers(3))
+        if op == 0:
+            b[i] ^= 1 << int(rng.integers(8))
+        elif op == 1:
+            b[i:i] = rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8).tobytes()
+        else:
+            del b[i : i + int(rng.integers(1, 300))]
+    return bytes(b[: len(b) - int(rng.integers(0, 40))])
+
+
+@pytest.mark.parametrize("path", MAV_FILES, ids=lambda p: p.name)
+@pytest.mark.parametrize("damage", [None, 1, 2])
+def test_mavlink_windows_equal_whole_file(
+    path: Path, damage: int | None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Framing and decoding a tlog or DataFlash log in windows of a few hundred bytes (every
+    record near a window's edge, resumed scans) gives exactly what one window holding the whole
+    file gives: columns, times, metadata, damage; on the real logs and damaged copies, with and
+    without a topic filter."""
+    from cubelog.parsers import dataflash, tlog
+
+    module = tlog if path.suffix == ".tlog" else dataflash
+    if damage is not None:
+        bad = tmp_path / f"bad{path.suffix}"
+        bad.write_bytes(_damaged(path.read_bytes(), damage))
+        path = bad
+    size = path.stat().st_size
+    wanted = ["ATTITUDE", "RAW_IMU", "STATUSTEXT"] if module is tlog else ["IMU", "ATT", "MSG"]
+    for topics in (None, wanted):
+        monkeypatch.setattr(module, "WINDOW", size + 1)
+        with module.Reader(path) as r:
+            whole = r.read(topics=topics)
+        for window in (module_tail(module) + 64, 4099):
+            monkeypatch.setattr(module, "WINDOW", window)
+            with module.Reader(path) as r:
+                parts = r.read(topics=topics)
+            _assert_same(parts, whole)
+            assert parts.meta == whole.meta
+            assert parts.damage == whole.damage
+
+
+def module_tail(module: Any) -> int:
+    """The bytes a window keeps for its last record and look-ahead."""
+    from cubelog.parsers import _mavdecode
+
+    return _mavdecode.TLOG_TAIL if module.FORMAT == "tlog" else _mavdecode.DF_TAIL

@@ -16,6 +16,7 @@ read at all; a damaged but partly readable input is returned with its losses in 
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -370,3 +371,92 @@ def read_file_array(path: Path, expected: str) -> np.ndarray:
     if data.size == 0:
         raise LogFormatError(path, f"empty file, expected {expected}", 0)
     return data
+
+
+class WindowReader(ReaderBase):
+    """A reader that goes over its file in bounded windows (:class:`FileWindows`) instead of
+    holding it in memory. :meth:`open` only checks that the file can be read and is not empty.
+    Subclasses set ``EXPECTED`` (e.g. "a MAVLink tlog") for the errors."""
+
+    EXPECTED = "a flight log"
+
+    def __init__(self, path: str | Path) -> None:
+        super().__init__(path)
+        self._size: int | None = None
+
+    def open(self) -> None:
+        """Check the file.
+
+        Raises:
+            LogFormatError: When the file cannot be read or is empty.
+        """
+        from cubelog.errors import LogFormatError
+
+        try:
+            with self.path.open("rb") as f:
+                size = os.fstat(f.fileno()).st_size
+        except (OSError, ValueError) as exc:
+            raise LogFormatError(self.path, f"cannot read: {exc}") from None
+        if size == 0:
+            raise LogFormatError(self.path, f"empty file, expected {self.EXPECTED}", 0)
+        self._size = size
+
+    def close(self) -> None:
+        """Forget the file's size."""
+        self._size = None
+
+
+class FileWindows:
+    """Bounded windows of a file, read into one reused buffer.
+
+    Args:
+        path: The file.
+        size: Window length in bytes.
+
+    Raises:
+        LogFormatError: When the file cannot be opened.
+    """
+
+    def __init__(self, path: Path, size: int) -> None:
+        from cubelog.errors import LogFormatError
+
+        self.path = path
+        try:
+            self._f = path.open("rb")
+            self.total = os.fstat(self._f.fileno()).st_size
+        except (OSError, ValueError) as exc:
+            raise LogFormatError(path, f"cannot read: {exc}") from None
+        self._buf = np.empty(min(size, max(self.total, 1)), dtype=np.uint8)
+
+    def read(self, offset: int) -> npt.NDArray[np.uint8]:
+        """The bytes from ``offset`` on, as many as fit in a window (a view of the buffer,
+        valid until the next call).
+
+        Raises:
+            LogFormatError: When the file cannot be read.
+        """
+        from cubelog.errors import LogFormatError
+
+        try:
+            self._f.seek(offset)
+            m = self._f.readinto(self._buf.data)
+        except (OSError, ValueError) as exc:
+            raise LogFormatError(self.path, f"cannot read: {exc}", offset) from None
+        return self._buf[: m or 0]
+
+    def close(self) -> None:
+        """Close the file."""
+        self._f.close()
+
+    def __enter__(self) -> FileWindows:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def grow(a: np.ndarray, used: int, cap: int) -> np.ndarray:
+    """A new array of ``cap`` elements whose first ``used`` are those of ``a``."""
+    out = np.empty(cap, dtype=a.dtype)
+    out[:used] = a[:used]
+    return out

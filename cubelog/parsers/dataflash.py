@@ -7,12 +7,14 @@ Format
     MULT records map those ids to unit labels and multipliers.
 
 Reading
-    :func:`cubelog.parsers._mavframe.scan_dataflash` finds every record boundary in one compiled
-    pass, updating its per-type length table from FMT records as it meets them. A byte that does
-    not start a known record that fits is skipped (``damage.bytes_skipped``); after a skip a
-    record is only accepted when the next record (or the end of the file) follows it. A file
-    that ends inside a record sets ``damage.truncated``. The records of each type are then
-    copied into one matrix and viewed with one numpy structured dtype. Values are not scaled,
+    The file is read twice in bounded windows (:mod:`cubelog.parsers._mavdecode`), never held
+    whole in memory. A compiled scan (as :func:`cubelog.parsers._mavframe.scan_dataflash`)
+    finds every record boundary, updating its per-type length table from FMT records as it
+    meets them. A byte that does not start a known record that fits is skipped
+    (``damage.bytes_skipped``); after a skip a record is only accepted when the next record (or
+    the end of the file) follows it. A file that ends inside a record sets ``damage.truncated``.
+    With the columns allocated from the counts of each message, a compiled decode pass then
+    copies each record's fields straight into them. Values are not scaled,
     except for the fixed-point format characters that define a scale themselves: ``c C e E``
     (× 0.01) and ``L`` (× 1e-7, degrees); those columns are float64. Units are the UNIT labels,
     prefixed by the MULT multiplier as pymavlink does (``µs``, ``mG``); columns scaled by their
@@ -44,8 +46,8 @@ Writing
 from __future__ import annotations
 
 import struct
-from collections.abc import Collection
-from dataclasses import dataclass
+from collections.abc import Callable, Collection, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -53,14 +55,17 @@ import numpy as np
 import numpy.typing as npt
 
 from cubelog.errors import LogFormatError
+from cubelog.parsers import _mavdecode as md
 from cubelog.parsers import _mavframe as mf
 from cubelog.parsers.base import (
-    BytesReader,
     Damage,
+    FileWindows,
     LogMeta,
     ParsedLog,
     Progress,
+    WindowReader,
     check_times,
+    grow,
 )
 from cubelog.parsers.dataflash_format import BOOT_LEAD_US as BOOT_LEAD_US
 from cubelog.parsers.dataflash_format import FMT_LEN as FMT_LEN
@@ -86,6 +91,8 @@ GPS_EPOCH_S = 315_964_800  # 1980-01-06 in Unix seconds
 _HEADER_TYPES = frozenset({"FMT", "FMTU", "UNIT", "MULT", "PARM", "MSG", "CTIM", "CMTA"})
 # for the export: message types whose repeated stamps are no damage (they borrow their times)
 REPEATED_STAMPS_OK = _HEADER_TYPES
+# bytes the reader holds of the file at a time
+WINDOW = 1 << 21
 MULT_PREFIX = {0.0: "", 1.0: "", 1e-1: "d", 1e-2: "c", 1e-3: "m", 1e-6: "µ", 1e-9: "n"}
 
 
@@ -149,40 +156,84 @@ def _plan(f: _Fmt) -> _Plan | str:
     return _Plan(dtype, time_field, scale)
 
 
-def _scan(
-    data: npt.NDArray[np.uint8],
-) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.uint8], npt.NDArray[np.int32], int, bool, int]:
-    """All record offsets, types and definition generations, plus skipped bytes and truncation."""
-    n = int(data.shape[0])
+@dataclass
+class _Scan:
+    """The records of a DataFlash log: file offset, type and definition generation of each,
+    the FMT rows (and the generation each defines), the number of FMT records by type, and
+    the windows the records were found in."""
+
+    off: npt.NDArray[np.int64]
+    types: npt.NDArray[np.uint8]
+    gens: npt.NDArray[np.int32]
+    fmt_rows: npt.NDArray[np.uint8]
+    fmt_gens: npt.NDArray[np.int32]
+    type_gens: npt.NDArray[np.int32]
+    windows: list[tuple[int, int, int]]  # (file offset, first record, one past the last)
+    bytes_skipped: int
+    truncated: bool
+    end: int
+
+
+def _scan_windows(fw: FileWindows, progress: Progress | None) -> _Scan:
+    """Find every record window by window (:func:`_mavdecode.scan_dataflash_window`)."""
+    total = fw.total
+    if progress:
+        progress(0, total)
     lengths = np.full(256, -1, np.int32)
     lengths[FMT_TYPE] = FMT_LEN
     gens = np.zeros(256, np.int32)
     stats = np.zeros(6, np.int64)
     stats[5] = 1
-    offs: list[npt.NDArray[np.int64]] = []
-    types: list[npt.NDArray[np.uint8]] = []
-    gen_l: list[npt.NDArray[np.int32]] = []
-    start = 0
-    cap = max(1024, n // 24 + 16)
+    cap = max(1024, total // 48 + 16)
+    off = np.empty(cap, np.int64)
+    types = np.empty(cap, np.uint8)
+    gen = np.empty(cap, np.int32)
+    fmt_rows: list[npt.NDArray[np.uint8]] = []
+    fmt_gens: list[npt.NDArray[np.int32]] = []
+    windows: list[tuple[int, int, int]] = []
+    base = 0
+    k = 0
     while True:
-        o = np.empty(cap, np.int64)
-        t = np.empty(cap, np.uint8)
-        g = np.empty(cap, np.int32)
-        k = mf.scan_dataflash(data, start, lengths, gens, FMT_TYPE, o, t, g, stats)
-        offs.append(o[:k])
-        types.append(t[:k])
-        gen_l.append(g[:k])
-        if stats[3] == 0:
+        data = fw.read(base)
+        m = int(data.shape[0])
+        final = base + m >= total
+        limit = m if final else m - md.DF_TAIL
+        start = 0
+        k_win = k
+        while True:
+            k = md.scan_dataflash_window(
+                data, start, limit, base, lengths, gens, FMT_TYPE, off, types, gen, k, stats
+            )
+            start = int(stats[4])
+            if int(stats[3]) != md.FULL:
+                break
+            cap *= 2
+            off, types, gen = grow(off, k, cap), grow(types, k, cap), grow(gen, k, cap)
+        if k > k_win:
+            windows.append((base, k_win, k))
+            fi = k_win + np.flatnonzero(types[k_win:k] == FMT_TYPE)
+            if fi.size:
+                fmt_rows.append(_rows(data, off[fi] - base, FMT_LEN))
+                fmt_gens.append(gen[fi])
+        if int(stats[3]) == md.END or final:
+            end = base + start
             break
-        start = int(stats[4])
-        cap = max(cap, (n - start) // 8 + 16)
-    return (
-        np.concatenate(offs),
-        np.concatenate(types),
-        np.concatenate(gen_l),
+        base += start
+        if progress:
+            progress(base, total)
+    if progress:
+        progress(total, total)
+    return _Scan(
+        off[:k],
+        types[:k],
+        gen[:k],
+        np.concatenate(fmt_rows) if fmt_rows else np.zeros((0, FMT_LEN), np.uint8),
+        np.concatenate(fmt_gens) if fmt_gens else np.zeros(0, np.int32),
+        gens,
+        windows,
         int(stats[1]),
         bool(stats[2]),
-        int(stats[4]),
+        end,
     )
 
 
@@ -204,8 +255,9 @@ def _leap_seconds(week: int) -> int:
     return 15
 
 
-class Reader(BytesReader):
-    """Reads an ArduPilot DataFlash ``.bin`` log with compiled framing and bulk decoding.
+class Reader(WindowReader):
+    """Reads an ArduPilot DataFlash ``.bin`` log in bounded windows with compiled framing and
+    decoding.
 
     Args:
         path: The ``.bin`` file.
@@ -228,52 +280,41 @@ class Reader(BytesReader):
         Raises:
             LogFormatError: When the file holds no FMT record (not a DataFlash log).
         """
-        if self._data is None:
+        if self._size is None:
             self.open()
-        data = self._data
-        assert data is not None
-        total = int(data.size)
-        if progress:
-            progress(0, total)
-        offs, types, gens, skipped, truncated, end = _scan(data)
-        if progress:
-            progress(total, total)
-        fmt_idx = np.flatnonzero(types == FMT_TYPE)
-        if fmt_idx.size == 0:
-            raise LogFormatError(self.path, "no FMT record found, not a DataFlash log", 0)
-        damage = Damage(bytes_skipped=skipped, truncated=truncated)
-        if skipped:
-            damage.warn(f"{skipped} byte(s) skipped while resynchronising on A3 95 headers")
-        if truncated:
-            damage.warn(
-                f"the file ends inside a record at byte {end} (truncated); "
-                "the incomplete last record was dropped"
-            )
-        try:
-            return _decode(self.path, data, offs, types, gens, fmt_idx, topics, damage)
-        except (
-            ValueError,
-            KeyError,
-            IndexError,
-            TypeError,
-            OverflowError,
-            MemoryError,
-            struct.error,
-        ) as exc:
-            # a safety net: damaged input must never surface as a raw exception
-            raise LogFormatError(self.path, f"cannot decode records: {exc!r}") from None
+        with FileWindows(self.path, WINDOW) as fw:
+            sc = _scan_windows(fw, progress)
+            if sc.fmt_gens.size == 0:
+                raise LogFormatError(self.path, "no FMT record found, not a DataFlash log", 0)
+            damage = Damage(bytes_skipped=sc.bytes_skipped, truncated=sc.truncated)
+            if sc.bytes_skipped:
+                damage.warn(
+                    f"{sc.bytes_skipped} byte(s) skipped while resynchronising on A3 95 headers"
+                )
+            if sc.truncated:
+                damage.warn(
+                    f"the file ends inside a record at byte {sc.end} (truncated); "
+                    "the incomplete last record was dropped"
+                )
+            try:
+                return _decode(self.path, fw, sc, topics, damage)
+            except (
+                ValueError,
+                KeyError,
+                IndexError,
+                TypeError,
+                OverflowError,
+                MemoryError,
+                struct.error,
+            ) as exc:
+                # a safety net: damaged input must never surface as a raw exception
+                raise LogFormatError(self.path, f"cannot decode records: {exc!r}") from None
 
 
-def _fmt_defs(
-    data: npt.NDArray[np.uint8],
-    offs: npt.NDArray[np.int64],
-    gens: npt.NDArray[np.int32],
-    fmt_idx: npt.NDArray[np.int64],
-) -> dict[tuple[int, int], _Fmt]:
+def _fmt_defs(sc: _Scan) -> dict[tuple[int, int], _Fmt]:
     """FMT definitions by (defined type, generation), as the scan kernel numbered them."""
     defs: dict[tuple[int, int], _Fmt] = {}
-    rows = _rows(data, offs[fmt_idx], FMT_LEN)
-    for raw, g in zip(rows, gens[fmt_idx].tolist(), strict=True):
+    for raw, g in zip(sc.fmt_rows, sc.fmt_gens.tolist(), strict=True):
         if g < 0:
             continue
         ftype, flen, name, fmt, cols = FMT_STRUCT.unpack(raw[3:].tobytes())
@@ -282,91 +323,220 @@ def _fmt_defs(
     return defs
 
 
+# messages whose records fill the metadata (or give the clock): decoded even when not wanted
+_META_NAMES = frozenset({"PARM", "MSG", "CMTA", "UNIT", "MULT", "FMTU", "CTIM"})
+# the kinds of time field (``decode_dataflash_window``'s ``g_tkind``) and of scaled integers
+_TIME_KINDS = {"Q": 1, "q": 1, "I": 2, "i": 3}
+_SCALED_KINDS = {"<i2": 1, "<u2": 2, "<i4": 3, "<u4": 4}
+
+
+@dataclass
+class _Group:
+    """One message (name, format, columns, length) and where its decoded rows go."""
+
+    tname: str
+    name: str
+    first: int
+    count: int
+    fmt: _Fmt
+    plan: _Plan
+    gid: int
+    places: dict[str, tuple[int, int, np.dtype[Any]]] = field(default_factory=dict)
+    time_at: int = -1
+
+
+class _Ops:
+    """The copies of the decode pass (see :mod:`cubelog.parsers._mavdecode`)."""
+
+    def __init__(self) -> None:
+        self.src: list[int] = []
+        self.size: list[int] = []
+        self.dst: list[int] = []
+        self.buf: list[int] = []
+        self.kind: list[int] = []
+        self.scale: list[float] = []
+        self.ends = [0, 0]
+
+    def add(self, src: int, size: int, n: int, buf: int, kind: int = 0, scale: float = 0.0) -> int:
+        """One column of ``n`` rows of ``size`` bytes; returns its byte offset in its buffer."""
+        at = self.ends[buf]
+        self.ends[buf] = at + (n * size + 7) // 8 * 8
+        self.src.append(src)
+        self.size.append(size)
+        self.dst.append(at // 8 if kind else at)
+        self.buf.append(buf)
+        self.kind.append(kind)
+        self.scale.append(scale)
+        return at
+
+
+def _plan_ops(grp: _Group, columns: bool, whole: bool, ops: _Ops) -> None:
+    """The ops of one group: its columns (and char fields) and/or its whole rows."""
+    n = grp.count
+    fields: Mapping[str, Any] = grp.plan.dtype.fields or {}
+    if columns:
+        for ch, col in zip(grp.fmt.format, grp.fmt.columns, strict=True):
+            dt, count, scale = FORMAT_CHARS[ch]
+            fdt, foff = fields[col][:2]
+            if dt.startswith("S"):
+                grp.places[col] = (1, ops.add(int(foff), fdt.itemsize, n, 1), fdt)
+            elif count > 1:
+                el = fdt.base
+                for i in range(count):
+                    at = ops.add(int(foff) + i * el.itemsize, el.itemsize, n, 0)
+                    grp.places[f"{col}[{i}]"] = (0, at, el)
+            elif scale is not None:
+                at = ops.add(int(foff), 8, n, 0, _SCALED_KINDS[dt], scale)
+                grp.places[col] = (0, at, np.dtype(np.float64))
+            else:
+                grp.places[col] = (0, ops.add(int(foff), fdt.itemsize, n, 0), fdt)
+    if whole:
+        grp.places[""] = (1, ops.add(0, grp.fmt.length, n, 1), grp.plan.dtype)
+
+
 def _decode(
     path: Path,
-    data: npt.NDArray[np.uint8],
-    offs: npt.NDArray[np.int64],
-    types: npt.NDArray[np.uint8],
-    gens: npt.NDArray[np.int32],
-    fmt_idx: npt.NDArray[np.int64],
+    fw: FileWindows,
+    sc: _Scan,
     wanted: Collection[str] | None,
     damage: Damage,
 ) -> ParsedLog:
-    defs = _fmt_defs(data, offs, gens, fmt_idx)
+    defs = _fmt_defs(sc)
     # FMT records are all decoded with the standard FMT layout (generation 0)
     defs[(FMT_TYPE, 0)] = _Fmt(
         FMT_TYPE, FMT_LEN, "FMT", "BBnNZ", ("Type", "Length", "Name", "Format", "Columns")
     )
-    gens = np.where(types == FMT_TYPE, 0, gens)
-    key = types.astype(np.int64) << 32 | gens.astype(np.int64)
-    order = np.argsort(key, kind="stable")
-    uniq, starts, counts = np.unique(key[order], return_index=True, return_counts=True)
-    n_rec = int(offs.size)
-    # group record indices by message (name, format, columns)
-    groups: dict[tuple[str, str, tuple[str, ...], int], list[npt.NDArray[np.int64]]] = {}
+    # one key per (type, generation): type_base[type] + generation
+    span = sc.type_gens.astype(np.int64) + 1
+    type_base = np.concatenate([[0], np.cumsum(span)[:-1]]).astype(np.int64)
+    n_keys = int(span.sum())
+    counts = np.zeros(n_keys, np.int64)
+    first = np.zeros(n_keys, np.int64)
+    md.count_keys(sc.types, sc.gens, type_base, FMT_TYPE, counts, first)
+    # group the keys by message (name, format, columns, length)
+    groups: dict[tuple[str, str, tuple[str, ...], int], list[int]] = {}
     type_of: dict[tuple[str, str, tuple[str, ...], int], int] = {}
-    for u, s, c in zip(uniq.tolist(), starts.tolist(), counts.tolist(), strict=True):
-        t, g = u >> 32, u & 0xFFFFFFFF
+    for key in np.flatnonzero(counts).tolist():
+        t = int(np.searchsorted(type_base, key, side="right")) - 1
+        g = key - int(type_base[t])
+        c = int(counts[key])
         f = defs.get((t, g))
-        idx = order[s : s + c]
         if f is None:
-            damage.bad_frames += int(c)
+            damage.bad_frames += c
             damage.warn(f"{c} record(s) of type {t} with no usable FMT definition skipped")
             continue
         k = (f.name, f.format, f.columns, f.length)
-        groups.setdefault(k, []).append(idx)
+        groups.setdefault(k, []).append(key)
         type_of[k] = t
-    # decode every group (structured arrays), and the time column of each
-    times_us = np.full(n_rec, -1, np.int64)
-    decoded: list[tuple[str, str, int, npt.NDArray[np.int64], np.ndarray, _Fmt]] = []
+    key_group = np.full(n_keys, -1, np.int64)
+    decoded: list[_Group] = []
     used_names: dict[str, int] = {}
     untimed: set[str] = set()
-    for k, parts in groups.items():
+    for k, keys in groups.items():
         name, fmt, columns, length = k
         f = _Fmt(type_of[k], length, name, fmt, columns)
-        idx = np.sort(np.concatenate(parts)) if len(parts) > 1 else parts[0]
+        n = int(counts[keys].sum())
         plan = _plan(f)
         if isinstance(plan, str):
-            damage.bad_frames += int(idx.size)
-            damage.warn(f"{name}: {idx.size} record(s) not decoded ({plan})")
+            damage.bad_frames += n
+            damage.warn(f"{name}: {n} record(s) not decoded ({plan})")
             continue
-        rec = _rows(data, offs[idx], length).view(plan.dtype).reshape(idx.size)
-        if plan.time_field is not None:
-            tv = rec[plan.time_field].astype(np.int64)
-            # out-of-range stamps (damage) count as missing: they would overflow as ns
-            times_us[idx] = np.where(
-                (tv >= 0) & (tv < _MAX_TIME_US // plan.time_scale), tv * plan.time_scale, -1
-            )
-        else:
+        if plan.time_field is None:
             untimed.add(name)
         n_same = used_names.get(name, 0)
         used_names[name] = n_same + 1
         tname = name if n_same == 0 else f"{name}~{n_same}"
         if n_same:
             damage.warn(f"{name}: redefined with another format; later records named {tname}")
-        decoded.append((tname, name, int(idx[0]), idx, rec, f))
-    times_ns = _fill_times(times_us) * 1000
+        key_group[keys] = len(decoded)
+        decoded.append(_Group(tname, name, int(first[keys].min()), n, f, plan, len(decoded)))
+    wanted_set = set(wanted) if wanted is not None else None
+    ops = _Ops()
+    ng = len(decoded)
+    g_time = np.full(ng, -1, np.int64)
+    g_tsrc = np.zeros(ng, np.int64)
+    g_tkind = np.zeros(ng, np.int64)
+    g_tscale = np.ones(ng, np.int64)
+    g_op0 = np.zeros(ng, np.int64)
+    g_op1 = np.zeros(ng, np.int64)
+    rows = 0
+    for grp in decoded:
+        plan = grp.plan
+        if plan.time_field is not None:
+            tfields: Mapping[str, Any] = plan.dtype.fields or {}
+            g_tsrc[grp.gid] = int(tfields[plan.time_field][1])
+            g_tkind[grp.gid] = _TIME_KINDS[grp.fmt.format[0]]
+            g_tscale[grp.gid] = plan.time_scale
+        want = wanted_set is None or grp.tname in wanted_set or grp.name in wanted_set
+        whole = grp.name in _META_NAMES or grp.name.startswith("GPS")
+        if not want and not whole:
+            continue
+        grp.time_at = rows
+        g_time[grp.gid] = rows
+        rows += grp.count
+        g_op0[grp.gid] = len(ops.src)
+        _plan_ops(grp, want, whole, ops)
+        g_op1[grp.gid] = len(ops.src)
+    out = np.empty(ops.ends[0] // 8, np.float64)
+    scratch = np.empty(ops.ends[1], np.uint8)
+    times = np.empty(rows, np.int64)
+    g_row = np.zeros(ng, np.int64)
+    tstate = np.array([-1, -1], np.int64)
+    op_arrays = (
+        np.array(ops.src, np.int64),
+        np.array(ops.size, np.int64),
+        np.array(ops.dst, np.int64),
+        np.array(ops.buf, np.int8),
+        np.array(ops.kind, np.int64),
+        np.array(ops.scale, np.float64),
+    )
+    for base, i0, i1 in sc.windows:
+        data = fw.read(base)
+        md.decode_dataflash_window(
+            data, base, sc.off, sc.types, sc.gens, i0, i1, type_base, FMT_TYPE, key_group,
+            g_time, g_tsrc, g_tkind, g_tscale, g_row, g_op0, g_op1, *op_arrays,
+            out.view(np.uint8), out, scratch, times, tstate, _MAX_TIME_US,
+        )  # fmt: skip
+    first_us = int(tstate[1])
+    if first_us < 0:
+        times[:] = 0
+    else:
+        times[times == md.NO_TIME] = first_us
+    times *= 1000
+    bufs = (out.view(np.uint8), scratch)
+
+    def view(grp: _Group, key: str) -> np.ndarray:
+        b, at, dt = grp.places[key]
+        return bufs[b][at : at + grp.count * dt.itemsize].view(dt)
+
+    recs = {grp.gid: view(grp, "") for grp in decoded if "" in grp.places}
     # a log written by cubelog (CTIM record) is given Unix time, like the other formats' files
     shift = 0
-    for _, name, _, _, rec, _ in decoded:
-        if name == "CTIM" and "EpochUS" in (rec.dtype.names or ()) and rec.size:
+    for grp in decoded:
+        rec = recs.get(grp.gid)
+        if grp.name != "CTIM" or rec is None or not rec.size:
+            continue
+        if "EpochUS" in (rec.dtype.names or ()):
             epoch_us = int(rec["EpochUS"][0])
             if 0 <= epoch_us < _MAX_EPOCH_US:
                 shift = epoch_us * 1000
             break
     if shift:
-        times_ns += shift
+        times += shift
     meta = LogMeta()
-    units = _units(decoded)
-    wanted_set = set(wanted) if wanted is not None else None
-    decoded.sort(key=lambda x: x[2])
+    units = _units([(grp.name, recs.get(grp.gid), grp.fmt) for grp in decoded])
+    decoded.sort(key=lambda x: x.first)
     result: dict[str, Topic] = {}
     undecoded: dict[str, tuple[str, int]] = {}
     boot_epoch: tuple[int, str] | None = None
-    for tname, name, _, idx, rec, f in decoded:
-        t_ns = times_ns[idx]
-        fields = rec.dtype.names or ()
-        if name == "PARM" and "Name" in fields and "Value" in fields:
+    for grp in decoded:
+        name = grp.name
+        t_ns = times[grp.time_at : grp.time_at + grp.count] if grp.time_at >= 0 else times[:0]
+        rec = recs.get(grp.gid)
+        fields = rec.dtype.names or () if rec is not None else ()
+        if rec is None:
+            pass
+        elif name == "PARM" and "Name" in fields and "Value" in fields:
             for pn, pv in zip(rec["Name"].tolist(), rec["Value"].tolist(), strict=True):
                 meta.params[_zstr(pn)] = float(pv)
         elif name == "MSG" and "Message" in fields:
@@ -379,23 +549,23 @@ def _decode(
                 boot_epoch = _gps_epoch(rec, t_ns)
             except (ValueError, OverflowError):  # damaged GPS fields
                 boot_epoch = None
-        if wanted_set is not None and tname not in wanted_set and name not in wanted_set:
-            undecoded[tname] = (name, int(idx.size))
+        if wanted_set is not None and grp.tname not in wanted_set and name not in wanted_set:
+            undecoded[grp.tname] = (name, grp.count)
             continue
-        topic = _topic(tname, name, t_ns, rec, f, units)
+        topic = _topic(grp, t_ns, view, units)
         quiet = name in _HEADER_TYPES or name in untimed
         # header records and untimed records take borrowed times: sort them silently
-        result[tname] = check_times(topic, Damage() if quiet else damage)
-    first = int(times_ns[0]) if n_rec else 0
+        result[grp.tname] = check_times(topic, Damage() if quiet else damage)
+    first_ns = (max(first_us, 0)) * 1000 + shift
     if shift:
-        meta.start_ns = first
+        meta.start_ns = first_ns
         meta.metadata["dataflash.clock"] = {
             "boot_epoch_ns": str(shift),
             "source": "cubelog",
             "time_base": "unix",
         }
     elif boot_epoch is not None:
-        meta.start_ns = boot_epoch[0] + first
+        meta.start_ns = boot_epoch[0] + first_ns
         meta.metadata["dataflash.clock"] = {
             "boot_epoch_ns": str(boot_epoch[0]),
             "source": boot_epoch[1],
@@ -445,12 +615,14 @@ def _metadata(rec: np.ndarray, meta: LogMeta) -> None:
         meta.metadata[key] = {"toml": body}
 
 
-def _units(decoded: list[Any]) -> dict[int, dict[str, str]]:
+def _units(decoded: list[tuple[str, np.ndarray | None, _Fmt]]) -> dict[int, dict[str, str]]:
     """Column units by message type id, from FMTU, UNIT and MULT records."""
     unit_lookup: dict[int, str] = {}
     mult_lookup: dict[int, float] = {}
     fmtu: list[tuple[int, str, str]] = []
-    for _, name, _, _, rec, _ in decoded:
+    for name, rec, _ in decoded:
+        if rec is None:
+            continue
         names = set(rec.dtype.names or ())
         if name == "UNIT" and {"Id", "Label"} <= names:
             for i, lab in zip(rec["Id"].tolist(), rec["Label"].tolist(), strict=True):
@@ -463,7 +635,7 @@ def _units(decoded: list[Any]) -> dict[int, dict[str, str]]:
             for t, u, m in zip(rec["FmtType"].tolist(), rec["UnitIds"].tolist(), mids, strict=True):
                 fmtu.append((int(t), _zstr(u), _zstr(m)))
     out: dict[int, dict[str, str]] = {}
-    by_type = {f.type: f for _, _, _, _, _, f in decoded}
+    by_type = {f.type: f for _, _, f in decoded}
     for t, uids, mids in fmtu:
         f = by_type.get(t)
         if f is None:
@@ -486,34 +658,35 @@ def _units(decoded: list[Any]) -> dict[int, dict[str, str]]:
 
 
 def _topic(
-    tname: str,
-    name: str,
+    grp: _Group,
     t_ns: npt.NDArray[np.int64],
-    rec: np.ndarray,
-    f: _Fmt,
+    view: Callable[[_Group, str], np.ndarray],
     units: dict[int, dict[str, str]],
 ) -> Topic:
+    """The topic of a decoded group, from its columns (char fields become ``static`` when
+    constant)."""
+    f = grp.fmt
     cols: dict[str, np.ndarray] = {}
     static: dict[str, object] = {}
     tunits = units.get(f.type, {})
     out_units: dict[str, str] = {}
     for ch, col in zip(f.format, f.columns, strict=True):
-        dt, count, scale = FORMAT_CHARS[ch]
-        v = rec[col]
+        dt, count, _ = FORMAT_CHARS[ch]
         if dt.startswith("S"):
+            v = view(grp, col)
             if v.size and bool(np.all(v == v[0])):
                 static[col] = _zstr(bytes(v[0]))
             continue
         if count > 1:
             for i in range(count):
-                cols[f"{col}[{i}]"] = np.ascontiguousarray(v[:, i])
+                cols[f"{col}[{i}]"] = view(grp, f"{col}[{i}]")
                 if col in tunits:
                     out_units[f"{col}[{i}]"] = tunits[col]
             continue
-        cols[col] = v.astype(np.float64) * scale if scale is not None else np.ascontiguousarray(v)
+        cols[col] = view(grp, col)
         if col in tunits:
             out_units[col] = tunits[col]
-    return Topic(tname, name, t_ns, cols, units=out_units, static=static)
+    return Topic(grp.tname, grp.name, t_ns, cols, units=out_units, static=static)
 
 
 __all__ = ["FORMAT", "Reader", "detect", "schema_topics", "write"]

@@ -7,14 +7,17 @@ Format
     pymavlink's generated module (ids, wire field order, types, array lengths, CRC_EXTRA).
 
 Reading
-    :func:`cubelog.parsers._mavframe.scan_tlog` frames the whole file in one compiled pass: it
-    checks magic, length, message id and the x25 CRC with CRC_EXTRA. A structurally complete
-    frame with a bad CRC or an unknown id, followed by the next record, is skipped and counted
-    in ``damage.bad_frames``; anything else that is not a good record (garbage, a cut) is passed
-    over byte by byte until the next good frame, counted in ``damage.bytes_skipped``; a file that
-    ends inside a record sets ``damage.truncated``. The payloads of each message id are copied
-    into one zero-padded matrix (MAVLink v2 strips trailing zero bytes) and viewed with one numpy
-    structured dtype. Each message name becomes one :class:`~cubelog.table.Topic` (``RAW_IMU``,
+    The file is read twice in bounded windows (:mod:`cubelog.parsers._mavdecode`), never held
+    whole in memory. A compiled scan frames every record with the checks of
+    :func:`cubelog.parsers._mavframe.scan_tlog`: magic, length, message id and the x25 CRC with
+    CRC_EXTRA. A structurally complete frame with a bad CRC or an unknown id, followed by the
+    next record, is skipped and counted in ``damage.bad_frames``; anything else that is not a
+    good record (garbage, a cut) is passed over byte by byte until the next good frame, counted
+    in ``damage.bytes_skipped``; a file that ends inside a record sets ``damage.truncated``.
+    Then, with the columns allocated from the counts of each (message id, source), a compiled
+    decode pass copies every field of every payload straight into its column (bytes past the
+    payload read as zero: MAVLink v2 strips trailing zero bytes), at the offsets of pymavlink's
+    struct format. Each message name becomes one :class:`~cubelog.table.Topic` (``RAW_IMU``,
     ``ATTITUDE``), ``type`` = message name, ``time_ns`` = tlog timestamp × 1000 (absolute), one
     column per field in the message definition's order (arrays as ``name[i]``; char[] fields go
     to ``static`` when constant and are dropped otherwise), units from pymavlink's field units.
@@ -34,20 +37,25 @@ from __future__ import annotations
 
 from collections.abc import Collection
 from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from cubelog.errors import LogFormatError
+from cubelog.parsers import _mavdecode as md
 from cubelog.parsers import _mavframe as mf
 from cubelog.parsers.base import (
-    BytesReader,
     Damage,
+    FileWindows,
     LogMeta,
     ParsedLog,
     Progress,
+    WindowReader,
     check_times,
+    grow,
 )
 from cubelog.parsers.tlog_dialect import META_PREFIX, _dialect
 from cubelog.parsers.tlog_dialect import _mavlink as _mavlink
@@ -90,6 +98,8 @@ MULTIPLEXED = frozenset(
 REPEATED_STAMPS_OK = MULTIPLEXED
 # payload offset of a good frame in the second record at the latest: 2 x (8 + 10 + 13) + 255 + 2
 _SECOND_RECORD_MAX = 2 * (8 + 10 + 13) + 255 + 2
+# bytes the reader holds of the file at a time
+WINDOW = 1 << 21
 
 
 @dataclass
@@ -240,8 +250,8 @@ def _decode_str(raw: bytes) -> str:
     return raw.split(b"\0", 1)[0].decode("utf-8", "replace")
 
 
-class Reader(BytesReader):
-    """Reads a MAVLink tlog with compiled framing and bulk per-message decoding.
+class Reader(WindowReader):
+    """Reads a MAVLink tlog in bounded windows with compiled framing and decoding.
 
     Args:
         path: The ``.tlog`` file.
@@ -265,116 +275,333 @@ class Reader(BytesReader):
         Raises:
             LogFormatError: When the file holds no good MAVLink frame at all.
         """
-        if self._data is None:
+        if self._size is None:
             self.open()
-        data = self._data
-        assert data is not None
-        total = int(data.size)
+        with FileWindows(self.path, WINDOW) as fw:
+            sc = _scan_windows(fw, progress)
+            if sc.off.size == 0:
+                raise LogFormatError(self.path, "no MAVLink frame with a good CRC found", 0)
+            damage = Damage(
+                bad_frames=sc.bad_frames, bytes_skipped=sc.bytes_skipped, truncated=sc.truncated
+            )
+            if sc.bad_frames:
+                damage.warn(
+                    f"{sc.bad_frames} frame(s) with a bad CRC or unknown message id skipped"
+                )
+            lead = int(sc.off[0])
+            if lead > 0:
+                damage.warn(
+                    f"the first {lead} byte(s) are not MAVLink records (console text?); skipped"
+                )
+            if sc.bytes_skipped > lead:
+                damage.warn(
+                    f"{sc.bytes_skipped - lead} byte(s) of garbage skipped while resynchronising"
+                )
+            if sc.truncated:
+                damage.warn(f"the file ends inside a record at byte {sc.end} (truncated)")
+            try:
+                return _decode(self.path, fw, sc, topics, damage)
+            except (ValueError, KeyError, IndexError, TypeError, OverflowError, MemoryError) as exc:
+                # a safety net: damaged input must never surface as a raw exception
+                raise LogFormatError(self.path, f"cannot decode frames: {exc!r}") from None
+
+
+@dataclass
+class _Scan:
+    """The good records of a tlog: file offset and group of each, the groups (message id,
+    source, count, first record) and the windows they were framed in."""
+
+    off: npt.NDArray[np.int64]
+    gid: npt.NDArray[np.int32]
+    gmid: npt.NDArray[np.int32]
+    gsrc: npt.NDArray[np.int32]
+    gcount: npt.NDArray[np.int64]
+    gfirst: npt.NDArray[np.int64]
+    windows: list[tuple[int, int, int]]  # (file offset, first record, one past the last)
+    bad_frames: int
+    bytes_skipped: int
+    truncated: bool
+    end: int
+
+
+def _scan_windows(fw: FileWindows, progress: Progress | None) -> _Scan:
+    """Frame a whole tlog window by window (:func:`_mavdecode.scan_tlog_window`)."""
+    d = _dialect()
+    total = fw.total
+    if progress:
+        progress(0, total)
+    cap = max(1024, total // 48)
+    off = np.empty(cap, np.int64)
+    gid = np.empty(cap, np.int32)
+    gcap = 64
+    ghead = np.full(d.crc_extra.shape[0], -1, np.int32)
+    gmid = np.empty(gcap, np.int32)
+    gsrc = np.empty(gcap, np.int32)
+    gnext = np.empty(gcap, np.int32)
+    gcount = np.empty(gcap, np.int64)
+    gfirst = np.empty(gcap, np.int64)
+    stats = np.zeros(7, np.int64)
+    stats[5] = 1
+    windows: list[tuple[int, int, int]] = []
+    base = 0
+    k = 0
+    while True:
+        data = fw.read(base)
+        m = int(data.shape[0])
+        final = base + m >= total
+        limit = m if final else m - md.TLOG_TAIL
+        start = 0
+        k_win = k
+        while True:
+            k = md.scan_tlog_window(
+                data, start, limit, base, d.crc_extra, d.max_len, off, gid, k,
+                ghead, gmid, gsrc, gnext, gcount, gfirst, stats,
+            )  # fmt: skip
+            status = int(stats[3])
+            start = int(stats[4])
+            if status == md.FULL:
+                cap *= 2
+                off, gid = grow(off, k, cap), grow(gid, k, cap)
+            elif status == md.GROUPS_FULL:
+                ng = int(stats[6])
+                gcap *= 2
+                gmid, gsrc, gnext = (
+                    grow(gmid, ng, gcap),
+                    grow(gsrc, ng, gcap),
+                    grow(gnext, ng, gcap),
+                )
+                gcount, gfirst = grow(gcount, ng, gcap), grow(gfirst, ng, gcap)
+            else:
+                break
+        if k > k_win:
+            windows.append((base, k_win, k))
+        if status == md.END or final:
+            end = base + start
+            break
+        base += start
         if progress:
-            progress(0, total)
-        fr = scan(data)
-        if progress:
-            progress(total, total)
-        if fr.pos.size == 0:
-            raise LogFormatError(self.path, "no MAVLink frame with a good CRC found", 0)
-        damage = Damage(
-            bad_frames=fr.bad_frames, bytes_skipped=fr.bytes_skipped, truncated=fr.truncated
-        )
-        if fr.bad_frames:
-            damage.warn(f"{fr.bad_frames} frame(s) with a bad CRC or unknown message id skipped")
-        lead = int(_record_starts(data, fr)[0]) if fr.pos.size else 0
-        if lead > 0:
-            damage.warn(
-                f"the first {lead} byte(s) are not MAVLink records (console text?); skipped"
-            )
-        if fr.bytes_skipped > lead:
-            damage.warn(
-                f"{fr.bytes_skipped - lead} byte(s) of garbage skipped while resynchronising"
-            )
-        if fr.truncated:
-            damage.warn(f"the file ends inside a record at byte {fr.end} (truncated)")
-        odd = (fr.ts < _MIN_US) | (fr.ts >= _MAX_US)
-        if np.any(odd):
-            n_odd = int(np.count_nonzero(odd))
-            damage.warn(
-                f"{n_odd} record(s) with a timestamp outside 1970-2100; "
-                "given the previous record's time"
-            )
-            fr.ts = _fill_times(np.where(odd, -1, fr.ts))
-        meta = LogMeta(start_ns=int(fr.ts[0]) * 1000)
-        try:
-            result, undecoded = _decode(data, fr, topics, meta, damage)
-        except (ValueError, KeyError, IndexError, TypeError, OverflowError, MemoryError) as exc:
-            # a safety net: damaged input must never surface as a raw exception
-            raise LogFormatError(self.path, f"cannot decode frames: {exc!r}") from None
-        return ParsedLog(str(self.path), FORMAT, result, meta, damage, undecoded)
+            progress(base, total)
+    if progress:
+        progress(total, total)
+    ng = int(stats[6])
+    return _Scan(
+        off[:k],
+        gid[:k],
+        gmid[:ng],
+        gsrc[:ng],
+        gcount[:ng],
+        gfirst[:ng],
+        windows,
+        int(stats[0]),
+        int(stats[1]),
+        bool(stats[2]),
+        end,
+    )
+
+
+@dataclass
+class _Layout:
+    """Where the decode pass puts each group's rows: ops per group, buffer sizes."""
+
+    g_time: npt.NDArray[np.int64]
+    g_op0: npt.NDArray[np.int64]
+    g_op1: npt.NDArray[np.int64]
+    op_src: npt.NDArray[np.int64]
+    op_size: npt.NDArray[np.int64]
+    op_dst: npt.NDArray[np.int64]
+    op_buf: npt.NDArray[np.int8]
+    out_bytes: int
+    scratch_bytes: int
+    rows: int
+
+
+def _layout(
+    sc: _Scan, decode: dict[int, tuple[bool, bool]]
+) -> tuple[_Layout, dict[int, dict[str, tuple[int, int, np.dtype[Any]]]]]:
+    """Ops and buffer places for the groups to decode: group -> (columns too, whole rows).
+
+    Returns:
+        The layout, and by group, name (column, char field, or ``""`` for whole rows) to
+        (buffer, byte offset, dtype).
+    """
+    d = _dialect()
+    ng = int(sc.gmid.size)
+    g_time = np.full(ng, -1, np.int64)
+    g_op0 = np.zeros(ng, np.int64)
+    g_op1 = np.zeros(ng, np.int64)
+    src: list[int] = []
+    size: list[int] = []
+    dst: list[int] = []
+    buf: list[int] = []
+    ends = [0, 0]
+    rows = 0
+    places: dict[int, dict[str, tuple[int, int, np.dtype[Any]]]] = {}
+    for g, (columns, whole) in decode.items():
+        n = int(sc.gcount[g])
+        mdef = d.defs[int(sc.gmid[g])]
+        g_time[g] = rows
+        rows += n
+        g_op0[g] = len(src)
+        fields: list[tuple[str, int, int, np.dtype[Any], int]] = []
+        if columns:
+            fields += [(c, o, s, dt, 0) for c, o, s, dt in _column_fields(int(sc.gmid[g]))]
+            fields += [(c, o, s, dt, 1) for c, o, s, dt in _char_fields(int(sc.gmid[g]))]
+        if whole:
+            fields.append(("", 0, mdef.size, mdef.dtype, 1))
+        pl: dict[str, tuple[int, int, np.dtype[Any]]] = {}
+        for name, o, s, dt, b in fields:
+            at = ends[b]
+            ends[b] = at + (n * s + 7) // 8 * 8
+            src.append(o)
+            size.append(s)
+            dst.append(at)
+            buf.append(b)
+            pl[name] = (b, at, dt)
+        places[g] = pl
+        g_op1[g] = len(src)
+    lay = _Layout(
+        g_time,
+        g_op0,
+        g_op1,
+        np.array(src, np.int64),
+        np.array(size, np.int64),
+        np.array(dst, np.int64),
+        np.array(buf, np.int8),
+        ends[0],
+        ends[1],
+        rows,
+    )
+    return lay, places
+
+
+@cache
+def _column_fields(msgid: int) -> tuple[tuple[str, int, int, np.dtype[Any]], ...]:
+    """(column, payload offset, bytes, dtype) of each numeric column of a message."""
+    mdef = _dialect().defs[msgid]
+    out = []
+    for col, fname, i in mdef.columns:
+        fdt, foff = mdef.dtype.fields[fname][:2]  # type: ignore[index]
+        if i >= 0:
+            el = fdt.base
+            out.append((col, int(foff) + i * el.itemsize, el.itemsize, el))
+        else:
+            out.append((col, int(foff), fdt.itemsize, fdt))
+    return tuple(out)
+
+
+@cache
+def _char_fields(msgid: int) -> tuple[tuple[str, int, int, np.dtype[Any]], ...]:
+    """(field, payload offset, bytes, dtype) of each char field of a message."""
+    mdef = _dialect().defs[msgid]
+    out = []
+    for fname in mdef.chars:
+        fdt, foff = mdef.dtype.fields[fname][:2]  # type: ignore[index]
+        out.append((fname, int(foff), fdt.itemsize, fdt))
+    return tuple(out)
 
 
 def _decode(
-    data: npt.NDArray[np.uint8],
-    fr: _Frames,
+    path: Path,
+    fw: FileWindows,
+    sc: _Scan,
     wanted: Collection[str] | None,
-    meta: LogMeta,
     damage: Damage,
-) -> tuple[dict[str, Topic], dict[str, tuple[str, int]]]:
+) -> ParsedLog:
     d = _dialect()
-    key = fr.mid.astype(np.int64) << 16 | fr.src.astype(np.int64)
-    order = np.argsort(key, kind="stable")
-    skey = key[order]
-    uniq, starts, counts = np.unique(skey, return_index=True, return_counts=True)
-    groups: dict[int, list[tuple[int, npt.NDArray[np.int64]]]] = {}
-    for u, s, c in zip(uniq.tolist(), starts.tolist(), counts.tolist(), strict=True):
-        groups.setdefault(u >> 16, []).append((u & 0xFFFF, order[s : s + c]))
+    groups: dict[int, list[tuple[int, int]]] = {}
+    for g, (mid, src) in enumerate(zip(sc.gmid.tolist(), sc.gsrc.tolist(), strict=True)):
+        groups.setdefault(mid, []).append((src, g))
     wanted_set = set(wanted) if wanted is not None else None
-    named: list[tuple[int, str, int, npt.NDArray[np.int64]]] = []
+    named: list[tuple[int, str, int, int]] = []
     for msgid, srcs in groups.items():
         mdef = d.defs[msgid]
-        srcs.sort(key=lambda x: (-len(x[1]), x[0]))
-        for rank, (src, idx) in enumerate(srcs):
+        srcs.sort(key=lambda x: (-int(sc.gcount[x[1]]), x[0]))
+        for rank, (src, g) in enumerate(srcs):
             name = mdef.name if rank == 0 else f"{mdef.name}@{src >> 8}.{src & 0xFF}"
-            named.append((int(idx[0]), name, msgid, idx))
+            named.append((int(sc.gfirst[g]), name, msgid, g))
     named.sort()
+    decode: dict[int, tuple[bool, bool]] = {}
+    for _, name, msgid, g in named:
+        mname = d.defs[msgid].name
+        special = mname in ("PARAM_VALUE", "STATUSTEXT")
+        keep = wanted_set is None or name in wanted_set or mname in wanted_set
+        if keep or special:
+            decode[g] = (keep, special)
+    lay, places = _layout(sc, decode)
+    out = np.empty(lay.out_bytes // 8, np.float64).view(np.uint8)
+    scratch = np.empty(lay.scratch_bytes, np.uint8)
+    times = np.empty(lay.rows, np.int64)
+    g_row = np.zeros(sc.gmid.size, np.int64)
+    tstate = np.array([-1, 0, -1], np.int64)
+    for base, i0, i1 in sc.windows:
+        data = fw.read(base)
+        md.decode_tlog_window(
+            data, base, sc.off, sc.gid, i0, i1, lay.g_time, g_row, lay.g_op0, lay.g_op1,
+            lay.op_src, lay.op_size, lay.op_dst, lay.op_buf, out, scratch, times, tstate,
+            _MIN_US, _MAX_US,
+        )  # fmt: skip
+    n_odd = int(tstate[1])
+    first_us = int(tstate[2])
+    if n_odd:
+        damage.warn(
+            f"{n_odd} record(s) with a timestamp outside 1970-2100; "
+            "given the previous record's time"
+        )
+        if first_us < 0:
+            times[:] = 0
+        else:
+            times[times == md.NO_TIME] = first_us * 1000
+    meta = LogMeta(start_ns=max(first_us, 0) * 1000)
+    bufs = (out, scratch)
+
+    def view(g: int, key: str) -> np.ndarray:
+        b, at, dt = places[g][key]
+        n = int(sc.gcount[g])
+        return bufs[b][at : at + n * dt.itemsize].view(dt)
+
     result: dict[str, Topic] = {}
     undecoded: dict[str, tuple[str, int]] = {}
     texts: list[tuple[int, int, int, int, int, bytes]] = []
     params: list[tuple[int, bytes, float]] = []
-    for _, name, msgid, idx in named:
+    for _, name, msgid, g in named:
         mdef = d.defs[msgid]
-        special = mdef.name in ("PARAM_VALUE", "STATUSTEXT")
-        keep = wanted_set is None or name in wanted_set or mdef.name in wanted_set
-        if not keep and not special:
-            undecoded[name] = (mdef.name, int(idx.size))
+        n = int(sc.gcount[g])
+        if g not in decode:
+            undecoded[name] = (mdef.name, n)
             continue
-        rows = np.empty((idx.size, mdef.size), dtype=np.uint8)  # gather_rows zero-pads
-        mf.gather_rows(data, fr.pos[idx], fr.plen[idx].astype(np.int64), rows)
-        rec = rows.view(mdef.dtype).reshape(idx.size)
-        time_ns = fr.ts[idx] * 1000
-        if mdef.name == "PARAM_VALUE":
-            params.extend(
-                zip(
-                    idx.tolist(), rec["param_id"].tolist(), rec["param_value"].tolist(), strict=True
+        keep, special = decode[g]
+        t0 = int(lay.g_time[g])
+        time_ns = times[t0 : t0 + n]
+        if special:
+            rec = view(g, "")
+            idx = np.flatnonzero(sc.gid == g)
+            if mdef.name == "PARAM_VALUE":
+                params.extend(
+                    zip(
+                        idx.tolist(),
+                        rec["param_id"].tolist(),
+                        rec["param_value"].tolist(),
+                        strict=True,
+                    )
                 )
-            )
-        elif mdef.name == "STATUSTEXT":
-            for t, sev, txt, tid, seq, i in zip(
-                time_ns.tolist(),
-                rec["severity"].tolist(),
-                rec["text"].tolist(),
-                rec["id"].tolist(),
-                rec["chunk_seq"].tolist(),
-                idx.tolist(),
-                strict=True,
-            ):
-                texts.append((i, t, sev, tid, seq, txt))
+            else:
+                for t, sev, txt, tid, seq, i in zip(
+                    time_ns.tolist(),
+                    rec["severity"].tolist(),
+                    rec["text"].tolist(),
+                    rec["id"].tolist(),
+                    rec["chunk_seq"].tolist(),
+                    idx.tolist(),
+                    strict=True,
+                ):
+                    texts.append((i, t, sev, tid, seq, txt))
         if not keep:
-            undecoded[name] = (mdef.name, int(idx.size))
+            undecoded[name] = (mdef.name, n)
             continue
-        cols: dict[str, np.ndarray] = {}
-        for col, fname, i in mdef.columns:
-            cols[col] = np.ascontiguousarray(rec[fname] if i < 0 else rec[fname][:, i])
+        cols = {col: view(g, col) for col, *_ in _column_fields(msgid)}
         static: dict[str, object] = {}
         for fname in mdef.chars:
-            v = rec[fname]
+            v = view(g, fname)
             if v.size and bool(np.all(v == v[0])):
                 static[fname] = _decode_str(bytes(v[0]))
         topic = Topic(name, mdef.name, time_ns, cols, units=dict(mdef.units), static=static)
@@ -383,7 +610,7 @@ def _decode(
     for _, pid, val in params:  # in file order: the last value wins
         meta.params[_decode_str(pid)] = float(val)
     _texts(texts, meta)
-    return result, undecoded
+    return ParsedLog(str(path), FORMAT, result, meta, damage, undecoded)
 
 
 def _check_times(topic: Topic, damage: Damage, allow_duplicates: bool) -> Topic:
