@@ -4,7 +4,8 @@ A reader goes over its file twice in bounded windows (:class:`cubelog.parsers.ba
 so that neither the whole file nor a per-message-type copy of it is ever held in memory:
 
 1. a scan pass frames the records of each window (the same checks and resynchronisation as
-   :func:`cubelog.parsers._mavframe.scan_tlog` / ``scan_dataflash`` on the whole file) and keeps
+   :func:`cubelog.parsers._mavframe.scan_tlog` on the whole file, and for DataFlash the record
+   boundaries checked against the next header and FMT lengths as they are met) and keeps
    one small index entry per record (its file offset, and its group or type);
 2. once the number of records of each group is known, the columns are allocated, and a decode
    pass reads the same windows again and copies each record's fields straight into its columns.
@@ -314,8 +315,12 @@ def scan_dataflash_window(
     k0: int,
     stats: npt.NDArray[np.int64],
 ) -> int:
-    """Find the DataFlash records of one window, as
-    :func:`~cubelog.parsers._mavframe.scan_dataflash` does on a whole file.
+    """Find the DataFlash records of one window.
+
+    A record is ``A3 95 type`` plus ``lengths[type] - 3`` body bytes. The FMT record
+    (``fmt_type``) sets ``lengths[body[0]] = body[1]`` and bumps ``gens[body[0]]`` so the caller
+    can tell which definition a record belongs to. A record is only accepted when the next
+    record's header (or the end of the file) follows it; any other byte is skipped.
 
     Args:
         data: The window's bytes (``data[0]`` is file byte ``base``).

@@ -1,12 +1,11 @@
 """Compiled framing kernels shared by the MAVLink tlog and ArduPilot DataFlash modules.
 
-Everything here works on a whole file held as one ``uint8`` array and returns index arrays; the
-per-message-id decoding into columns happens in the format modules with numpy structured dtypes.
+Everything here works on bytes held as one ``uint8`` array. The readers frame and decode their
+files window by window with :mod:`cubelog.parsers._mavdecode`; :func:`scan_tlog` frames the
+first kilobytes of a file for format detection (and the tests).
 
 - :func:`scan_tlog`: records of an 8-byte big-endian µs timestamp plus a MAVLink v1/v2 frame,
   with magic, length, message id and x25 CRC (with CRC_EXTRA) checks and resynchronisation.
-- :func:`scan_dataflash`: DataFlash records ``A3 95 type body``, with the per-type length table
-  updated from FMT records as they are met, and resynchronisation.
 - :func:`gather_rows` / :func:`scatter_rows`: copy variable-position byte rows into (or out of)
   a dense matrix, for bulk decoding and bulk writing.
 - :func:`pack_tlog_v2`: write many tlog records of one message id at once (the tlog writer).
@@ -196,102 +195,6 @@ def scan_tlog(
         stats[1] += 1
         p += 1
     stats[3] = TLOG_END
-    stats[4] = p
-    stats[5] = 1 if synced else 0
-    return k
-
-
-@njit(cache=True)
-def scan_dataflash(
-    data: npt.NDArray[np.uint8],
-    start: int,
-    lengths: npt.NDArray[np.int32],
-    gens: npt.NDArray[np.int32],
-    fmt_type: int,
-    out_off: npt.NDArray[np.int64],
-    out_type: npt.NDArray[np.uint8],
-    out_gen: npt.NDArray[np.int32],
-    stats: npt.NDArray[np.int64],
-) -> int:
-    """Find DataFlash record boundaries.
-
-    A record is ``A3 95 type`` plus ``lengths[type] - 3`` body bytes. The FMT record
-    (``fmt_type``) sets ``lengths[body[0]] = body[1]`` and bumps ``gens[body[0]]`` so the caller
-    can tell which definition a record belongs to. A record is only accepted when the next
-    record's header (or the end of the file) follows it; any other byte is skipped.
-
-    Args:
-        data: The whole file.
-        start: Offset to start or resume at.
-        lengths: In/out, record length by type (-1 unknown).
-        gens: In/out, number of FMT records seen by type.
-        fmt_type: Type id of FMT (128).
-        out_off: Output, record offsets.
-        out_type: Output, record types.
-        out_gen: Output, the definition generation of each record's type (for FMT records:
-            the generation of the type it defines, or -1 when it defines nothing).
-        stats: In/out: [0, bytes_skipped, truncated, status, resume offset, synced].
-
-    Returns:
-        Number of records written.
-    """
-    n = data.shape[0]
-    cap = out_off.shape[0]
-    k = 0
-    p: Any = start
-    synced = stats[5] != 0
-    while p < n:
-        if k >= cap:
-            stats[3] = 1
-            stats[4] = p
-            stats[5] = 1 if synced else 0
-            return k
-        if data[p] == DF_HEAD1 and (p + 1 >= n or data[p + 1] == DF_HEAD2):
-            if p + 3 > n:
-                if synced:
-                    stats[2] = 1
-                    p = n
-                    break
-            else:
-                t = np.int64(data[p + 2])
-                ln = np.int64(lengths[t])
-                if ln >= 3:
-                    e = p + ln
-                    if e > n:
-                        if synced:
-                            stats[2] = 1
-                            p = n
-                            break
-                    else:
-                        ok = False
-                        if e == n:
-                            ok = True
-                        elif e + 1 < n:
-                            ok = data[e] == DF_HEAD1 and data[e + 1] == DF_HEAD2
-                        else:
-                            ok = data[e] == DF_HEAD1
-                        if ok:
-                            g: Any = gens[t]
-                            if t == fmt_type:
-                                g = -1
-                                if ln >= 5:
-                                    nt = np.int64(data[p + 3])
-                                    nl = np.int64(data[p + 4])
-                                    if nl >= 3:
-                                        lengths[nt] = nl
-                                        gens[nt] += 1
-                                        g = gens[nt]
-                            out_off[k] = p
-                            out_type[k] = t
-                            out_gen[k] = g
-                            k += 1
-                            p = e
-                            synced = True
-                            continue
-        synced = False
-        stats[1] += 1
-        p += 1
-    stats[3] = 0
     stats[4] = p
     stats[5] = 1 if synced else 0
     return k

@@ -8,13 +8,14 @@ Format
 
 Reading
     The file is read twice in bounded windows (:mod:`cubelog.parsers._mavdecode`), never held
-    whole in memory. A compiled scan (as :func:`cubelog.parsers._mavframe.scan_dataflash`)
-    finds every record boundary, updating its per-type length table from FMT records as it
-    meets them. A byte that does not start a known record that fits is skipped
-    (``damage.bytes_skipped``); after a skip a record is only accepted when the next record (or
-    the end of the file) follows it. A file that ends inside a record sets ``damage.truncated``.
-    With the columns allocated from the counts of each message, a compiled decode pass then
-    copies each record's fields straight into them. Values are not scaled,
+    whole in memory. A compiled scan
+    (:func:`cubelog.parsers._mavdecode.scan_dataflash_window`) finds every record boundary,
+    updating its per-type length table from FMT records as it meets them. A byte that does not
+    start a known record that fits is skipped (``damage.bytes_skipped``); after a skip a record
+    is only accepted when the next record (or the end of the file) follows it. A file that ends
+    inside a record sets ``damage.truncated``. With the columns allocated from the counts of
+    each message, a compiled decode pass then copies each record's fields straight into them.
+    Values are not scaled,
     except for the fixed-point format characters that define a scale themselves: ``c C e E``
     (× 0.01) and ``L`` (× 1e-7, degrees); those columns are float64. Units are the UNIT labels,
     prefixed by the MULT multiplier as pymavlink does (``µs``, ``mG``); columns scaled by their
@@ -572,19 +573,6 @@ def _decode(
             "time_base": "boot",
         }
     return ParsedLog(str(path), FORMAT, result, meta, damage, undecoded)
-
-
-def _fill_times(t: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
-    """Forward-fill -1 entries with the previous valid entry (leading ones with the first)."""
-    valid = t >= 0
-    if not np.any(valid):
-        return np.zeros_like(t)
-    pos = np.where(valid, np.arange(t.size), 0)
-    np.maximum.accumulate(pos, out=pos)
-    out = t[pos]
-    first = int(np.argmax(valid))
-    out[:first] = t[first]
-    return out
 
 
 def _gps_epoch(rec: np.ndarray, t_ns: npt.NDArray[np.int64]) -> tuple[int, str] | None:

@@ -233,19 +233,6 @@ def _record_ends(data: npt.NDArray[np.uint8], fr: _Frames) -> npt.NDArray[np.int
     return fr.pos + fr.plen.astype(np.int64) + 2 + np.where(signed, 13, 0)
 
 
-def _fill_times(t: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
-    """Replace -1 entries by the previous valid one (leading ones by the first valid one)."""
-    valid = t >= 0
-    if not np.any(valid):
-        return np.zeros_like(t)
-    pos = np.where(valid, np.arange(t.size), 0)
-    np.maximum.accumulate(pos, out=pos)
-    out = t[pos]
-    first = int(np.argmax(valid))
-    out[:first] = t[first]
-    return out
-
-
 def _decode_str(raw: bytes) -> str:
     return raw.split(b"\0", 1)[0].decode("utf-8", "replace")
 
