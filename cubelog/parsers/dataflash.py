@@ -498,6 +498,8 @@ def _decode(
             g_time, g_tsrc, g_tkind, g_tscale, g_row, g_op0, g_op1, *op_arrays,
             out.view(np.uint8), out, scratch, times, tstate, _MAX_TIME_US,
         )  # fmt: skip
+    # the record index is not needed any more: free it before the topics are built
+    sc.off, sc.types, sc.gens = np.empty(0, np.int64), np.empty(0, np.uint8), np.empty(0, np.int32)
     first_us = int(tstate[1])
     if first_us < 0:
         times[:] = 0

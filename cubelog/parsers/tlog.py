@@ -527,6 +527,9 @@ def _decode(
             lay.op_src, lay.op_size, lay.op_dst, lay.op_buf, out, scratch, times, tstate,
             _MIN_US, _MAX_US,
         )  # fmt: skip
+    # the record index is not needed any more: free it before the topics are built
+    record_idx = {g: np.flatnonzero(sc.gid == g) for g, (_, sp) in decode.items() if sp}
+    sc.off, sc.gid = np.empty(0, np.int64), np.empty(0, np.int32)
     n_odd = int(tstate[1])
     first_us = int(tstate[2])
     if n_odd:
@@ -561,7 +564,7 @@ def _decode(
         time_ns = times[t0 : t0 + n]
         if special:
             rec = view(g, "")
-            idx = np.flatnonzero(sc.gid == g)
+            idx = record_idx[g]
             if mdef.name == "PARAM_VALUE":
                 params.extend(
                     zip(
