@@ -60,6 +60,7 @@ def run(n_messages: int, workdir: Path, fmt: str = "tlog") -> dict[str, Any]:
 
     Returns:
         ``format``, ``messages``, ``cubelog_msgs_per_s`` (median of 3 reads),
+        ``cubelog_cpu_msgs_per_s`` (the same over the process's CPU time of those reads),
         ``library_msgs_per_s``, ``speedup``,
         ``array_bytes``, plus ``write_s``, ``file_bytes`` and, when pymavlink ran out of its
         time budget, ``library_messages_timed`` (the prefix it was timed on).
@@ -80,11 +81,14 @@ def run(n_messages: int, workdir: Path, fmt: str = "tlog") -> dict[str, Any]:
     module.write(path, topics)
     write_s = time.perf_counter() - t
     runs = []
+    cpu = []
     for _ in range(3):
         t = time.perf_counter()
+        c = time.process_time()
         with module.Reader(path) as r:
             log = r.read()
         runs.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
     ours_s = float(np.median(runs))
     n = sum(len(x) for x in log.topics.values())
     array_bytes = sum(int(c.nbytes) for x in log.topics.values() for c in x.columns.values())
@@ -132,6 +136,9 @@ def run(n_messages: int, workdir: Path, fmt: str = "tlog") -> dict[str, Any]:
         "write_msgs_per_s": round(n / write_s),
         "file_bytes": path.stat().st_size,
         "cubelog_runs_s": [round(x, 3) for x in runs],
+        # the process's CPU time of the same reads: less sensitive to a loaded machine
+        "cubelog_cpu_s": [round(x, 3) for x in cpu],
+        "cubelog_cpu_msgs_per_s": round(n / float(np.median(cpu))),
         "library": "pymavlink mavutil.mavlink_connection(path).recv_match()"
         if fmt == "tlog"
         else "pymavlink DFReader.DFReader_binary(path).recv_match()",

@@ -20,6 +20,7 @@ from cubelog import schema
 from cubelog.errors import LogFormatError
 from cubelog.parsers import dataflash, detect_format, read_log
 from cubelog.parsers.base import FileWindows, LogMeta
+from cubelog.parsers.dataflash_index import scan_windows
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 REAL = SHARED / "data" / "real" / "dataflash"
@@ -246,7 +247,7 @@ def test_write_roundtrip(tmp_path: Path) -> None:
     assert log.meta.start_ns == min(int(t.time_ns[0]) for t in topics) // 1000 * 1000
     # records are interleaved in time order in the file
     with FileWindows(p, dataflash.WINDOW) as fw:
-        offs = dataflash._scan_windows(fw, None).off
+        offs = scan_windows(fw, None).off
     assert offs.size == sum(len(x) for x in log.topics.values())
 
 

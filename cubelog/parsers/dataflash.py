@@ -48,7 +48,6 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Callable, Collection, Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -57,7 +56,6 @@ import numpy.typing as npt
 
 from cubelog.errors import LogFormatError
 from cubelog.parsers import _mavdecode as md
-from cubelog.parsers import _mavframe as mf
 from cubelog.parsers.base import (
     Damage,
     FileWindows,
@@ -66,7 +64,6 @@ from cubelog.parsers.base import (
     Progress,
     WindowReader,
     check_times,
-    grow,
 )
 from cubelog.parsers.dataflash_format import BOOT_LEAD_US as BOOT_LEAD_US
 from cubelog.parsers.dataflash_format import FMT_LEN as FMT_LEN
@@ -74,6 +71,8 @@ from cubelog.parsers.dataflash_format import FMT_STRUCT as FMT_STRUCT
 from cubelog.parsers.dataflash_format import FMT_TYPE as FMT_TYPE
 from cubelog.parsers.dataflash_format import FORMAT_CHARS as FORMAT_CHARS
 from cubelog.parsers.dataflash_format import HEADER as HEADER
+from cubelog.parsers.dataflash_format import _Fmt, _Plan, _zstr
+from cubelog.parsers.dataflash_index import Group, Ops, Scan, fmt_defs, plan_ops, scan_windows
 from cubelog.parsers.dataflash_write import _HEAD_FORMATS as _HEAD_FORMATS
 from cubelog.parsers.dataflash_write import _UNIT_IDS as _UNIT_IDS
 from cubelog.parsers.dataflash_write import MESSAGES as MESSAGES
@@ -110,26 +109,6 @@ def detect(path: Path, head: bytes) -> bool:
     return len(head) >= 5 and head[:3] == b"\xa3\x95\x80" and head[4] >= 5
 
 
-@dataclass(frozen=True)
-class _Fmt:
-    type: int
-    length: int
-    name: str
-    format: str
-    columns: tuple[str, ...]
-
-
-@dataclass(frozen=True)
-class _Plan:
-    dtype: np.dtype[Any]
-    time_field: str | None
-    time_scale: int  # µs per unit of the time column
-
-
-def _zstr(raw: bytes) -> str:
-    return raw.split(b"\0", 1)[0].decode("utf-8", "replace")
-
-
 def _plan(f: _Fmt) -> _Plan | str:
     """The structured dtype of a format, or why it cannot be decoded."""
     if len(f.columns) != len(f.format):
@@ -155,95 +134,6 @@ def _plan(f: _Fmt) -> _Plan | str:
     elif f.columns and f.columns[0] == "TimeMS" and f.format[0] in "QqIi":
         time_field, scale = "TimeMS", 1000
     return _Plan(dtype, time_field, scale)
-
-
-@dataclass
-class _Scan:
-    """The records of a DataFlash log: file offset, type and definition generation of each,
-    the FMT rows (and the generation each defines), the number of FMT records by type, and
-    the windows the records were found in."""
-
-    off: npt.NDArray[np.int64]
-    types: npt.NDArray[np.uint8]
-    gens: npt.NDArray[np.int32]
-    fmt_rows: npt.NDArray[np.uint8]
-    fmt_gens: npt.NDArray[np.int32]
-    type_gens: npt.NDArray[np.int32]
-    windows: list[tuple[int, int, int]]  # (file offset, first record, one past the last)
-    bytes_skipped: int
-    truncated: bool
-    end: int
-
-
-def _scan_windows(fw: FileWindows, progress: Progress | None) -> _Scan:
-    """Find every record window by window (:func:`_mavdecode.scan_dataflash_window`)."""
-    total = fw.total
-    if progress:
-        progress(0, total)
-    lengths = np.full(256, -1, np.int32)
-    lengths[FMT_TYPE] = FMT_LEN
-    gens = np.zeros(256, np.int32)
-    stats = np.zeros(6, np.int64)
-    stats[5] = 1
-    cap = max(1024, total // 48 + 16)
-    off = np.empty(cap, np.int64)
-    types = np.empty(cap, np.uint8)
-    gen = np.empty(cap, np.int32)
-    fmt_rows: list[npt.NDArray[np.uint8]] = []
-    fmt_gens: list[npt.NDArray[np.int32]] = []
-    windows: list[tuple[int, int, int]] = []
-    base = 0
-    k = 0
-    while True:
-        data = fw.read(base)
-        m = int(data.shape[0])
-        final = base + m >= total
-        limit = m if final else m - md.DF_TAIL
-        start = 0
-        k_win = k
-        while True:
-            k = md.scan_dataflash_window(
-                data, start, limit, base, lengths, gens, FMT_TYPE, off, types, gen, k, stats
-            )
-            start = int(stats[4])
-            if int(stats[3]) != md.FULL:
-                break
-            cap *= 2
-            off, types, gen = grow(off, k, cap), grow(types, k, cap), grow(gen, k, cap)
-        if k > k_win:
-            windows.append((base, k_win, k))
-            fi = k_win + np.flatnonzero(types[k_win:k] == FMT_TYPE)
-            if fi.size:
-                fmt_rows.append(_rows(data, off[fi] - base, FMT_LEN))
-                fmt_gens.append(gen[fi])
-        if int(stats[3]) == md.END or final:
-            end = base + start
-            break
-        base += start
-        if progress:
-            progress(base, total)
-    if progress:
-        progress(total, total)
-    return _Scan(
-        off[:k],
-        types[:k],
-        gen[:k],
-        np.concatenate(fmt_rows) if fmt_rows else np.zeros((0, FMT_LEN), np.uint8),
-        np.concatenate(fmt_gens) if fmt_gens else np.zeros(0, np.int32),
-        gens,
-        windows,
-        int(stats[1]),
-        bool(stats[2]),
-        end,
-    )
-
-
-def _rows(data: npt.NDArray[np.uint8], offs: npt.NDArray[np.int64], width: int) -> np.ndarray:
-    """Rows of ``width`` bytes at ``offs``, zero-padded where they would run past the end."""
-    out = np.empty((offs.size, width), dtype=np.uint8)
-    lens = np.minimum(np.int64(width), np.int64(data.size) - offs)
-    mf.gather_rows(data, offs, np.maximum(lens, 0), out)
-    return out
 
 
 def _leap_seconds(week: int) -> int:
@@ -284,7 +174,7 @@ class Reader(WindowReader):
         if self._size is None:
             self.open()
         with FileWindows(self.path, WINDOW) as fw:
-            sc = _scan_windows(fw, progress)
+            sc = scan_windows(fw, progress)
             if sc.fmt_gens.size == 0:
                 raise LogFormatError(self.path, "no FMT record found, not a DataFlash log", 0)
             damage = Damage(bytes_skipped=sc.bytes_skipped, truncated=sc.truncated)
@@ -312,97 +202,20 @@ class Reader(WindowReader):
                 raise LogFormatError(self.path, f"cannot decode records: {exc!r}") from None
 
 
-def _fmt_defs(sc: _Scan) -> dict[tuple[int, int], _Fmt]:
-    """FMT definitions by (defined type, generation), as the scan kernel numbered them."""
-    defs: dict[tuple[int, int], _Fmt] = {}
-    for raw, g in zip(sc.fmt_rows, sc.fmt_gens.tolist(), strict=True):
-        if g < 0:
-            continue
-        ftype, flen, name, fmt, cols = FMT_STRUCT.unpack(raw[3:].tobytes())
-        columns = tuple(_zstr(cols).split(",")) if _zstr(cols) else ()
-        defs[(ftype, g)] = _Fmt(ftype, flen, _zstr(name), _zstr(fmt), columns)
-    return defs
-
-
 # messages whose records fill the metadata (or give the clock): decoded even when not wanted
 _META_NAMES = frozenset({"PARM", "MSG", "CMTA", "UNIT", "MULT", "FMTU", "CTIM"})
 # the kinds of time field (``decode_dataflash_window``'s ``g_tkind``) and of scaled integers
 _TIME_KINDS = {"Q": 1, "q": 1, "I": 2, "i": 3}
-_SCALED_KINDS = {"<i2": 1, "<u2": 2, "<i4": 3, "<u4": 4}
-
-
-@dataclass
-class _Group:
-    """One message (name, format, columns, length) and where its decoded rows go."""
-
-    tname: str
-    name: str
-    first: int
-    count: int
-    fmt: _Fmt
-    plan: _Plan
-    gid: int
-    places: dict[str, tuple[int, int, np.dtype[Any]]] = field(default_factory=dict)
-    time_at: int = -1
-
-
-class _Ops:
-    """The copies of the decode pass (see :mod:`cubelog.parsers._mavdecode`)."""
-
-    def __init__(self) -> None:
-        self.src: list[int] = []
-        self.size: list[int] = []
-        self.dst: list[int] = []
-        self.buf: list[int] = []
-        self.kind: list[int] = []
-        self.scale: list[float] = []
-        self.ends = [0, 0]
-
-    def add(self, src: int, size: int, n: int, buf: int, kind: int = 0, scale: float = 0.0) -> int:
-        """One column of ``n`` rows of ``size`` bytes; returns its byte offset in its buffer."""
-        at = self.ends[buf]
-        self.ends[buf] = at + (n * size + 7) // 8 * 8
-        self.src.append(src)
-        self.size.append(size)
-        self.dst.append(at // 8 if kind else at)
-        self.buf.append(buf)
-        self.kind.append(kind)
-        self.scale.append(scale)
-        return at
-
-
-def _plan_ops(grp: _Group, columns: bool, whole: bool, ops: _Ops) -> None:
-    """The ops of one group: its columns (and char fields) and/or its whole rows."""
-    n = grp.count
-    fields: Mapping[str, Any] = grp.plan.dtype.fields or {}
-    if columns:
-        for ch, col in zip(grp.fmt.format, grp.fmt.columns, strict=True):
-            dt, count, scale = FORMAT_CHARS[ch]
-            fdt, foff = fields[col][:2]
-            if dt.startswith("S"):
-                grp.places[col] = (1, ops.add(int(foff), fdt.itemsize, n, 1), fdt)
-            elif count > 1:
-                el = fdt.base
-                for i in range(count):
-                    at = ops.add(int(foff) + i * el.itemsize, el.itemsize, n, 0)
-                    grp.places[f"{col}[{i}]"] = (0, at, el)
-            elif scale is not None:
-                at = ops.add(int(foff), 8, n, 0, _SCALED_KINDS[dt], scale)
-                grp.places[col] = (0, at, np.dtype(np.float64))
-            else:
-                grp.places[col] = (0, ops.add(int(foff), fdt.itemsize, n, 0), fdt)
-    if whole:
-        grp.places[""] = (1, ops.add(0, grp.fmt.length, n, 1), grp.plan.dtype)
 
 
 def _decode(
     path: Path,
     fw: FileWindows,
-    sc: _Scan,
+    sc: Scan,
     wanted: Collection[str] | None,
     damage: Damage,
 ) -> ParsedLog:
-    defs = _fmt_defs(sc)
+    defs = fmt_defs(sc)
     # FMT records are all decoded with the standard FMT layout (generation 0)
     defs[(FMT_TYPE, 0)] = _Fmt(
         FMT_TYPE, FMT_LEN, "FMT", "BBnNZ", ("Type", "Length", "Name", "Format", "Columns")
@@ -430,7 +243,7 @@ def _decode(
         groups.setdefault(k, []).append(key)
         type_of[k] = t
     key_group = np.full(n_keys, -1, np.int64)
-    decoded: list[_Group] = []
+    decoded: list[Group] = []
     used_names: dict[str, int] = {}
     untimed: set[str] = set()
     for k, keys in groups.items():
@@ -450,9 +263,9 @@ def _decode(
         if n_same:
             damage.warn(f"{name}: redefined with another format; later records named {tname}")
         key_group[keys] = len(decoded)
-        decoded.append(_Group(tname, name, int(first[keys].min()), n, f, plan, len(decoded)))
+        decoded.append(Group(tname, name, int(first[keys].min()), n, f, plan, len(decoded)))
     wanted_set = set(wanted) if wanted is not None else None
-    ops = _Ops()
+    ops = Ops()
     ng = len(decoded)
     g_time = np.full(ng, -1, np.int64)
     g_tsrc = np.zeros(ng, np.int64)
@@ -476,7 +289,7 @@ def _decode(
         g_time[grp.gid] = rows
         rows += grp.count
         g_op0[grp.gid] = len(ops.src)
-        _plan_ops(grp, want, whole, ops)
+        plan_ops(grp, want, whole, ops)
         g_op1[grp.gid] = len(ops.src)
     out = np.empty(ops.ends[0] // 8, np.float64)
     scratch = np.empty(ops.ends[1], np.uint8)
@@ -508,7 +321,7 @@ def _decode(
     times *= 1000
     bufs = (out.view(np.uint8), scratch)
 
-    def view(grp: _Group, key: str) -> np.ndarray:
+    def view(grp: Group, key: str) -> np.ndarray:
         b, at, dt = grp.places[key]
         return bufs[b][at : at + grp.count * dt.itemsize].view(dt)
 
@@ -648,9 +461,9 @@ def _units(decoded: list[tuple[str, np.ndarray | None, _Fmt]]) -> dict[int, dict
 
 
 def _topic(
-    grp: _Group,
+    grp: Group,
     t_ns: npt.NDArray[np.int64],
-    view: Callable[[_Group, str], np.ndarray],
+    view: Callable[[Group, str], np.ndarray],
     units: dict[int, dict[str, str]],
 ) -> Topic:
     """The topic of a decoded group, from its columns (char fields become ``static`` when

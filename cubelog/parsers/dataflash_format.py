@@ -1,12 +1,17 @@
 """ArduPilot DataFlash (``.bin``) format constants shared by the reader and the writer.
 
-The record header, the FMT record layout, the boot lead time of written logs and the format
-characters with their numpy dtypes, counts and scales (see :mod:`cubelog.parsers.dataflash`).
+The record header, the FMT record layout, the boot lead time of written logs, the format
+characters with their numpy dtypes, counts and scales, and the records of one FMT definition and
+its decoding plan (see :mod:`cubelog.parsers.dataflash`).
 """
 
 from __future__ import annotations
 
 import struct
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
 
 HEADER = b"\xa3\x95"
 FMT_TYPE = 128
@@ -38,3 +43,23 @@ FORMAT_CHARS: dict[str, tuple[str, int, float | None]] = {
     "q": ("<i8", 1, None),
     "Q": ("<u8", 1, None),
 }
+
+
+@dataclass(frozen=True)
+class _Fmt:
+    type: int
+    length: int
+    name: str
+    format: str
+    columns: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class _Plan:
+    dtype: np.dtype[Any]
+    time_field: str | None
+    time_scale: int  # µs per unit of the time column
+
+
+def _zstr(raw: bytes) -> str:
+    return raw.split(b"\0", 1)[0].decode("utf-8", "replace")

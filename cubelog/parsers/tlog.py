@@ -37,9 +37,7 @@ from __future__ import annotations
 
 from collections.abc import Collection
 from dataclasses import dataclass
-from functools import cache
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -55,10 +53,10 @@ from cubelog.parsers.base import (
     Progress,
     WindowReader,
     check_times,
-    grow,
 )
 from cubelog.parsers.tlog_dialect import META_PREFIX, _dialect
 from cubelog.parsers.tlog_dialect import _mavlink as _mavlink
+from cubelog.parsers.tlog_index import Scan, column_fields, layout, scan_windows
 from cubelog.parsers.tlog_write import ACTUATOR_BLOCKS as ACTUATOR_BLOCKS
 from cubelog.parsers.tlog_write import COMPID as COMPID
 from cubelog.parsers.tlog_write import DEBUG_ARRAYS as DEBUG_ARRAYS
@@ -265,7 +263,7 @@ class Reader(WindowReader):
         if self._size is None:
             self.open()
         with FileWindows(self.path, WINDOW) as fw:
-            sc = _scan_windows(fw, progress)
+            sc = scan_windows(fw, progress)
             if sc.off.size == 0:
                 raise LogFormatError(self.path, "no MAVLink frame with a good CRC found", 0)
             damage = Damage(
@@ -293,204 +291,10 @@ class Reader(WindowReader):
                 raise LogFormatError(self.path, f"cannot decode frames: {exc!r}") from None
 
 
-@dataclass
-class _Scan:
-    """The good records of a tlog: file offset and group of each, the groups (message id,
-    source, count, first record) and the windows they were framed in."""
-
-    off: npt.NDArray[np.int64]
-    gid: npt.NDArray[np.int32]
-    gmid: npt.NDArray[np.int32]
-    gsrc: npt.NDArray[np.int32]
-    gcount: npt.NDArray[np.int64]
-    gfirst: npt.NDArray[np.int64]
-    windows: list[tuple[int, int, int]]  # (file offset, first record, one past the last)
-    bad_frames: int
-    bytes_skipped: int
-    truncated: bool
-    end: int
-
-
-def _scan_windows(fw: FileWindows, progress: Progress | None) -> _Scan:
-    """Frame a whole tlog window by window (:func:`_mavdecode.scan_tlog_window`)."""
-    d = _dialect()
-    total = fw.total
-    if progress:
-        progress(0, total)
-    cap = max(1024, total // 48)
-    off = np.empty(cap, np.int64)
-    gid = np.empty(cap, np.int32)
-    gcap = 64
-    ghead = np.full(d.crc_extra.shape[0], -1, np.int32)
-    gmid = np.empty(gcap, np.int32)
-    gsrc = np.empty(gcap, np.int32)
-    gnext = np.empty(gcap, np.int32)
-    gcount = np.empty(gcap, np.int64)
-    gfirst = np.empty(gcap, np.int64)
-    stats = np.zeros(7, np.int64)
-    stats[5] = 1
-    windows: list[tuple[int, int, int]] = []
-    base = 0
-    k = 0
-    while True:
-        data = fw.read(base)
-        m = int(data.shape[0])
-        final = base + m >= total
-        limit = m if final else m - md.TLOG_TAIL
-        start = 0
-        k_win = k
-        while True:
-            k = md.scan_tlog_window(
-                data, start, limit, base, d.crc_extra, d.max_len, off, gid, k,
-                ghead, gmid, gsrc, gnext, gcount, gfirst, stats,
-            )  # fmt: skip
-            status = int(stats[3])
-            start = int(stats[4])
-            if status == md.FULL:
-                cap *= 2
-                off, gid = grow(off, k, cap), grow(gid, k, cap)
-            elif status == md.GROUPS_FULL:
-                ng = int(stats[6])
-                gcap *= 2
-                gmid, gsrc, gnext = (
-                    grow(gmid, ng, gcap),
-                    grow(gsrc, ng, gcap),
-                    grow(gnext, ng, gcap),
-                )
-                gcount, gfirst = grow(gcount, ng, gcap), grow(gfirst, ng, gcap)
-            else:
-                break
-        if k > k_win:
-            windows.append((base, k_win, k))
-        if status == md.END or final:
-            end = base + start
-            break
-        base += start
-        if progress:
-            progress(base, total)
-    if progress:
-        progress(total, total)
-    ng = int(stats[6])
-    return _Scan(
-        off[:k],
-        gid[:k],
-        gmid[:ng],
-        gsrc[:ng],
-        gcount[:ng],
-        gfirst[:ng],
-        windows,
-        int(stats[0]),
-        int(stats[1]),
-        bool(stats[2]),
-        end,
-    )
-
-
-@dataclass
-class _Layout:
-    """Where the decode pass puts each group's rows: ops per group, buffer sizes."""
-
-    g_time: npt.NDArray[np.int64]
-    g_op0: npt.NDArray[np.int64]
-    g_op1: npt.NDArray[np.int64]
-    op_src: npt.NDArray[np.int64]
-    op_size: npt.NDArray[np.int64]
-    op_dst: npt.NDArray[np.int64]
-    op_buf: npt.NDArray[np.int8]
-    out_bytes: int
-    scratch_bytes: int
-    rows: int
-
-
-def _layout(
-    sc: _Scan, decode: dict[int, tuple[bool, bool]]
-) -> tuple[_Layout, dict[int, dict[str, tuple[int, int, np.dtype[Any]]]]]:
-    """Ops and buffer places for the groups to decode: group -> (columns too, whole rows).
-
-    Returns:
-        The layout, and by group, name (column, char field, or ``""`` for whole rows) to
-        (buffer, byte offset, dtype).
-    """
-    d = _dialect()
-    ng = int(sc.gmid.size)
-    g_time = np.full(ng, -1, np.int64)
-    g_op0 = np.zeros(ng, np.int64)
-    g_op1 = np.zeros(ng, np.int64)
-    src: list[int] = []
-    size: list[int] = []
-    dst: list[int] = []
-    buf: list[int] = []
-    ends = [0, 0]
-    rows = 0
-    places: dict[int, dict[str, tuple[int, int, np.dtype[Any]]]] = {}
-    for g, (columns, whole) in decode.items():
-        n = int(sc.gcount[g])
-        mdef = d.defs[int(sc.gmid[g])]
-        g_time[g] = rows
-        rows += n
-        g_op0[g] = len(src)
-        fields: list[tuple[str, int, int, np.dtype[Any], int]] = []
-        if columns:
-            fields += [(c, o, s, dt, 0) for c, o, s, dt in _column_fields(int(sc.gmid[g]))]
-            fields += [(c, o, s, dt, 1) for c, o, s, dt in _char_fields(int(sc.gmid[g]))]
-        if whole:
-            fields.append(("", 0, mdef.size, mdef.dtype, 1))
-        pl: dict[str, tuple[int, int, np.dtype[Any]]] = {}
-        for name, o, s, dt, b in fields:
-            at = ends[b]
-            ends[b] = at + (n * s + 7) // 8 * 8
-            src.append(o)
-            size.append(s)
-            dst.append(at)
-            buf.append(b)
-            pl[name] = (b, at, dt)
-        places[g] = pl
-        g_op1[g] = len(src)
-    lay = _Layout(
-        g_time,
-        g_op0,
-        g_op1,
-        np.array(src, np.int64),
-        np.array(size, np.int64),
-        np.array(dst, np.int64),
-        np.array(buf, np.int8),
-        ends[0],
-        ends[1],
-        rows,
-    )
-    return lay, places
-
-
-@cache
-def _column_fields(msgid: int) -> tuple[tuple[str, int, int, np.dtype[Any]], ...]:
-    """(column, payload offset, bytes, dtype) of each numeric column of a message."""
-    mdef = _dialect().defs[msgid]
-    out = []
-    for col, fname, i in mdef.columns:
-        fdt, foff = mdef.dtype.fields[fname][:2]  # type: ignore[index]
-        if i >= 0:
-            el = fdt.base
-            out.append((col, int(foff) + i * el.itemsize, el.itemsize, el))
-        else:
-            out.append((col, int(foff), fdt.itemsize, fdt))
-    return tuple(out)
-
-
-@cache
-def _char_fields(msgid: int) -> tuple[tuple[str, int, int, np.dtype[Any]], ...]:
-    """(field, payload offset, bytes, dtype) of each char field of a message."""
-    mdef = _dialect().defs[msgid]
-    out = []
-    for fname in mdef.chars:
-        fdt, foff = mdef.dtype.fields[fname][:2]  # type: ignore[index]
-        out.append((fname, int(foff), fdt.itemsize, fdt))
-    return tuple(out)
-
-
 def _decode(
     path: Path,
     fw: FileWindows,
-    sc: _Scan,
+    sc: Scan,
     wanted: Collection[str] | None,
     damage: Damage,
 ) -> ParsedLog:
@@ -514,7 +318,7 @@ def _decode(
         keep = wanted_set is None or name in wanted_set or mname in wanted_set
         if keep or special:
             decode[g] = (keep, special)
-    lay, places = _layout(sc, decode)
+    lay, places = layout(sc, decode)
     out = np.empty(lay.out_bytes // 8, np.float64).view(np.uint8)
     scratch = np.empty(lay.scratch_bytes, np.uint8)
     times = np.empty(lay.rows, np.int64)
@@ -588,7 +392,7 @@ def _decode(
         if not keep:
             undecoded[name] = (mdef.name, n)
             continue
-        cols = {col: view(g, col) for col, *_ in _column_fields(msgid)}
+        cols = {col: view(g, col) for col, *_ in column_fields(msgid)}
         static: dict[str, object] = {}
         for fname in mdef.chars:
             v = view(g, fname)
