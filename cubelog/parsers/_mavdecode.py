@@ -3,9 +3,9 @@
 A reader goes over its file twice in bounded windows (:class:`cubelog.parsers.base.FileWindows`),
 so that neither the whole file nor a per-message-type copy of it is ever held in memory:
 
-1. a scan pass frames the records of each window (the same checks and resynchronisation as
-   :func:`cubelog.parsers._mavframe.scan_tlog` on the whole file, and for DataFlash the record
-   boundaries checked against the next header and FMT lengths as they are met) and keeps
+1. a scan pass frames the records of each window (for a tlog: magic, length, message id and x25
+   CRC with CRC_EXTRA, and resynchronisation; for DataFlash: the record boundaries checked
+   against the next header, with the FMT lengths as they are met) and keeps
    one small index entry per record (its file offset, and its group or type);
 2. once the number of records of each group is known, the columns are allocated, and a decode
    pass reads the same windows again and copies each record's fields straight into its columns.
@@ -65,7 +65,14 @@ def scan_tlog_window(
     gfirst: npt.NDArray[np.int64],
     stats: npt.NDArray[np.int64],
 ) -> int:
-    """Frame the tlog records of one window, as :func:`~cubelog.parsers._mavframe.scan_tlog`.
+    """Frame the tlog records of one window.
+
+    A record is an 8-byte big-endian µs timestamp and a MAVLink v1/v2 frame. A frame is good
+    when its magic, length (at most the message's full payload), known message id and x25 CRC
+    with CRC_EXTRA check. A structurally complete frame with a bad CRC or an unknown id that the
+    next record's magic follows is counted in ``stats[0]`` and passed over; any other byte that
+    does not start a good record is skipped (``stats[1]``); a record cut by the end of the file
+    after a good one sets ``stats[2]``.
 
     Args:
         data: The window's bytes (``data[0]`` is file byte ``base``).

@@ -1,11 +1,9 @@
 """Compiled framing kernels shared by the MAVLink tlog and ArduPilot DataFlash modules.
 
 Everything here works on bytes held as one ``uint8`` array. The readers frame and decode their
-files window by window with :mod:`cubelog.parsers._mavdecode`; :func:`scan_tlog` frames the
-first kilobytes of a file for format detection (and the tests).
+files window by window with :mod:`cubelog.parsers._mavdecode`, which uses the frame helpers
+here (:func:`_frame_shape`, :func:`_x25`).
 
-- :func:`scan_tlog`: records of an 8-byte big-endian µs timestamp plus a MAVLink v1/v2 frame,
-  with magic, length, message id and x25 CRC (with CRC_EXTRA) checks and resynchronisation.
 - :func:`gather_rows` / :func:`scatter_rows`: copy variable-position byte rows into (or out of)
   a dense matrix, for bulk decoding and bulk writing.
 - :func:`pack_tlog_v2`: write many tlog records of one message id at once (the tlog writer).
@@ -23,10 +21,6 @@ MAGIC_V1 = 0xFE
 MAGIC_V2 = 0xFD
 DF_HEAD1 = 0xA3
 DF_HEAD2 = 0x95
-
-# tlog scan status codes (``stats[3]``)
-TLOG_END = 0
-TLOG_FULL = 1
 
 
 @njit(cache=True, inline="always")
@@ -90,114 +84,6 @@ def _frame_shape(data: npt.NDArray[np.uint8], q: int, n: int) -> tuple[Any, Any,
             return 1, flen, mid, 6
         return 2, flen, mid, 6
     return 0, 0, 0, 0
-
-
-@njit(cache=True)
-def _frame_good(
-    data: npt.NDArray[np.uint8],
-    q: int,
-    flen: Any,
-    mid: Any,
-    hlen: Any,
-    crc_extra: npt.NDArray[np.int16],
-    max_len: npt.NDArray[np.int16],
-) -> bool:
-    if mid >= crc_extra.shape[0] or crc_extra[mid] < 0:
-        return False
-    plen = np.int64(data[q + 1])
-    if plen > max_len[mid]:
-        return False
-    end = q + hlen + plen
-    crc = _x25(data, q + 1, end, np.int64(crc_extra[mid]))
-    got = np.int64(data[end]) | (np.int64(data[end + 1]) << 8)
-    return crc == got
-
-
-@njit(cache=True)
-def scan_tlog(
-    data: npt.NDArray[np.uint8],
-    start: int,
-    crc_extra: npt.NDArray[np.int16],
-    max_len: npt.NDArray[np.int16],
-    out_pos: npt.NDArray[np.int64],
-    out_plen: npt.NDArray[np.int16],
-    out_id: npt.NDArray[np.int32],
-    out_src: npt.NDArray[np.int32],
-    out_ts: npt.NDArray[np.int64],
-    stats: npt.NDArray[np.int64],
-) -> int:
-    """Frame a tlog: find every record with a good frame.
-
-    Args:
-        data: The whole file.
-        start: Byte offset to start at (0, or the resume offset after a full output buffer).
-        crc_extra: CRC_EXTRA by message id, -1 for unknown ids.
-        max_len: Full payload length by message id.
-        out_pos: Output, payload start offset of each good frame.
-        out_plen: Output, payload length on the wire.
-        out_id: Output, message id.
-        out_src: Output, ``sysid << 8 | compid``.
-        out_ts: Output, the record timestamp (µs).
-        stats: In/out: [bad_frames, bytes_skipped, truncated, status, resume offset, synced].
-
-    Returns:
-        Number of frames written to the outputs.
-    """
-    n = data.shape[0]
-    cap = out_pos.shape[0]
-    k = 0
-    p: Any = start
-    synced = stats[5] != 0
-    while p < n:
-        if k >= cap:
-            stats[3] = TLOG_FULL
-            stats[4] = p
-            stats[5] = 1 if synced else 0
-            return k
-        if p + 8 >= n:
-            if synced:
-                stats[2] = 1
-            else:
-                stats[1] += n - p
-            p = n
-            break
-        st, flen, mid, hlen = _frame_shape(data, p + 8, n)
-        if st == 1:
-            if synced:
-                stats[2] = 1
-                p = n
-                break
-        elif st == 2:
-            q = p + 8
-            if _frame_good(data, q, flen, mid, hlen, crc_extra, max_len):
-                ts = np.int64(0)
-                for i in range(8):
-                    ts = (ts << 8) | np.int64(data[p + i])
-                out_pos[k] = q + hlen
-                out_plen[k] = data[q + 1]
-                out_id[k] = mid
-                if hlen == 10:
-                    out_src[k] = (np.int64(data[q + 5]) << 8) | np.int64(data[q + 6])
-                else:
-                    out_src[k] = (np.int64(data[q + 3]) << 8) | np.int64(data[q + 4])
-                out_ts[k] = ts
-                k += 1
-                p = q + flen
-                synced = True
-                continue
-            if synced:
-                e = q + flen
-                if e == n or (e + 8 < n and (data[e + 8] == MAGIC_V1 or data[e + 8] == MAGIC_V2)):
-                    stats[0] += 1
-                    p = e
-                    continue
-        synced = False
-        stats[1] += 1
-        p += 1
-    stats[3] = TLOG_END
-    stats[4] = p
-    stats[5] = 1 if synced else 0
-    return k
 
 
 @njit(cache=True)

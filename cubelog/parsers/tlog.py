@@ -8,12 +8,12 @@ Format
 
 Reading
     The file is read twice in bounded windows (:mod:`cubelog.parsers._mavdecode`), never held
-    whole in memory. A compiled scan frames every record with the checks of
-    :func:`cubelog.parsers._mavframe.scan_tlog`: magic, length, message id and the x25 CRC with
-    CRC_EXTRA. A structurally complete frame with a bad CRC or an unknown id, followed by the
-    next record, is skipped and counted in ``damage.bad_frames``; anything else that is not a
-    good record (garbage, a cut) is passed over byte by byte until the next good frame, counted
-    in ``damage.bytes_skipped``; a file that ends inside a record sets ``damage.truncated``.
+    whole in memory. A compiled scan (:func:`cubelog.parsers._mavdecode.scan_tlog_window`)
+    frames every record: it checks magic, length, message id and the x25 CRC with CRC_EXTRA. A
+    structurally complete frame with a bad CRC or an unknown id, followed by the next record, is
+    skipped and counted in ``damage.bad_frames``; anything else that is not a good record
+    (garbage, a cut) is passed over byte by byte until the next good frame, counted in
+    ``damage.bytes_skipped``; a file that ends inside a record sets ``damage.truncated``.
     Then, with the columns allocated from the counts of each (message id, source), a compiled
     decode pass copies every field of every payload straight into its column (bytes past the
     payload read as zero: MAVLink v2 strips trailing zero bytes), at the offsets of pymavlink's
@@ -56,7 +56,7 @@ from cubelog.parsers.base import (
 )
 from cubelog.parsers.tlog_dialect import META_PREFIX, _dialect
 from cubelog.parsers.tlog_dialect import _mavlink as _mavlink
-from cubelog.parsers.tlog_index import Scan, column_fields, layout, scan_windows
+from cubelog.parsers.tlog_index import Scan, column_fields, layout, scan_buffer, scan_windows
 from cubelog.parsers.tlog_write import ACTUATOR_BLOCKS as ACTUATOR_BLOCKS
 from cubelog.parsers.tlog_write import COMPID as COMPID
 from cubelog.parsers.tlog_write import DEBUG_ARRAYS as DEBUG_ARRAYS
@@ -114,7 +114,7 @@ class _Frames:
 
 
 def scan(data: npt.NDArray[np.uint8]) -> _Frames:
-    """Frame a whole tlog held in memory.
+    """Frame a whole tlog held in memory (the first kilobytes of a file, for detection).
 
     Args:
         data: The file as a ``uint8`` array.
@@ -122,27 +122,20 @@ def scan(data: npt.NDArray[np.uint8]) -> _Frames:
     Returns:
         The good frames (payload offset, length, id, source, timestamp µs) and damage counts.
     """
-    d = _dialect()
-    n = int(data.shape[0])
-    cap = n // 16 + 1
-    pos = np.empty(cap, np.int64)
-    plen = np.empty(cap, np.int16)
-    mid = np.empty(cap, np.int32)
-    src = np.empty(cap, np.int32)
-    ts = np.empty(cap, np.int64)
-    stats = np.zeros(6, np.int64)
-    stats[5] = 1
-    k = mf.scan_tlog(data, 0, d.crc_extra, d.max_len, pos, plen, mid, src, ts, stats)
+    sc = scan_buffer(data)
+    q = sc.off + 8
+    pos = q + np.where(data[q] == mf.MAGIC_V2, 10, 6)
+    stamp = data[sc.off[:, None] + np.arange(8)]
     return _Frames(
-        pos[:k],
-        plen[:k],
-        mid[:k],
-        src[:k],
-        ts[:k],
-        int(stats[0]),
-        int(stats[1]),
-        bool(stats[2]),
-        int(stats[4]),
+        pos,
+        data[q + 1].astype(np.int16),
+        sc.gmid[sc.gid],
+        sc.gsrc[sc.gid],
+        np.ascontiguousarray(stamp).view(">i8").reshape(sc.off.size).astype(np.int64),
+        sc.bad_frames,
+        sc.bytes_skipped,
+        sc.truncated,
+        sc.end,
     )
 
 

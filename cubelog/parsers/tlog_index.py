@@ -113,6 +113,52 @@ def scan_windows(fw: FileWindows, progress: Progress | None) -> Scan:
     )
 
 
+def scan_buffer(data: npt.NDArray[np.uint8]) -> Scan:
+    """Frame a tlog held in memory in one window (the whole buffer)."""
+    d = _dialect()
+    cap = int(data.shape[0]) // 16 + 1  # the shortest record is 16 bytes
+    off = np.empty(cap, np.int64)
+    gid = np.empty(cap, np.int32)
+    gcap = 64
+    ghead = np.full(d.crc_extra.shape[0], -1, np.int32)
+    gmid = np.empty(gcap, np.int32)
+    gsrc = np.empty(gcap, np.int32)
+    gnext = np.empty(gcap, np.int32)
+    gcount = np.empty(gcap, np.int64)
+    gfirst = np.empty(gcap, np.int64)
+    stats = np.zeros(7, np.int64)
+    stats[5] = 1
+    k = 0
+    start = 0
+    n = int(data.shape[0])
+    while True:
+        k = md.scan_tlog_window(
+            data, start, n, 0, d.crc_extra, d.max_len, off, gid, k,
+            ghead, gmid, gsrc, gnext, gcount, gfirst, stats,
+        )  # fmt: skip
+        start = int(stats[4])
+        if int(stats[3]) != md.GROUPS_FULL:
+            break
+        ng = int(stats[6])
+        gcap *= 2
+        gmid, gsrc, gnext = grow(gmid, ng, gcap), grow(gsrc, ng, gcap), grow(gnext, ng, gcap)
+        gcount, gfirst = grow(gcount, ng, gcap), grow(gfirst, ng, gcap)
+    ng = int(stats[6])
+    return Scan(
+        off[:k],
+        gid[:k],
+        gmid[:ng],
+        gsrc[:ng],
+        gcount[:ng],
+        gfirst[:ng],
+        [(0, 0, k)] if k else [],
+        int(stats[0]),
+        int(stats[1]),
+        bool(stats[2]),
+        start,
+    )
+
+
 @dataclass
 class Layout:
     """Where the decode pass puts each group's rows: ops per group, buffer sizes."""
