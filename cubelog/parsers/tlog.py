@@ -7,14 +7,17 @@ Format
     pymavlink's generated module (ids, wire field order, types, array lengths, CRC_EXTRA).
 
 Reading
-    :func:`cubelog.parsers._mavframe.scan_tlog` frames the whole file in one compiled pass: it
-    checks magic, length, message id and the x25 CRC with CRC_EXTRA. A structurally complete
-    frame with a bad CRC or an unknown id, followed by the next record, is skipped and counted
-    in ``damage.bad_frames``; anything else that is not a good record (garbage, a cut) is passed
-    over byte by byte until the next good frame, counted in ``damage.bytes_skipped``; a file that
-    ends inside a record sets ``damage.truncated``. The payloads of each message id are copied
-    into one zero-padded matrix (MAVLink v2 strips trailing zero bytes) and viewed with one numpy
-    structured dtype. Each message name becomes one :class:`~cubelog.table.Topic` (``RAW_IMU``,
+    The file is read twice in bounded windows (:mod:`cubelog.parsers._mavdecode`), never held
+    whole in memory. A compiled scan (:func:`cubelog.parsers._mavdecode.scan_tlog_window`)
+    frames every record: it checks magic, length, message id and the x25 CRC with CRC_EXTRA. A
+    structurally complete frame with a bad CRC or an unknown id, followed by the next record, is
+    skipped and counted in ``damage.bad_frames``; anything else that is not a good record
+    (garbage, a cut) is passed over byte by byte until the next good frame, counted in
+    ``damage.bytes_skipped``; a file that ends inside a record sets ``damage.truncated``.
+    Then, with the columns allocated from the counts of each (message id, source), a compiled
+    decode pass copies every field of every payload straight into its column (bytes past the
+    payload read as zero: MAVLink v2 strips trailing zero bytes), at the offsets of pymavlink's
+    struct format. Each message name becomes one :class:`~cubelog.table.Topic` (``RAW_IMU``,
     ``ATTITUDE``), ``type`` = message name, ``time_ns`` = tlog timestamp × 1000 (absolute), one
     column per field in the message definition's order (arrays as ``name[i]``; char[] fields go
     to ``static`` when constant and are dropped otherwise), units from pymavlink's field units.
@@ -40,17 +43,20 @@ import numpy as np
 import numpy.typing as npt
 
 from cubelog.errors import LogFormatError
+from cubelog.parsers import _mavdecode as md
 from cubelog.parsers import _mavframe as mf
 from cubelog.parsers.base import (
-    BytesReader,
     Damage,
+    FileWindows,
     LogMeta,
     ParsedLog,
     Progress,
+    WindowReader,
     check_times,
 )
 from cubelog.parsers.tlog_dialect import META_PREFIX, _dialect
 from cubelog.parsers.tlog_dialect import _mavlink as _mavlink
+from cubelog.parsers.tlog_index import Scan, column_fields, layout, scan_buffer, scan_windows
 from cubelog.parsers.tlog_write import ACTUATOR_BLOCKS as ACTUATOR_BLOCKS
 from cubelog.parsers.tlog_write import COMPID as COMPID
 from cubelog.parsers.tlog_write import DEBUG_ARRAYS as DEBUG_ARRAYS
@@ -90,6 +96,8 @@ MULTIPLEXED = frozenset(
 REPEATED_STAMPS_OK = MULTIPLEXED
 # payload offset of a good frame in the second record at the latest: 2 x (8 + 10 + 13) + 255 + 2
 _SECOND_RECORD_MAX = 2 * (8 + 10 + 13) + 255 + 2
+# bytes the reader holds of the file at a time
+WINDOW = 1 << 21
 
 
 @dataclass
@@ -106,7 +114,7 @@ class _Frames:
 
 
 def scan(data: npt.NDArray[np.uint8]) -> _Frames:
-    """Frame a whole tlog held in memory.
+    """Frame a whole tlog held in memory (the first kilobytes of a file, for detection).
 
     Args:
         data: The file as a ``uint8`` array.
@@ -114,27 +122,20 @@ def scan(data: npt.NDArray[np.uint8]) -> _Frames:
     Returns:
         The good frames (payload offset, length, id, source, timestamp µs) and damage counts.
     """
-    d = _dialect()
-    n = int(data.shape[0])
-    cap = n // 16 + 1
-    pos = np.empty(cap, np.int64)
-    plen = np.empty(cap, np.int16)
-    mid = np.empty(cap, np.int32)
-    src = np.empty(cap, np.int32)
-    ts = np.empty(cap, np.int64)
-    stats = np.zeros(6, np.int64)
-    stats[5] = 1
-    k = mf.scan_tlog(data, 0, d.crc_extra, d.max_len, pos, plen, mid, src, ts, stats)
+    sc = scan_buffer(data)
+    q = sc.off + 8
+    pos = q + np.where(data[q] == mf.MAGIC_V2, 10, 6)
+    stamp = data[sc.off[:, None] + np.arange(8)]
     return _Frames(
-        pos[:k],
-        plen[:k],
-        mid[:k],
-        src[:k],
-        ts[:k],
-        int(stats[0]),
-        int(stats[1]),
-        bool(stats[2]),
-        int(stats[4]),
+        pos,
+        data[q + 1].astype(np.int16),
+        sc.gmid[sc.gid],
+        sc.gsrc[sc.gid],
+        np.ascontiguousarray(stamp).view(">i8").reshape(sc.off.size).astype(np.int64),
+        sc.bad_frames,
+        sc.bytes_skipped,
+        sc.truncated,
+        sc.end,
     )
 
 
@@ -223,25 +224,12 @@ def _record_ends(data: npt.NDArray[np.uint8], fr: _Frames) -> npt.NDArray[np.int
     return fr.pos + fr.plen.astype(np.int64) + 2 + np.where(signed, 13, 0)
 
 
-def _fill_times(t: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
-    """Replace -1 entries by the previous valid one (leading ones by the first valid one)."""
-    valid = t >= 0
-    if not np.any(valid):
-        return np.zeros_like(t)
-    pos = np.where(valid, np.arange(t.size), 0)
-    np.maximum.accumulate(pos, out=pos)
-    out = t[pos]
-    first = int(np.argmax(valid))
-    out[:first] = t[first]
-    return out
-
-
 def _decode_str(raw: bytes) -> str:
     return raw.split(b"\0", 1)[0].decode("utf-8", "replace")
 
 
-class Reader(BytesReader):
-    """Reads a MAVLink tlog with compiled framing and bulk per-message decoding.
+class Reader(WindowReader):
+    """Reads a MAVLink tlog in bounded windows with compiled framing and decoding.
 
     Args:
         path: The ``.tlog`` file.
@@ -265,116 +253,142 @@ class Reader(BytesReader):
         Raises:
             LogFormatError: When the file holds no good MAVLink frame at all.
         """
-        if self._data is None:
+        if self._size is None:
             self.open()
-        data = self._data
-        assert data is not None
-        total = int(data.size)
-        if progress:
-            progress(0, total)
-        fr = scan(data)
-        if progress:
-            progress(total, total)
-        if fr.pos.size == 0:
-            raise LogFormatError(self.path, "no MAVLink frame with a good CRC found", 0)
-        damage = Damage(
-            bad_frames=fr.bad_frames, bytes_skipped=fr.bytes_skipped, truncated=fr.truncated
-        )
-        if fr.bad_frames:
-            damage.warn(f"{fr.bad_frames} frame(s) with a bad CRC or unknown message id skipped")
-        lead = int(_record_starts(data, fr)[0]) if fr.pos.size else 0
-        if lead > 0:
-            damage.warn(
-                f"the first {lead} byte(s) are not MAVLink records (console text?); skipped"
+        with FileWindows(self.path, WINDOW) as fw:
+            sc = scan_windows(fw, progress)
+            if sc.off.size == 0:
+                raise LogFormatError(self.path, "no MAVLink frame with a good CRC found", 0)
+            damage = Damage(
+                bad_frames=sc.bad_frames, bytes_skipped=sc.bytes_skipped, truncated=sc.truncated
             )
-        if fr.bytes_skipped > lead:
-            damage.warn(
-                f"{fr.bytes_skipped - lead} byte(s) of garbage skipped while resynchronising"
-            )
-        if fr.truncated:
-            damage.warn(f"the file ends inside a record at byte {fr.end} (truncated)")
-        odd = (fr.ts < _MIN_US) | (fr.ts >= _MAX_US)
-        if np.any(odd):
-            n_odd = int(np.count_nonzero(odd))
-            damage.warn(
-                f"{n_odd} record(s) with a timestamp outside 1970-2100; "
-                "given the previous record's time"
-            )
-            fr.ts = _fill_times(np.where(odd, -1, fr.ts))
-        meta = LogMeta(start_ns=int(fr.ts[0]) * 1000)
-        try:
-            result, undecoded = _decode(data, fr, topics, meta, damage)
-        except (ValueError, KeyError, IndexError, TypeError, OverflowError, MemoryError) as exc:
-            # a safety net: damaged input must never surface as a raw exception
-            raise LogFormatError(self.path, f"cannot decode frames: {exc!r}") from None
-        return ParsedLog(str(self.path), FORMAT, result, meta, damage, undecoded)
+            if sc.bad_frames:
+                damage.warn(
+                    f"{sc.bad_frames} frame(s) with a bad CRC or unknown message id skipped"
+                )
+            lead = int(sc.off[0])
+            if lead > 0:
+                damage.warn(
+                    f"the first {lead} byte(s) are not MAVLink records (console text?); skipped"
+                )
+            if sc.bytes_skipped > lead:
+                damage.warn(
+                    f"{sc.bytes_skipped - lead} byte(s) of garbage skipped while resynchronising"
+                )
+            if sc.truncated:
+                damage.warn(f"the file ends inside a record at byte {sc.end} (truncated)")
+            try:
+                return _decode(self.path, fw, sc, topics, damage)
+            except (ValueError, KeyError, IndexError, TypeError, OverflowError, MemoryError) as exc:
+                # a safety net: damaged input must never surface as a raw exception
+                raise LogFormatError(self.path, f"cannot decode frames: {exc!r}") from None
 
 
 def _decode(
-    data: npt.NDArray[np.uint8],
-    fr: _Frames,
+    path: Path,
+    fw: FileWindows,
+    sc: Scan,
     wanted: Collection[str] | None,
-    meta: LogMeta,
     damage: Damage,
-) -> tuple[dict[str, Topic], dict[str, tuple[str, int]]]:
+) -> ParsedLog:
     d = _dialect()
-    key = fr.mid.astype(np.int64) << 16 | fr.src.astype(np.int64)
-    order = np.argsort(key, kind="stable")
-    skey = key[order]
-    uniq, starts, counts = np.unique(skey, return_index=True, return_counts=True)
-    groups: dict[int, list[tuple[int, npt.NDArray[np.int64]]]] = {}
-    for u, s, c in zip(uniq.tolist(), starts.tolist(), counts.tolist(), strict=True):
-        groups.setdefault(u >> 16, []).append((u & 0xFFFF, order[s : s + c]))
+    groups: dict[int, list[tuple[int, int]]] = {}
+    for g, (mid, src) in enumerate(zip(sc.gmid.tolist(), sc.gsrc.tolist(), strict=True)):
+        groups.setdefault(mid, []).append((src, g))
     wanted_set = set(wanted) if wanted is not None else None
-    named: list[tuple[int, str, int, npt.NDArray[np.int64]]] = []
+    named: list[tuple[int, str, int, int]] = []
     for msgid, srcs in groups.items():
         mdef = d.defs[msgid]
-        srcs.sort(key=lambda x: (-len(x[1]), x[0]))
-        for rank, (src, idx) in enumerate(srcs):
+        srcs.sort(key=lambda x: (-int(sc.gcount[x[1]]), x[0]))
+        for rank, (src, g) in enumerate(srcs):
             name = mdef.name if rank == 0 else f"{mdef.name}@{src >> 8}.{src & 0xFF}"
-            named.append((int(idx[0]), name, msgid, idx))
+            named.append((int(sc.gfirst[g]), name, msgid, g))
     named.sort()
+    decode: dict[int, tuple[bool, bool]] = {}
+    for _, name, msgid, g in named:
+        mname = d.defs[msgid].name
+        special = mname in ("PARAM_VALUE", "STATUSTEXT")
+        keep = wanted_set is None or name in wanted_set or mname in wanted_set
+        if keep or special:
+            decode[g] = (keep, special)
+    lay, places = layout(sc, decode)
+    out = np.empty(lay.out_bytes // 8, np.float64).view(np.uint8)
+    scratch = np.empty(lay.scratch_bytes, np.uint8)
+    times = np.empty(lay.rows, np.int64)
+    g_row = np.zeros(sc.gmid.size, np.int64)
+    tstate = np.array([-1, 0, -1], np.int64)
+    for base, i0, i1 in sc.windows:
+        data = fw.read(base)
+        md.decode_tlog_window(
+            data, base, sc.off, sc.gid, i0, i1, lay.g_time, g_row, lay.g_op0, lay.g_op1,
+            lay.op_src, lay.op_size, lay.op_dst, lay.op_buf, out, scratch, times, tstate,
+            _MIN_US, _MAX_US,
+        )  # fmt: skip
+    # the record index is not needed any more: free it before the topics are built
+    record_idx = {g: np.flatnonzero(sc.gid == g) for g, (_, sp) in decode.items() if sp}
+    sc.off, sc.gid = np.empty(0, np.int64), np.empty(0, np.int32)
+    n_odd = int(tstate[1])
+    first_us = int(tstate[2])
+    if n_odd:
+        damage.warn(
+            f"{n_odd} record(s) with a timestamp outside 1970-2100; "
+            "given the previous record's time"
+        )
+        if first_us < 0:
+            times[:] = 0
+        else:
+            times[times == md.NO_TIME] = first_us * 1000
+    meta = LogMeta(start_ns=max(first_us, 0) * 1000)
+    bufs = (out, scratch)
+
+    def view(g: int, key: str) -> np.ndarray:
+        b, at, dt = places[g][key]
+        n = int(sc.gcount[g])
+        return bufs[b][at : at + n * dt.itemsize].view(dt)
+
     result: dict[str, Topic] = {}
     undecoded: dict[str, tuple[str, int]] = {}
     texts: list[tuple[int, int, int, int, int, bytes]] = []
     params: list[tuple[int, bytes, float]] = []
-    for _, name, msgid, idx in named:
+    for _, name, msgid, g in named:
         mdef = d.defs[msgid]
-        special = mdef.name in ("PARAM_VALUE", "STATUSTEXT")
-        keep = wanted_set is None or name in wanted_set or mdef.name in wanted_set
-        if not keep and not special:
-            undecoded[name] = (mdef.name, int(idx.size))
+        n = int(sc.gcount[g])
+        if g not in decode:
+            undecoded[name] = (mdef.name, n)
             continue
-        rows = np.empty((idx.size, mdef.size), dtype=np.uint8)  # gather_rows zero-pads
-        mf.gather_rows(data, fr.pos[idx], fr.plen[idx].astype(np.int64), rows)
-        rec = rows.view(mdef.dtype).reshape(idx.size)
-        time_ns = fr.ts[idx] * 1000
-        if mdef.name == "PARAM_VALUE":
-            params.extend(
-                zip(
-                    idx.tolist(), rec["param_id"].tolist(), rec["param_value"].tolist(), strict=True
+        keep, special = decode[g]
+        t0 = int(lay.g_time[g])
+        time_ns = times[t0 : t0 + n]
+        if special:
+            rec = view(g, "")
+            idx = record_idx[g]
+            if mdef.name == "PARAM_VALUE":
+                params.extend(
+                    zip(
+                        idx.tolist(),
+                        rec["param_id"].tolist(),
+                        rec["param_value"].tolist(),
+                        strict=True,
+                    )
                 )
-            )
-        elif mdef.name == "STATUSTEXT":
-            for t, sev, txt, tid, seq, i in zip(
-                time_ns.tolist(),
-                rec["severity"].tolist(),
-                rec["text"].tolist(),
-                rec["id"].tolist(),
-                rec["chunk_seq"].tolist(),
-                idx.tolist(),
-                strict=True,
-            ):
-                texts.append((i, t, sev, tid, seq, txt))
+            else:
+                for t, sev, txt, tid, seq, i in zip(
+                    time_ns.tolist(),
+                    rec["severity"].tolist(),
+                    rec["text"].tolist(),
+                    rec["id"].tolist(),
+                    rec["chunk_seq"].tolist(),
+                    idx.tolist(),
+                    strict=True,
+                ):
+                    texts.append((i, t, sev, tid, seq, txt))
         if not keep:
-            undecoded[name] = (mdef.name, int(idx.size))
+            undecoded[name] = (mdef.name, n)
             continue
-        cols: dict[str, np.ndarray] = {}
-        for col, fname, i in mdef.columns:
-            cols[col] = np.ascontiguousarray(rec[fname] if i < 0 else rec[fname][:, i])
+        cols = {col: view(g, col) for col, *_ in column_fields(msgid)}
         static: dict[str, object] = {}
         for fname in mdef.chars:
-            v = rec[fname]
+            v = view(g, fname)
             if v.size and bool(np.all(v == v[0])):
                 static[fname] = _decode_str(bytes(v[0]))
         topic = Topic(name, mdef.name, time_ns, cols, units=dict(mdef.units), static=static)
@@ -383,7 +397,7 @@ def _decode(
     for _, pid, val in params:  # in file order: the last value wins
         meta.params[_decode_str(pid)] = float(val)
     _texts(texts, meta)
-    return result, undecoded
+    return ParsedLog(str(path), FORMAT, result, meta, damage, undecoded)
 
 
 def _check_times(topic: Topic, damage: Damage, allow_duplicates: bool) -> Topic:
