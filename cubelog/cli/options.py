@@ -48,15 +48,31 @@ JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object.")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")]
 
 
-def load_log(path: Path, mapping: Path | None, quiet: bool, for_replay: bool = False) -> Any:
-    """Load a log with a progress bar; errors become one line and exit code 2."""
-    from cubelog.log import load
-    from cubelog.log.flightlog import load_for_replay
+def load_log(
+    path: Path,
+    mapping: Path | None,
+    quiet: bool,
+    for_replay: bool = False,
+    signals: tuple[str, ...] | None = None,
+) -> Any:
+    """Load a log with a progress bar; errors become one line and exit code 2.
 
-    loader = load_for_replay if for_replay else load
+    Args:
+        path: The log.
+        mapping: A mapping file tried first.
+        quiet: No progress bar.
+        for_replay: Read only the topics a replay may need
+            (:func:`cubelog.log.flightlog.load_for_replay`).
+        signals: With ``for_replay``: the signals to decode at once (the other replay
+            signals' topics are decoded when first asked for).
+    """
+    from cubelog.log.flightlog import load, load_for_replay
+
     try:
         with progress_bar(f"reading {path.name}", quiet) as cb:
-            return loader(path, mapping=mapping, progress=cb)
+            if for_replay:
+                return load_for_replay(path, mapping=mapping, progress=cb, signals=signals)
+            return load(path, mapping=mapping, progress=cb)
     except CubelogError as exc:
         fail(exc.one_line())
 

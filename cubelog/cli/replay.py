@@ -80,7 +80,10 @@ def replay(
             fail(exc.one_line())
     if out is not None:
         check_writable(out)
-    log = load_log(log_path, mapping, quiet or as_json, for_replay=True)
+    from cubelog.replay.inputs import replay_signals
+
+    needs = replay_signals(opts.servo, check, opts.truth is None)
+    log = load_log(log_path, mapping, quiet or as_json, for_replay=True, signals=needs)
     try:
         params, origin = opts.params_for(log)
         inputs = opts.inputs(log, params)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fnmatch
 from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -11,7 +12,15 @@ import numpy as np
 import numpy.typing as npt
 
 from cubelog.errors import MappingError
-from cubelog.log.mapping import CANONICAL, Mapping, Signal, builtin_mapping, load_mapping, resolve
+from cubelog.log.mapping import (
+    CANONICAL,
+    Mapping,
+    Signal,
+    Source,
+    builtin_mapping,
+    load_mapping,
+    resolve,
+)
 from cubelog.parsers import read_log
 from cubelog.parsers.base import Damage, LogMeta, ParsedLog
 from cubelog.table import Topic
@@ -75,6 +84,10 @@ class FlightLog:
         mapping: The mapping in force (user mapping first, then the built-in presets).
         log_vehicle: The vehicle the log's autopilot parameters describe (or why there is
             none); its curves turn autopilot outputs into thrusts and servo angles.
+
+    A log from :func:`load_for_replay` may hold topics it has not decoded yet (``_pending``:
+    name -> type): :meth:`signal` decodes those a signal's sources name (``_more`` reads them)
+    before resolving it, so a signal is the one the fuller read would give.
     """
 
     path: str
@@ -89,6 +102,8 @@ class FlightLog:
     log_vehicle: LogVehicle = field(default_factory=lambda: LogVehicle(""))
     _signals: dict[str, Signal | None] = field(default_factory=dict, repr=False)
     _tried: dict[str, list[str]] = field(default_factory=dict, repr=False)
+    _pending: dict[str, str] = field(default_factory=dict, repr=False)
+    _more: Callable[[set[str]], ParsedLog] | None = field(default=None, repr=False)
 
     @classmethod
     def from_parsed(cls, parsed: ParsedLog, mapping: Mapping | None = None) -> FlightLog:
@@ -197,6 +212,7 @@ class FlightLog:
                 name, f"unknown signal (known: {', '.join(CANONICAL)})", path=self.path
             )
         if name not in self._signals:
+            self._decode_pending(name)
             notes: list[str] = []
             sig, tried = resolve(self.mapping, name, self.topics, notes, self.vehicle)
             for note in notes:
@@ -212,6 +228,34 @@ class FlightLog:
                 self.path,
             )
         return sig
+
+    def _decode_pending(self, name: str) -> None:
+        """Decode the pending topics any source of signal ``name`` may read (by name, glob or
+        type, as :func:`cubelog.log.mapping.resolve` looks), and add them to :attr:`topics`.
+
+        Raises:
+            LogFormatError: When the log cannot be read again.
+        """
+        if not self._pending or self._more is None:
+            return
+        want = {
+            topic
+            for topic, typ in self._pending.items()
+            if any(_may_read(src, topic, typ) for src in self.mapping.signals.get(name, []))
+        }
+        if not want:
+            return
+        parsed = self._more(want)
+        for topic in want:
+            del self._pending[topic]
+        for topic, table in parsed.topics.items():
+            self.topics[topic] = table
+            self.undecoded.pop(topic, None)
+            self.undecoded_spans.pop(topic, None)
+        seen = set(self.damage.warnings)
+        self.damage.warnings.extend(w for w in parsed.damage.warnings if w not in seen)
+        for topic, n in parsed.damage.time_outliers.items():
+            self.damage.time_outliers.setdefault(topic, n)
 
     def tried(self, name: str) -> list[str]:
         """The sources tried for a signal that was not found."""
@@ -338,6 +382,16 @@ REPLAY_SIGNALS = (
 )
 
 
+def _may_read(src: Source, topic: str, typ: str) -> bool:
+    """Whether mapping source ``src`` may read ``topic`` of type ``typ`` (the candidates of
+    :func:`cubelog.log.mapping.resolve_source`: the exact name, a glob, else the type)."""
+    if src.topic is None:
+        return bool(src.type == typ)
+    if src.topic == topic:
+        return True
+    return any(c in src.topic for c in "*?") and fnmatch.fnmatchcase(topic, src.topic)
+
+
 def topics_for(mapping: Mapping, signals: Collection[str]) -> set[str]:
     """Topic names that the name-based sources of ``signals`` read (type-based sources are
     covered by the caller's fallback to a full read)."""
@@ -354,8 +408,19 @@ def load_for_replay(
     path: str | Path,
     mapping: str | Path | Mapping | None = None,
     progress: Callable[[int, int], None] | None = None,
+    signals: Collection[str] | None = None,
 ) -> FlightLog:
     """Load only the topics replay may need (the full log when those do not suffice).
+
+    Args:
+        path: File or folder.
+        mapping: A mapping file or object tried before the built-in presets.
+        progress: Progress callback (of the first read).
+        signals: The signals to decode now (default: every one of :data:`REPLAY_SIGNALS`).
+            The topics of the other replay signals are decoded when one of them is first
+            asked for (:meth:`FlightLog.signal`), so a command that does not use them (a
+            replay without ``--check`` needs no onboard estimate) does not decode them, and
+            one that does gets the same signal.
 
     Raises:
         LogFormatError, ConfigError: As :func:`load`.
@@ -364,7 +429,13 @@ def load_for_replay(
     full = builtin_mapping() if m is None else m.then(builtin_mapping())
     names = topics_for(full, REPLAY_SIGNALS)
     if names:
-        log = FlightLog.from_parsed(read_log(path, topics=names, progress=progress), m)
+        first = names if signals is None else topics_for(full, signals)
+        parsed = read_log(path, topics=first, progress=progress)
+        log = FlightLog.from_parsed(parsed, m)
+        rest = names - first
+        log._pending = {n: typ for n, (typ, _count) in parsed.undecoded.items() if n in rest}
+        if log._pending:
+            log._more = lambda want: read_log(path, topics=want)
         if not log.missing_for_replay():
             return log
     return FlightLog.from_parsed(read_log(path, progress=progress), m)

@@ -335,6 +335,13 @@ class Reader(Recovery, ReaderBase):
                 st.count_only(cid, len(offs))
             return
         done: list[tuple[int, int, int]] = []
+        skipped: set[int] = set()
+        if index is not None and use_index and st.want is not None:
+            # channels not wanted are only counted, their messages are not cut out
+            skipped = {cid for cid in index if not st.wanted_id(cid)}
+            for cid in skipped:
+                st.count_only(cid, len(index[cid]))
+            index = {cid: offs for cid, offs in index.items() if cid not in skipped}
         if index is not None and use_index:
             # channels with a column sink are decoded straight from the chunk
             done, index = st.sink_chunk(data, index)
@@ -342,7 +349,7 @@ class Reader(Recovery, ReaderBase):
         if blocks is None:
             blocks, others = split_walk(data)
             st.add_records(others)
-            taken = {cid for _f, cid, _n in done}
+            taken = {cid for _f, cid, _n in done} | skipped
             blocks = {cid: b for cid, b in blocks.items() if cid not in taken}
         st.add_parts(done, blocks)
 

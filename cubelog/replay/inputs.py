@@ -229,6 +229,32 @@ def reconstruct_dither(
     return d, "; ".join(notes)
 
 
+def replay_signals(
+    servo: str = "measured", check: bool = False, truth_from_log: bool = True
+) -> tuple[str, ...]:
+    """The canonical signals a replay with these options reads from a log that has them
+    (what :func:`cubelog.log.flightlog.load_for_replay` decodes first; the stand-ins, servo
+    commands for measured angles and the force command for the dither, are decoded only when
+    the log lacks the signal they stand in for).
+
+    Args:
+        servo: ``"measured"`` or ``"model"`` (the model runs on the servo commands).
+        check: The replay is compared with the logged onboard estimate (``com_est``).
+        truth_from_log: The true CoM comes from the log (``com_true``; no ``--truth``).
+
+    Returns:
+        Signal names.
+    """
+    names = ["gyro", "accel", "thrust_cmd", "servo_meas", "dither"]
+    if servo == "model":
+        names.append("servo_cmd")
+    if truth_from_log:
+        names.append("com_true")
+    if check:
+        names.append("com_est")
+    return tuple(names)
+
+
 def missing_for(log: FlightLog, vehicle: Vehicle | None = None) -> list[str]:
     """The signals a replay of ``log`` on ``vehicle`` needs and the log lacks (a vehicle
     without servos needs no servo angles)."""
