@@ -361,9 +361,11 @@ def hold(
 
     Returns:
         (values (len(t), k), age in ns of the held sample at each t; negative before the first).
+        On the signal's own clock the values are ``v`` itself (no copy: a signal's arrays are
+        not written to).
     """
     if _same_clock(t_src, t):  # each sample itself, without the search
-        return v.copy(), np.zeros(len(t), dtype=np.result_type(t, t_src))
+        return v, np.zeros(len(t), dtype=np.result_type(t, t_src))
     idx = np.searchsorted(t_src, t, side="right") - 1
     idx0 = np.clip(idx, 0, len(t_src) - 1)
     return v[idx0], t - t_src[idx0]

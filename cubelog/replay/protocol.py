@@ -89,7 +89,11 @@ def warm(estimator: Estimator, inputs: ReplayInputs, params: Params) -> None:
 
 def observability(inputs: ReplayInputs) -> tuple[tuple[bool, bool, bool], list[str]]:
     """Which axes the dither makes observable: x and y need d2 (on z), z needs d1 (on x, y)."""
-    d = inputs.dither[inputs.active] if inputs.active.any() else inputs.dither[:0]
+    on = np.flatnonzero(inputs.active)
+    if len(on) and on[-1] - on[0] + 1 == len(on):  # one span (as build_inputs makes it): a view
+        d = inputs.dither[on[0] : on[-1] + 1]
+    else:
+        d = inputs.dither[on]
     has_d1 = bool(len(d)) and bool(np.any(d[:, 0] != 0.0) or np.any(d[:, 1] != 0.0))
     has_d2 = bool(len(d)) and bool(np.any(d[:, 2] != 0.0))
     notes = []

@@ -109,7 +109,8 @@ def convergence_time(
     """Time after which the estimate stays within ``tol`` of ``ref`` on every observable axis."""
     if not axes.any() or len(t_s) == 0:
         return None
-    err = np.max(np.abs(est[:, axes] - ref[axes]), axis=1)
+    sel = est if axes.all() else est[:, axes]  # every axis: no copy of the trace
+    err = np.max(np.abs(sel - ref[axes]), axis=1)
     out = np.flatnonzero(err > tol)
     if len(out) == 0:
         return float(t_s[0])
