@@ -9,6 +9,11 @@ Prints a table, then one JSON line last with ``esc_samples_per_s``, ``speedup_vs
   i.e. the identical code interpreted) on a 20k-sample slice, in the same run.
 - end to end: ``cubelog replay LOG`` on that log (an MCAP of ~4 M messages) in a fresh process
   with a warm compile cache, as a user runs it.
+- split: the same replay through the library calls the command makes, in a fresh process, timed
+  per phase (best of 2): ``startup`` (interpreter, imports), ``kernels`` (numba's first kernel:
+  its target set-up, the ESC's cached kernels), ``decode`` (``load_for_replay`` of the topics a
+  replay reads, MCAP decoding), ``rest`` (parameters, aligned inputs, the ESC, the summary), so
+  that the end-to-end figure can be read as decode against the rest.
 - sweep: ``cubelog replay LOG --sweep`` of 27 combinations against one replay, on hover-com.
 - demo: ``cubelog replay`` of the 150 s hover-com log in a new process, warm compile cache (best
   of 3), beside ``cubelog info`` of the same log and ``python -c "import numba"`` (the floor any
@@ -45,6 +50,44 @@ def _best(cmd: list[str], n: int = 3) -> float:
     """Best of ``n`` warm runs (after one run that warms the caches)."""
     _timed(cmd)
     return min(_timed(cmd) for _ in range(n))
+
+
+SPLIT = r"""
+import json, sys, time
+t0 = time.perf_counter()
+from cubelog.blas_probe import preload_cython_blas
+preload_cython_blas()
+from cubelog.compare.options import ReplayOptions
+from cubelog.log.flightlog import load_for_replay
+from cubelog.model.geometry import geo_array
+from cubelog.model.params import Params
+from cubelog.replay.esc import _warm
+from cubelog.replay.inputs import replay_signals
+t1 = time.perf_counter()
+_warm(geo_array(Params().vehicle))
+t2 = time.perf_counter()
+log = load_for_replay(sys.argv[1], signals=replay_signals())
+t3 = time.perf_counter()
+opts = ReplayOptions()
+params, origin = opts.params_for(log)
+result = opts.replay(log, "esc", False, (params, origin), opts.inputs(log, params))
+json.dumps(result.summary)
+t4 = time.perf_counter()
+print(json.dumps({"startup": t1 - t0, "kernels": t2 - t1, "decode": t3 - t2, "rest": t4 - t3}))
+"""
+
+
+def _split(log: Path, n: int = 2) -> dict[str, float]:
+    """Per-phase wall times of a replay in a new process (see :data:`SPLIT`), best of ``n``."""
+    runs = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        proc = subprocess.run(
+            [sys.executable, "-c", SPLIT, str(log)], check=True, capture_output=True, text=True
+        )
+        wall = time.perf_counter() - t0
+        runs.append({**json.loads(proc.stdout), "total": wall})
+    return min(runs, key=lambda r: r["total"])
 
 
 def _first_run(tmp: Path, precompile: bool) -> tuple[float, list[float], list[float]]:
@@ -148,6 +191,7 @@ def main() -> None:
             times.append(time.perf_counter() - t0)
         e2e = min(times)
         size_mb = os.path.getsize(log_path) / 1e6
+        split = _split(log_path)
 
         # A 27-combination sweep against a single replay, both end to end, on the default log.
         h = Path(tmp) / "hover.mcap"
@@ -188,6 +232,11 @@ def main() -> None:
     print(f"speedup: {rate / py_rate:,.0f}x")
     print(f"cubelog replay, 10-minute 1 kHz MCAP ({size_mb:.0f} MB), end to end: {e2e:.2f} s")
     print(
+        "  split (library calls, new process): "
+        + ", ".join(f"{k} {v:.2f} s" for k, v in split.items() if k != "total")
+        + f"; process {split['total']:.2f} s"
+    )
+    print(
         f"hover-com: single replay {single_s:.2f} s, 27-combination sweep {sweep_s:.2f} s "
         f"({sweep_s / single_s:.2f}x)"
     )
@@ -216,6 +265,10 @@ def main() -> None:
                 "python_samples_per_s": round(py_rate),
                 "speedup_vs_python": round(rate / py_rate, 1),
                 "replay_10min_s": round(e2e, 2),
+                "replay_10min_decode_s": round(split["decode"], 2),
+                "replay_10min_rest_s": round(
+                    split["total"] - split["decode"], 2
+                ),  # startup, kernels, inputs, ESC, summary, interpreter exit
                 "sweep27_over_single": round(sweep_s / single_s, 2),
                 "replay_demo_s": round(replay_demo, 2),
                 "info_demo_s": round(info_demo, 2),

@@ -91,3 +91,31 @@ def test_a_log_replay_cannot_use_is_read_whole(real_dir: Path) -> None:
     full = load(path)
     assert sorted(lazy.topics) == sorted(full.topics)
     assert lazy.missing_for_replay() == full.missing_for_replay()
+
+
+@pytest.fixture(scope="module")
+def short_flight():  # type: ignore[no-untyped-def]
+    """A 40 s hover-com flight (seed 1)."""
+    from cubelog.sim.scenario import builtin
+    from cubelog.sim.simulate import simulate
+
+    return simulate(dataclasses.replace(builtin("hover-com"), seed=1, duration=40.0))
+
+
+@pytest.mark.parametrize("fmt", ["ros2", "ros1", "parquet", "csv"])
+def test_every_writer_format_decodes_the_check_topic_on_demand(
+    fmt: str, short_flight, tmp_path: Path  # type: ignore[no-untyped-def]
+) -> None:
+    """Each reader lists the topics it was told to leave out (ParsedLog.undecoded), so the
+    onboard estimate of --check is found on demand in every format cubelog writes."""
+    from cubelog.sim.logs import write_sim_log
+
+    path = tmp_path / f"flight-{fmt}"
+    write_sim_log(short_flight, path, fmt)
+    lazy = load_for_replay(path, signals=replay_signals())
+    assert "/esc/com_estimate" not in lazy.topics
+    assert "/esc/com_estimate" in lazy.undecoded
+    whole = load_for_replay(path)
+    a, b = replay(lazy, "esc", check=True), replay(whole, "esc", check=True)
+    assert a.summary == b.summary
+    assert a.summary["check_max_diff_m"] <= 1e-6

@@ -196,6 +196,8 @@ class Reader(ReaderBase):
                 result.damage.warn(f"{mpath.name}: topic entry {i} is malformed; skipped")
                 continue
             if topics is not None and name not in topics:
+                count = e.get("count", 0)
+                result.undecoded[name] = (typ, count if isinstance(count, int) else 0)
                 continue
             f = (self.path / file).resolve()
             if root not in f.parents:
