@@ -408,17 +408,22 @@ def _columns(
     turns -0.0 into 0.0 as ``x * scale + offset`` does); a field the topic lacks is NaN."""
     n = len(topic) if mask is None else int(np.count_nonzero(mask))
     vals = np.empty((n, len(src.fields)))
-    for j, (f, ok) in enumerate(zip(src.fields, present, strict=True)):
-        if not ok:
-            vals[:, j] = np.nan
-            continue
-        col = np.asarray(topic.columns[f], dtype=np.float64)
-        vals[:, j] = col if mask is None else col[mask]
     scale = np.asarray(src.scale, dtype=np.float64)
-    offset = np.asarray(src.offset, dtype=np.float64)
-    if np.any(scale != 1.0):
-        vals *= scale
-    vals += offset
+    scaled = bool(np.any(scale != 1.0))
+    if scaled:
+        scale = np.broadcast_to(scale, (len(src.fields),))
+    offset = np.broadcast_to(np.asarray(src.offset, dtype=np.float64), (len(src.fields),))
+    for j, (f, ok) in enumerate(zip(src.fields, present, strict=True)):
+        out = vals[:, j]
+        if not ok:
+            out[:] = np.nan
+        else:
+            col = np.asarray(topic.columns[f], dtype=np.float64)
+            out[:] = col if mask is None else col[mask]
+        # one column at a time while it is in cache: the same operations as on the whole
+        if scaled:
+            out *= scale[j]
+        out += offset[j]
     return vals
 
 
