@@ -10,7 +10,7 @@ import sys
 PROBE = r"""
 import json, sys
 import numpy as np
-from cubelog.blas_probe import preload_cython_blas
+from cubelog.cli.blas_probe import preload_cython_blas
 pre = preload_cython_blas() if sys.argv[1] == "pre" else False
 import numba
 from cubelog.model.esc import geometry_terms_all
@@ -56,7 +56,7 @@ def test_a_kernel_runs_without_importing_scipy_linalg_and_linalg_still_works() -
 def test_preload_does_nothing_once_scipy_linalg_is_imported() -> None:
     code = (
         "import scipy.linalg, sys\n"
-        "from cubelog.blas_probe import preload_cython_blas\n"
+        "from cubelog.cli.blas_probe import preload_cython_blas\n"
         "n = len(sys.meta_path)\n"
         "print(preload_cython_blas(), len(sys.meta_path) == n)\n"
     )

@@ -87,7 +87,7 @@ def _main(
 
 def main() -> None:
     """Console-script entry point: usage errors too are one line on stderr, exit code 2."""
-    from cubelog.blas_probe import preload_cython_blas
+    from cubelog.cli.blas_probe import preload_cython_blas
 
     preload_cython_blas()  # numba's first kernel then skips importing scipy.linalg
     try:  # typer >= 0.20 vendors click
