@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from cubelog.model.allocation import (
@@ -30,6 +30,13 @@ LIM = limits_array(V)
     fxy=st.lists(st.floats(-3.0, 3.0), min_size=2, max_size=2),
     fz=st.floats(-35.0, -15.0),
     pc=st.lists(st.floats(-0.03, 0.03), min_size=3, max_size=3),
+)
+# found by hypothesis: the servos settle slowly here (100 rounds left 4e-6 N m)
+@example(
+    tau=(0.43359375, -0.4375, 0.010315769290735119),
+    fxy=[1.3828125, -0.3125],
+    fz=-21.8125,
+    pc=[0.0078125, 0.0, 0.0],
 )
 def test_feasible_wrench_is_produced_exactly(
     tau: tuple[float, float, float], fxy: list[float], fz: float, pc: list[float]

@@ -193,9 +193,13 @@ def allocate_settled(
     force_des: FloatArray,
     p_hat: FloatArray,
     vehicle: VehicleParams,
-    iterations: int = 100,
+    iterations: int = 1000,
 ) -> tuple[FloatArray, FloatArray, int]:
     """Allocation once the servos have settled on their commands (fixed point of the two steps).
+
+    Iterates until the servo angles move by less than 1e-15 rad, at most ``iterations`` times:
+    near large tilts each round only takes a few per cent off the remaining change (hypothesis
+    found a feasible wrench still 4e-6 N m off after 100 rounds; 1000 settle it to 1e-15).
 
     Returns:
         (C1, C2, flags) with C2 the settled servo angles.
