@@ -1,9 +1,11 @@
 """Build numba's compile cache once, at install, so that the first command a user runs is warm.
 
 ``python -m cubelog.precompile`` (run by ``make venv`` after ``pip install``) flies a short
-hover-com, writes it as MCAP, reads it back, replays it with ``--check`` and compares every
-estimator on it: the same library calls as ``cubelog simulate``, ``replay`` and ``compare``, so
-every kernel those commands run is compiled for the argument types they pass, and stored where
+hover-com, writes it as MCAP, reads it back, replays it with ``--check``, compares every
+estimator on it and writes its HTML report: the same library calls as ``cubelog simulate``,
+``replay``, ``compare`` and ``report``; then it writes the flight in every other format the
+simulator writes (ROS 1 and 2 bags, ULog, DataFlash, tlog) and reads each back. So every kernel
+those commands run is compiled for the argument types they pass, and stored where
 numba caches (next to the sources; in a user cache folder when site-packages is read-only; in
 ``NUMBA_CACHE_DIR`` when that is set). Without it nothing breaks: the first command compiles what
 it needs and caches it the same way.
@@ -19,6 +21,15 @@ import tempfile
 import time
 from pathlib import Path
 
+READ_FORMATS = (
+    ("ros1", "p.bag"),
+    ("ros2", "p-ros2"),
+    ("ulog", "p.ulg"),
+    ("dataflash", "p.bin"),
+    ("tlog", "p.tlog"),
+)
+"""The other formats the simulator writes, and a file name for each (a ROS 2 bag is a folder)."""
+
 PRECOMPILE_DURATION_S = 40.0
 """Long enough that every estimator runs its kernels (the ESC dithers from 5 s, the interval
 estimators need 20 s of dither), short enough that the run is mostly compiling."""
@@ -32,15 +43,18 @@ def precompile(duration: float = PRECOMPILE_DURATION_S) -> dict[str, float]:
         duration: Flight time of the throwaway log, s.
 
     Returns:
-        Wall time of each step, s (``simulate``, ``replay``, ``compare``).
+        Wall time of each step, s (``simulate``, ``replay``, ``compare``, ``report``,
+        ``formats``).
 
     Raises:
         CubelogError: When a step fails (as the commands would).
     """
     from cubelog.compare.options import ReplayOptions
     from cubelog.log.flightlog import load_for_replay
+    from cubelog.parsers import read_log
     from cubelog.replay import build_inputs
     from cubelog.replay.registry import ESTIMATORS
+    from cubelog.reports import report_from_paths
     from cubelog.sim.logs import write_sim_log
     from cubelog.sim.scenario import builtin
     from cubelog.sim.simulate import simulate
@@ -65,6 +79,18 @@ def precompile(duration: float = PRECOMPILE_DURATION_S) -> dict[str, float]:
         t0 = time.perf_counter()
         opts.compare(log, list(ESTIMATORS))
         times["compare"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        report_from_paths([path], Path(tmp) / "report.html", options=opts)
+        times["report"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        short = simulate(dataclasses.replace(sc, duration=2.0))
+        for fmt, name in READ_FORMATS:
+            other = Path(tmp) / name
+            write_sim_log(short, other, fmt)
+            read_log(other)
+        times["formats"] = time.perf_counter() - t0
     return times
 
 
