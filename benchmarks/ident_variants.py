@@ -5,18 +5,18 @@ the bench drawn together, with the default payload and noise variations; the sam
 bench for the same ``--seed``), the identification estimator is run three ways on each flight:
 
 - ``two_steps_8hz``: the thrust gains from the force balance first, then the CoM from the torque
-  balance (``JOINT_ROUNDS = 0``), with the 8 Hz low-pass (the estimator before the joint fit);
+  balance (``joint_rounds=0``), with the 8 Hz low-pass (the estimator before the joint fit);
 - ``joint_8hz``: the joint fit of both balances, with the 8 Hz low-pass;
-- ``joint``: the joint fit with the low-pass at :func:`~cubelog.replay.ident_data.ident_corner_hz`
-  (2 Hz for the paper's dither): the estimator as shipped.
+- ``joint``: the joint fit with the 2 Hz low-pass (``IDENT_LOWPASS_HZ``): the estimator as
+  shipped.
 
 For each: the 95th percentile and the largest final error per axis (mm), the fraction of
 flight-axes whose 95 % interval holds the truth, and the median of J's estimate over its true
 value per axis (gyro noise differentiated into J dw attenuates J). Prints a table, then one
 JSON line last.
 
-Usage: ``python benchmarks/ident_variants.py [--runs 100] [--seed 1]`` (about 10 minutes for 100
-runs on 2 cores).
+Usage: ``python benchmarks/ident_variants.py [--runs 100] [--seed 1]`` (100 runs: 33 minutes on
+the 2-core machine while it was shared with other work).
 """
 
 from __future__ import annotations
@@ -24,28 +24,21 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Iterator
-from contextlib import contextmanager
 
 import numpy as np
+
+from cubelog.replay.ident import JOINT_ROUNDS, IdentEstimator
+from cubelog.replay.ident_data import IDENT_LOWPASS_HZ
 
 VARIANTS = ("two_steps_8hz", "joint_8hz", "joint")
 
 
-@contextmanager
-def variant(name: str) -> Iterator[None]:
-    """Set the estimator's module constants for ``name`` (restored after)."""
-    import cubelog.replay.ident as ident
-
-    rounds, corner = ident.JOINT_ROUNDS, ident.ident_corner_hz
-    try:
-        if name == "two_steps_8hz":
-            ident.JOINT_ROUNDS = 0
-        if name in ("two_steps_8hz", "joint_8hz"):
-            ident.ident_corner_hz = lambda params: 8.0
-        yield
-    finally:
-        ident.JOINT_ROUNDS, ident.ident_corner_hz = rounds, corner
+def estimator(name: str) -> IdentEstimator:
+    """The identification estimator of variant ``name``."""
+    return IdentEstimator(
+        corner_hz=8.0 if name in ("two_steps_8hz", "joint_8hz") else IDENT_LOWPASS_HZ,
+        joint_rounds=0 if name == "two_steps_8hz" else JOINT_ROUNDS,
+    )
 
 
 def main() -> None:
@@ -57,7 +50,6 @@ def main() -> None:
 
     from cubelog.compare.bench import draw_runs, fly, parse_vary
     from cubelog.compare.disturbances import REALISTIC
-    from cubelog.replay.ident import IdentEstimator
 
     specs = draw_runs(args.runs, args.seed, parse_vary("payload,noise," + ",".join(REALISTIC)))
     err: dict[str, list[np.ndarray]] = {v: [] for v in VARIANTS}
@@ -67,8 +59,7 @@ def main() -> None:
         f = fly(spec, 150.0)
         j_true = np.diag(np.asarray(f.inertia))
         for v in VARIANTS:
-            with variant(v):
-                out = IdentEstimator().run(f.inputs, f.params)
+            out = estimator(v).run(f.inputs, f.params)
             err[v].append(np.abs(out.trace.com[-1] - f.truth) * 1000)
             ci[v].append(out.trace.internals["ci95"][-1] * 1000)
             jratio[v].append(np.asarray(out.details["inertia_diag"]) / j_true)

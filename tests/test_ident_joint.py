@@ -1,7 +1,11 @@
 """The identification estimator's joint fit of both balances (cubelog/replay/ident_data.py).
 
-- The compiled design equals the same equations written out in numpy, on a real flight's
-  regressors (the bundled simulator's hover-com under the bench's model errors).
+- Data made from the rigid-body equations written out here (the torque about the CoM, the
+  accelerometer's lever arm) give back every parameter through the joint design and
+  Gauss-Newton: this catches a wrong sign anywhere in the design.
+- The compiled design equals the force rows and gain columns written out in numpy, on a real
+  flight's regressors (the torque columns come from the shared torque kernel, which the
+  previous point checks).
 - Bench flights on which the estimator's earlier forms (the gains first, then the CoM; the joint
   fit at 8 Hz) were 1.6-2.4 mm off, in the ways docs/identification.md describes, are now within
   1 mm on every axis, with 95 % intervals under 1.5 mm and J within 25 % (the intervals'
@@ -57,6 +61,44 @@ def numpy_joint(
     return phi, y
 
 
+@pytest.mark.parametrize("products", [False, True])
+def test_joint_design_gives_back_the_parameters_of_rigid_body_data(products: bool) -> None:
+    rng = np.random.default_rng(0)
+    n, nt, ns, mass = 3000, 4, 2, 3.0
+    force = rng.normal(size=(n, nt, 3))
+    force[:, :, 2] -= 7.0
+    moment = rng.normal(scale=0.1, size=(n, nt, 3))
+    dforce = rng.normal(size=(n, ns, 3))
+    dmoment = rng.normal(scale=0.1, size=(n, ns, 3))
+    gyro = rng.normal(scale=0.5, size=(n, 3))
+    p = np.array([0.0175, 0.0085, -0.043])
+    s = np.array([0.95, 1.04, 0.97, 1.0])
+    jd = np.array([0.04, 0.043, 0.065])
+    jp = np.array([0.002, -0.001, 0.0005]) if products else np.zeros(3)
+    j = np.diag(jd)
+    j[0, 1] = j[1, 0] = jp[0]
+    j[0, 2] = j[2, 0] = jp[1]
+    j[1, 2] = j[2, 1] = jp[2]
+    b = np.array([0.015, -0.01, 0.005])
+    ba = np.array([0.02, -0.03, 0.05])
+    r_imu = np.array([0.03, -0.02, 0.05])
+    f_total = np.einsum("kij,i->kj", force, s)
+    m_total = np.einsum("kij,i->kj", moment, s)
+    # J dw = sum s_i M_i - p x F + b - w x (J_hat w): the torque about the CoM
+    tau = m_total - np.cross(p, f_total) + b - np.cross(gyro, gyro * jd)
+    dgyro = np.linalg.solve(j, tau.T).T
+    r = r_imu - p
+    accel = f_total / mass + ba + np.cross(dgyro, r) + np.cross(gyro, np.cross(gyro, r))
+    reg = Regressors(np.zeros(n, np.int64), force, moment, dforce, dmoment, gyro, dgyro, accel, 100)
+    truth = np.concatenate([p, jd, jp, b, np.zeros(ns), s, ba])
+    gains, com = np.ones(nt), np.zeros(3)
+    for _ in range(4):  # Gauss-Newton on p x F from the nominal gains and the origin
+        phi, y = joint_design(reg, gains, com, jd, mass, r_imu, False)
+        theta = np.linalg.lstsq(phi.reshape(-1, phi.shape[2]), y.reshape(-1), rcond=None)[0]
+        gains, com = theta[14:18], theta[0:3]
+    np.testing.assert_allclose(theta, truth, atol=1e-9)
+
+
 @pytest.mark.parametrize("parallel", [False, True])
 def test_compiled_joint_design_equals_the_equations(parallel: bool) -> None:
     spec = draw_runs(2, 1, VARY)[1]
@@ -76,10 +118,11 @@ def test_compiled_joint_design_equals_the_equations(parallel: bool) -> None:
 
 @pytest.mark.parametrize("run", [11, 13, 44])
 def test_bench_flights_the_earlier_fits_missed_are_within_1_mm(run: int) -> None:
-    # seed 1 of `cubelog bench --disturbances realistic` (benchmarks/ident_variants.py): with
-    # the gains first and the CoM after (8 Hz), run 11 (thruster 2 +5.5 %, 3 -3.7 %) was 2.2 mm
-    # off in x and run 13 1.6 mm in z; with the joint fit at 8 Hz, runs 13 and 44 (gyro noise
-    # x9.2 and x5.4: J attenuated to a third) were 2.2 and 2.4 mm off in y
+    # seed 1 of `cubelog bench --disturbances realistic`, the seed the 2 Hz corner and the
+    # model-error term were chosen on: with benchmarks/ident_variants.py's
+    # estimator("two_steps_8hz") run 11 was 2.2 mm off in x and run 13 1.6 mm in z; with
+    # estimator("joint_8hz") runs 13 and 44 (their gyro noise 9.2 and 5.4 times the default)
+    # were 2.2 and 2.4 mm off in y
     spec = draw_runs(100, 1, VARY)[run]
     f = fly(spec, 150.0)
     out = IdentEstimator().run(f.inputs, f.params)

@@ -223,7 +223,8 @@ def recommend(results: dict[str, ReplayResult]) -> tuple[str | None, str]:
             f"{RECOMMENDED} identifies the thrust gains, inertia, torque bias and rotor lag "
             "jointly with the CoM, so it stays right when the model is wrong, and its 95 % "
             f"interval (widest axis ±{with_ci[RECOMMENDED]:.2f} mm here) accounts for coloured "
-            "residuals (docs/identification.md)"
+            "residuals and a model-error term calibrated on simulated flights "
+            "(docs/identification.md)"
         )
     if with_ci:
         best = min(with_ci, key=with_ci.__getitem__)

@@ -23,15 +23,17 @@ together (:func:`cubelog.replay.ident_data.joint_design`), because the CoM is in
 thrusters 1/3 and 2/4 share a direction, and a differential gain between them moves the
 accelerometer as a CoM offset does through the lever arm (both follow the angular acceleration)
 and the torque balance as a CoM offset does through p x F. One step after the other converges
-to the joint answer only slowly, and three rounds of it left up to 4 % of gain error, and 2.4 mm
-of CoM error, on the bench. p x F is bilinear in p and the gains; the joint fit is linearised at
-the previous round's estimate (Gauss-Newton, ``JOINT_ROUNDS`` rounds from the two steps').
+to the joint answer only slowly: three rounds of it leave much of the gains' error in the CoM
+(``python benchmarks/ident_variants.py``, row ``two_steps_8hz``). p x F is bilinear in p and the
+gains; each joint fit is one Gauss-Newton step at the previous estimate, ``joint_rounds`` of them
+from the two steps' (the gyroscopic term keeps J_hat's diagonal, and F leaves out the servo
+offsets' first-order force, both second order).
 
 Every regressor is averaged to about 100 Hz and passes the same zero-phase low-pass
 (2nd-order Butterworth, forward-backward) before the gyro is differentiated, so every term sees
-the same filter. Its corner is 2 Hz, or 2.5 times the faster dither frequency if that is higher
-(:func:`cubelog.replay.ident_data.ident_corner_hz`): above it the differentiated gyro noise is an
-error in the J dw regressor, which attenuates J and, in the joint fit, the gains with it. The
+the same filter. Its corner is 2 Hz (``IDENT_LOWPASS_HZ``, chosen on the bench): above it the
+differentiated gyro noise is an error in the J dw regressor, which attenuates J and, in the
+joint fit, the gains with it. The
 rotor lag and how late the IMU's stamps are against the actuators' (a pure delay) are found by a
 coordinate search on the residual (lag grid, delay grid at that lag, lag grid again), each with a
 parabolic refinement, on the middle two minutes of the flight. A servo's zero offset (true tilt
@@ -68,7 +70,7 @@ import numpy.typing as npt
 
 from cubelog.model.params import Params
 from cubelog.replay.ident_data import (
-    N2,
+    IDENT_LOWPASS_HZ,
     P_B,
     P_COM,
     P_J,
@@ -76,17 +78,13 @@ from cubelog.replay.ident_data import (
     Preparer,
     Regressors,
     gains_design,
-    ident_corner_hz,
     joint_design,
     p_servo,
     torque_design,
 )
 from cubelog.replay.ident_fit import Fit, fit_weighted, hac_cov, hac_inflation, scores, solve
 from cubelog.replay.ident_kernel import (
-    blocked_normal_equations,
-    filtfilt_rows,
-    thruster_regressors,
-    torque_rows,
+    warm_kernels,
 )
 from cubelog.replay.inputs import ReplayInputs
 from cubelog.replay.intervals import (
@@ -118,7 +116,10 @@ JOINT_ROUNDS = 2
 
 @dataclass
 class IdentResult:
-    """Everything one evaluation of both steps gives."""
+    """Everything one evaluation gives: the two steps (``step1`` the force balance, None without
+    an accelerometer or in hover; ``step2`` the torque balance), or the joint fit (``joint``:
+    ``step2`` holds it, its equations the force balance then the torque balance, its parameters
+    the torque balance's then the gains and the accelerometer bias; ``step1`` is None)."""
 
     reg: Regressors
     step1: Fit | None
@@ -137,12 +138,21 @@ class IdentEstimator:
 
     Args:
         lag_grid: Rotor-lag candidates, s (a single value fixes the lag).
+        corner_hz: Corner of the zero-phase low-pass, Hz.
+        joint_rounds: Gauss-Newton rounds of the joint fit (0: the two steps' estimate).
     """
 
     name = "ident"
 
-    def __init__(self, lag_grid: tuple[float, ...] = LAG_GRID_S) -> None:
+    def __init__(
+        self,
+        lag_grid: tuple[float, ...] = LAG_GRID_S,
+        corner_hz: float = IDENT_LOWPASS_HZ,
+        joint_rounds: int = JOINT_ROUNDS,
+    ) -> None:
         self.lag_grid = lag_grid
+        self.corner_hz = corner_hz
+        self.joint_rounds = joint_rounds
         self._hover_only = False
 
     def _priors(self, params: Params, ns: int = 2) -> tuple[FloatArray, FloatArray]:
@@ -264,16 +274,16 @@ class IdentEstimator:
         Args:
             inputs: Replay inputs (``accel`` used when present).
             params: Parameters (geometry, mass, J_hat, ``esc.p0``).
-            stride: Unused: the trace has one row per second of flight.
+            stride: Unused: the trace has one row per block (``BLOCK_S``) of flight.
 
         Returns:
             The growing-window trace (internals ``ci95``, m, and ``torque_bias``, N m), the
             observability from the final interval, and the nuisance estimates in ``details``.
         """
 
-        _warm_kernels()
+        warm_kernels()
         t0 = time.perf_counter()
-        prep = Preparer(inputs, params, ident_corner_hz(params))
+        prep = Preparer(inputs, params, self.corner_hz)
         n_rows = prep.rows.stop - prep.rows.start
         if n_rows < MIN_FLIGHT_S * prep.fs:
             why = (
@@ -362,7 +372,7 @@ class IdentEstimator:
             # the two steps gave the lag, the delay, the weights and the starting point; the
             # joint fit separates the gains from the CoM (module docstring), Gauss-Newton on
             # p x F from the two steps' estimate
-            for _ in range(JOINT_ROUNDS):
+            for _ in range(self.joint_rounds):
                 gains, com = best.gains[: prep.nt], best.step2.theta[P_COM]
                 best = self._joint(prep, best.reg, w1, w2, gains, com)
         cov_stat = hac_cov(best.step2)
@@ -466,7 +476,7 @@ class IdentEstimator:
             + "] kg m^2; torque bias ["
             + ", ".join(f"{1000 * v:.3g}" for v in th[P_B])
             + "] mN m; HAC inflation "
-            f"{inflation:.3g} over white noise"
+            f"{inflation:.3g} over the weighted fit's own (its weights already carry the colour)"
         ]
         trace = Trace(t_rows, com, {"ci95": ci, "torque_bias": tb_trace})
         return EstimatorOutput(
@@ -512,29 +522,6 @@ class IdentEstimator:
         lag_var = min(lag_var, 4 * UNMODELLED.lag_s**2)
         dp = (evals[2].step2.theta - evals[0].step2.theta) / (grid[2] - grid[0])
         return lag, best, float(lag_var), np.asarray(dp)
-
-
-def _warm_kernels() -> None:
-    """Load the compiled kernels (from numba's cache) before timing, on tiny arrays."""
-    z = np.zeros((1, 4, 3))
-    z2 = np.zeros((1, 2, 3))
-    thruster_regressors(np.ones((2, 4)), np.zeros((2, 2)), np.ones(3), 1.0, 2, z, z, z2, z2)
-    blocked_normal_equations(
-        np.zeros((1, 3, 2)), np.zeros((1, 3)), np.ones(3), 1, np.zeros((1, 2, 2)), np.zeros((1, 2))
-    )
-    filtfilt_rows(np.zeros((1, 8)), np.zeros(5), np.zeros(2), 2)
-    torque_rows(
-        z,
-        z,
-        z2,
-        z2,
-        np.zeros((1, 3)),
-        np.zeros((1, 3)),
-        np.ones(6),
-        np.ones(3),
-        np.zeros((1, 3, N2)),
-        np.zeros((1, 3)),
-    )
 
 
 def _vertex(grid: FloatArray, costs: FloatArray) -> float:

@@ -4,9 +4,10 @@ steps' designs (see :mod:`cubelog.replay.ident` for the model).
 :class:`Preparer` averages the 1 kHz inputs to about 100 Hz, filters them with one zero-phase
 low-pass, differentiates the gyro, finds the airborne rows, and builds the lag-dependent
 per-thruster force and moment regressors on demand (compiled: :mod:`cubelog.replay.ident_kernel`),
-for a rotor lag, a window of rows and an IMU delay. :func:`joint_design` turns them into one
-least-squares problem over both balances, :func:`torque_design` into the torque balance alone
-(a log without an accelerometer).
+for a rotor lag, a window of rows and an IMU delay. :func:`gains_design` and
+:func:`torque_design` turn them into the two steps' least-squares problems (the force balance
+for the gains, the torque balance for the CoM), :func:`joint_design` into one problem over both
+balances (the final estimate).
 """
 
 from __future__ import annotations
@@ -37,20 +38,18 @@ LOWPASS_HZ = 8.0
 """Corner of the zero-phase Butterworth low-pass of the fixed-model intervals
 (:mod:`cubelog.replay.model_interval`)."""
 IDENT_LOWPASS_HZ = 2.0
-"""Least corner of the identification estimator's low-pass; it is at least
-``DITHER_CORNER_RATIO`` times the faster dither frequency. Above it the gyro's noise, once
-differentiated, is an error in the J dw regressor (it attenuated J by up to 70 % at 8 Hz with
-the bench's noisiest gyros, and the joint fit then moved the gains to make up for it), and the
-loop's reaction to that noise is correlated with the inputs; below it is where the dither and the
-manoeuvres put their information (docs/identification.md)."""
-DITHER_CORNER_RATIO = 2.5
-"""The identification low-pass's corner over the faster dither frequency (at least)."""
+"""Corner of the identification estimator's low-pass. Above it the gyro's noise, once
+differentiated, is an error in the J dw regressor (at 8 Hz it attenuated J on the bench's
+noisier gyros, and the joint fit then moved the gains to make up for it), and the loop's
+reaction to that noise is correlated with the inputs; below it is where the dither and the
+manoeuvres put their information. Chosen on the bench's seed 1 (docs/identification.md); a
+faster dither is filtered too, and is better left so than followed by the corner."""
 EDGE_S = 1.0
 """Trimmed at each end of the airborne part (the filters' edge transients), s."""
 WARMUP_S = 2.0
 """Margin before and after a window of rows, for the lag and low-pass filters to settle, s."""
 
-# Parameter layout of step 2.
+# Parameter layout of the torque balance (step 2; the joint fit's first 12 + S parameters).
 P_COM, P_J, P_JP, P_B = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 P_SERVO = slice(12, 14)
 N2 = 14
@@ -77,7 +76,7 @@ class Regressors:
         gyro: (n, 3) filtered gyro, rad/s.
         dgyro: (n, 3) its derivative, rad/s^2.
         accel: (n, 3) filtered specific force, m/s^2, or None.
-        block: Rows per score block (one second).
+        block: Rows per score block (``BLOCK_S``).
     """
 
     time_ns: npt.NDArray[np.int64]
@@ -267,12 +266,6 @@ class Preparer:
             acc,
             max(1, round(BLOCK_S * self.fs)),
         )
-
-
-def ident_corner_hz(params: Params) -> float:
-    """The identification estimator's low-pass corner for ``params``' dither, Hz."""
-    fastest = max(abs(params.esc.w1), abs(params.esc.w2)) / (2.0 * math.pi)
-    return max(IDENT_LOWPASS_HZ, DITHER_CORNER_RATIO * fastest)
 
 
 def cross_rows(v: FloatArray) -> FloatArray:

@@ -109,7 +109,8 @@ def hac_cov(fit: Fit) -> FloatArray:
 
 def hac_inflation(fit: Fit, hac: FloatArray) -> float:
     """How much larger the HAC variance ``hac`` (:func:`hac_cov`) of the CoM is than the
-    white-noise one (>= 1)."""
+    weighted fit's own inverse information (>= 1; the weights already carry the residuals'
+    colour)."""
     white = np.linalg.inv(fit.a_blocks.sum(axis=0) + fit.prior_prec)  # weights: 1 / variance
     ratio = np.diag(hac)[P_COM] / np.maximum(np.diag(white)[P_COM], 1e-300)
     return float(max(1.0, np.median(ratio)))

@@ -343,3 +343,43 @@ def joint_rows(
         y[k, 3] = -(w1 * h2 - w2 * h1) + (com[1] * f0[2] - com[2] * f0[1])
         y[k, 4] = -(w2 * h0 - w0 * h2) + (com[2] * f0[0] - com[0] * f0[2])
         y[k, 5] = -(w0 * h1 - w1 * h0) + (com[0] * f0[1] - com[1] * f0[0])
+
+
+def warm_kernels() -> None:
+    """Load the compiled kernels (from numba's cache) before timing, on tiny arrays."""
+    z = np.zeros((1, 4, 3))
+    z2 = np.zeros((1, 2, 3))
+    thruster_regressors(np.ones((2, 4)), np.zeros((2, 2)), np.ones(3), 1.0, 2, z, z, z2, z2)
+    blocked_normal_equations(
+        np.zeros((1, 3, 2)), np.zeros((1, 3)), np.ones(3), 1, np.zeros((1, 2, 2)), np.zeros((1, 2))
+    )
+    filtfilt_rows(np.zeros((1, 8)), np.zeros(5), np.zeros(2), 2)
+    torque_rows(
+        z,
+        z,
+        z2,
+        z2,
+        np.zeros((1, 3)),
+        np.zeros((1, 3)),
+        np.ones(6),
+        np.ones(3),
+        np.zeros((1, 3, 14)),
+        np.zeros((1, 3)),
+    )
+    joint_rows(
+        z,
+        z,
+        z2,
+        z2,
+        np.zeros((1, 3)),
+        np.zeros((1, 3)),
+        np.zeros((1, 3)),
+        np.ones(4),
+        np.zeros(3),
+        np.ones(3),
+        1.0,
+        np.zeros(3),
+        False,
+        np.zeros((1, 6, 21)),
+        np.zeros((1, 6)),
+    )

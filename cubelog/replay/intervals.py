@@ -49,8 +49,9 @@ class Unmodelled:
         thrust_gain_rel: Relative error of each thruster's gain (command to thrust).
         lag_s: Error of the rotor lag and IMU-to-actuator delay together, s.
         ident_com: What the identification estimator cannot see in its residuals, m per axis
-            (docs/identification.md: chosen on the bench's seed 1, where without it its
-            interval held the truth in 30 % of the flight-axes, and checked on seed 2).
+            (docs/identification.md: chosen on the bench's seed 1, where the HAC part alone is
+            several times narrower than the errors, and checked on seed 2). On a typical
+            flight it is most of the interval.
     """
 
     torque_bias: float = 0.01
