@@ -4,9 +4,9 @@
 Writes a synthetic bag (ROS 1 uncompressed chunks, or rosbag2 sqlite3) of ``n_messages``
 messages in the cubelog schema (about 70 %
 ``sensor_msgs/msg/Imu`` on ``/imu``, 30 % ``sensor_msgs/msg/JointState`` on
-``/actuators/thrust_command``), then times cubelog's ``Reader.read()`` and rosbags'
-``AnyReader`` iteration with ``typestore.deserialize_ros1``/``deserialize_cdr`` on the same file,
-in the same run.
+``/actuators/thrust_command``), then times cubelog's ``Reader.read()`` (best of two whole
+reads) and rosbags' ``AnyReader`` iteration with ``typestore.deserialize_ros1``/
+``deserialize_cdr`` on the same file, in the same run.
 
 Run: ``python benchmarks/parse_ros1.py`` or ``parse_ros2.py [n_messages] [workdir]``; prints
 the result as JSON.
@@ -119,14 +119,19 @@ def run(n_messages: int, workdir: Path, ros1: bool = False) -> dict[str, Any]:
     fmt.write(path, topics)
     write_s = time.perf_counter() - t
 
-    t = time.perf_counter()
-    with fmt.Reader(path) as r:
-        log = r.read()
-    cub_s = time.perf_counter() - t
-    n = sum(len(x) for x in log.topics.values())
-    assert n == n_messages, (n, n_messages)
-    array_bytes = sum(c.nbytes for x in log.topics.values() for c in x.columns.values())
-    del log
+    # Best of two whole reads, as parse_mcap.py does: the first also loads the compiled
+    # kernels and builds the typestore (the library path below is warmed up likewise).
+    cub_s = float("inf")
+    n = array_bytes = 0
+    for _ in range(2):
+        t = time.perf_counter()
+        with fmt.Reader(path) as r:
+            log = r.read()
+        cub_s = min(cub_s, time.perf_counter() - t)
+        n = sum(len(x) for x in log.topics.values())
+        assert n == n_messages, (n, n_messages)
+        array_bytes = sum(c.nbytes for x in log.topics.values() for c in x.columns.values())
+        del log
 
     lib_n, lib_s, stopped = library_rate(path, ros1=ros1)
     out: dict[str, Any] = {

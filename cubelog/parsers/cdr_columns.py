@@ -30,8 +30,9 @@ def _fill(
     data: npt.NDArray[np.uint8],
     pos: npt.NDArray[np.int64],
     size: int,
-    ci: npt.NDArray[np.int64],
-    expect: npt.NDArray[np.uint8],
+    w_off: npt.NDArray[np.int64],
+    w_mask: npt.NDArray[np.uint64],
+    w_val: npt.NDArray[np.uint64],
     src_off: npt.NDArray[np.int64],
     fsize: npt.NDArray[np.int64],
     dst_off: npt.NDArray[np.int64],
@@ -42,38 +43,90 @@ def _fill(
 ) -> bool:
     """Copy the fields of the messages at ``pos`` in ``data`` into the column buffer.
 
+    The constant bytes are checked 8 at a time: the little-endian word at ``w_off`` under
+    ``w_mask`` must equal ``w_val``. Indices are unsigned (no negative-index wraparound in
+    the compiled loads, so that byte loads combine into word loads).
+
     Returns:
         False (nothing written) when a message runs past ``data`` or differs from the template
         in a constant byte.
     """
     n = len(pos)
-    end = len(data)
+    end = np.uint64(len(data))
+    usize = np.uint64(size)
+    nw = len(w_off)
+    nf = len(src_off)
     for i in range(n):  # rows written before a mismatch are never used (filled stays)
-        p = pos[i]
-        if p < 0 or p + size > end:
+        if pos[i] < 0:
             return False
-        for j in range(len(ci)):
-            if data[p + ci[j]] != expect[j]:
+        p = np.uint64(pos[i])
+        if p + usize > end:
+            return False
+        for j in range(nw):
+            at = p + np.uint64(w_off[j])
+            v = np.uint64(0)
+            for b in range(8):
+                v |= np.uint64(data[at + np.uint64(b)]) << np.uint64(8 * b)
+            if v & w_mask[j] != w_val[j]:
                 return False
-        r = row0 + i
-        for f in range(len(src_off)):
+        r = np.uint64(row0 + i)
+        for f in range(nf):
             s = fsize[f]
-            src = p + src_off[f]
+            src = p + np.uint64(src_off[f])
             if s == 8:  # byte loads combined into one 8-byte load, one aligned store
                 v = np.uint64(0)
                 for b in range(8):
-                    v |= np.uint64(data[src + b]) << np.uint64(8 * b)
-                out64[(dst_off[f] >> 3) + r] = v
+                    v |= np.uint64(data[src + np.uint64(b)]) << np.uint64(8 * b)
+                out64[np.uint64(dst_off[f] >> 3) + r] = v
             elif s == 4:
                 w = np.uint32(0)
                 for b in range(4):
-                    w |= np.uint32(data[src + b]) << np.uint32(8 * b)
-                out32[(dst_off[f] >> 2) + r] = w
+                    w |= np.uint32(data[src + np.uint64(b)]) << np.uint32(8 * b)
+                out32[np.uint64(dst_off[f] >> 2) + r] = w
             else:
-                dst = dst_off[f] + r * s
+                dst = np.uint64(dst_off[f]) + r * np.uint64(s)
                 for b in range(s):
-                    out[dst + b] = data[src + b]
+                    out[dst + np.uint64(b)] = data[src + np.uint64(b)]
     return True
+
+
+def const_words(
+    const_index: npt.NDArray[Any], template: bytes
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.uint64], npt.NDArray[np.uint64]]:
+    """The constant bytes of a layout as 8-byte words to compare under a mask.
+
+    Args:
+        const_index: Byte offsets that must equal the template.
+        template: One whole message of the layout (at least 8 bytes when there are any).
+
+    Returns:
+        (word offsets, masks, expected values): every constant byte is covered by exactly one
+        word, no word reaches past the template, and no other byte is compared.
+    """
+    size = len(template)
+    idx = sorted({int(i) for i in const_index})
+    if idx and size < 8:
+        raise ValueError("template shorter than a word")
+    offs: list[int] = []
+    masks: list[int] = []
+    vals: list[int] = []
+    k = 0
+    while k < len(idx):
+        w = min(idx[k], size - 8)
+        mask = val = 0
+        while k < len(idx) and idx[k] < w + 8:
+            sh = 8 * (idx[k] - w)
+            mask |= 0xFF << sh
+            val |= template[idx[k]] << sh
+            k += 1
+        offs.append(w)
+        masks.append(mask)
+        vals.append(val)
+    return (
+        np.array(offs, dtype=np.int64),
+        np.array(masks, dtype=np.uint64),
+        np.array(vals, dtype=np.uint64),
+    )
 
 
 class _SinkColumns(LazyColumns):
@@ -105,6 +158,7 @@ class ColumnSink:
         self.expect = np.ascontiguousarray(
             np.frombuffer(layout.template, dtype=np.uint8)[layout.const_index]
         )
+        self.w_off, self.w_mask, self.w_val = const_words(self.ci, layout.template)
         names = list(layout.columns)
         sizes = [layout.dtype[n].itemsize for n in names]
         place = sorted(range(len(names)), key=lambda i: -sizes[i])
@@ -174,8 +228,9 @@ class ColumnSink:
             data,
             np.ascontiguousarray(pos, dtype=np.int64),
             self.layout.size,
-            self.ci,
-            self.expect,
+            self.w_off,
+            self.w_mask,
+            self.w_val,
             self.src_off,
             self.size,
             self.dst_off,
@@ -232,4 +287,6 @@ def start_sink(
         return None
     if layout is None or not layout.columns:
         return None
+    if layout.size < 8 and len(layout.const_index):
+        return None  # constant bytes are checked as words: a tiny message goes the general way
     return ColumnSink(layout, capacity)

@@ -43,13 +43,11 @@ from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, ReaderBas
 from cubelog.parsers.cdr_columns import start_sink
 from cubelog.parsers.ros1_records import (
     _OP_IDX,
-    _OP_MSG,
     MAGIC,
     METADATA_TOPIC,
     _Conn,
-    _fields,
     _Msgs,
-    _u32,
+    locate_messages,
 )
 from cubelog.parsers.ros1_recover import _partial_chunk as _partial_chunk
 from cubelog.parsers.ros1_recover import _scan as _scan
@@ -110,11 +108,6 @@ def _fast_reader_class() -> Any:
     return _FastReader
 
 
-def _gather_u32(buf: np.ndarray, offs: np.ndarray) -> np.ndarray:
-    idx = offs[:, None] + np.arange(4, dtype=np.int64)
-    return buf[idx].view("<u4").reshape(-1).astype(np.int64)
-
-
 def _extract(raw: bytes, offs: np.ndarray, conn_id: int) -> list[bytes] | np.ndarray | None:
     """Cut message payloads out of a decompressed chunk at indexed offsets, vectorised.
 
@@ -123,40 +116,16 @@ def _extract(raw: bytes, offs: np.ndarray, conn_id: int) -> list[bytes] | np.nda
         None when the records at the offsets do not all look like message records of
         ``conn_id`` with one header length.
     """
-    buf = np.frombuffer(raw, dtype=np.uint8)
-    n = len(buf)
-    offs = offs.astype(np.int64)
-    if len(offs) == 0:
+    loc = locate_messages(raw, offs, conn_id)
+    if loc is None:
+        return None
+    buf, dstart, dlen = loc
+    if len(dstart) == 0:
         return []
-    if np.any(offs + 8 > n):
-        return None
-    hlen = _gather_u32(buf, offs)
-    if np.any(hlen != hlen[0]) or np.any(offs + 8 + hlen > n):
-        return None
-    try:
-        h = _fields(raw[int(offs[0]) + 4 : int(offs[0]) + 4 + int(hlen[0])])
-        if h.get("op") != bytes([_OP_MSG]) or _u32(h, "conn") != conn_id:
-            return None
-    except (ValueError, KeyError):
-        return None
-    # the op and conn fields sit at the same place in every header of one length: compare
-    first = int(offs[0]) + 4
-    hdr_bytes = buf[first : first + int(hlen[0])]
-    for key in ("op", "conn"):
-        token = f"{key}=".encode()
-        at = bytes(hdr_bytes).find(token)
-        width = len(token) + (1 if key == "op" else 4)
-        cols = offs[:, None] + 4 + at + np.arange(width, dtype=np.int64)
-        if not np.array_equal(buf[cols], np.broadcast_to(hdr_bytes[at : at + width], cols.shape)):
-            return None
-    dstart = offs + 8 + hlen
-    dlen = _gather_u32(buf, offs + 4 + hlen)
-    dend = dstart + dlen
-    if np.any(dend > n):
-        return None
     if dlen[0] > 0 and np.all(dlen == dlen[0]):
         size = int(dlen[0])
         return np.lib.stride_tricks.sliding_window_view(buf, size)[dstart]
+    dend = dstart + dlen
     return [raw[a:b] for a, b in zip(dstart.tolist(), dend.tolist(), strict=True)]
 
 
@@ -179,6 +148,35 @@ def _sink_store(conns: list[_Conn], topics: Collection[str] | None) -> tuple[Any
         and g[0].msgtype in store.fielddefs
     }
     return store, ok
+
+
+def _to_sink(
+    m: _Msgs, store: Any, msgtype: str, raw: bytes, offs: np.ndarray, cid: int, t: np.ndarray
+) -> bool:
+    """Decode one chunk's messages of a connection straight from the chunk into its column
+    sink (one compiled pass; the sink is started from the connection's first message).
+
+    Returns:
+        Whether they were decoded; False (nothing written) when they are not all one size of
+        that layout, or the connection has collected messages the general way already.
+    """
+    if m.parts or m.buf is not None:
+        return False
+    loc = locate_messages(raw, offs, cid)
+    if loc is None:
+        raise ValueError("indexed offsets do not point at message records")
+    buf, dstart, dlen = loc
+    if len(dstart) == 0:
+        return m.sink is not None
+    size = int(dlen[0])
+    if size <= 0 or not np.all(dlen == size):
+        return False
+    if m.sink is None:
+        first = raw[int(dstart[0]) : int(dstart[0]) + size]
+        m.sink = start_sink(store, msgtype, first, m.total, ros1=True)
+        if m.sink is None:
+            return False
+    return size == m.sink.layout.size and bool(m.sink.add_at(buf, dstart, t))
 
 
 def _read_indexed(
@@ -230,21 +228,19 @@ def _read_indexed(
             for cid, arr in entries:
                 if cid not in msgs:
                     raise ValueError(f"index for unknown connection {cid}")
+                if cid in redo:
+                    continue
+                t = arr["sec"].astype(np.int64) * 1_000_000_000 + arr["nsec"].astype(np.int64)
+                m = msgs[cid]
+                if cid in can_sink and _to_sink(m, store, types[cid], raw, arr["offset"], cid, t):
+                    continue
+                if m.sink is not None:  # messages that do not fit its layout: read it again
+                    redo.add(cid)
+                    m.sink = None
+                    continue
                 got = _extract(raw, arr["offset"], cid)
                 if got is None:
                     raise ValueError("indexed offsets do not point at message records")
-                t = arr["sec"].astype(np.int64) * 1_000_000_000 + arr["nsec"].astype(np.int64)
-                m = msgs[cid]
-                if cid in can_sink and cid not in redo and isinstance(got, np.ndarray):
-                    if m.sink is None and not m.parts and m.buf is None and len(got):
-                        m.sink = start_sink(store, types[cid], got[0].tobytes(), m.total, ros1=True)
-                    if m.sink is not None:
-                        if not m.sink.add(got, t):
-                            redo.add(cid)
-                            m.sink = None
-                        continue
-                if cid in redo:
-                    continue
                 m.times.append(t)
                 m.add(got)
             if progress:

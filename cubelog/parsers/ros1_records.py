@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
+from numba import njit
 
 from cubelog.parsers import cdr
 
@@ -55,6 +57,96 @@ def _time(h: dict[str, bytes], key: str) -> int:
         raise ValueError(f"field {key} is not 8 bytes")
     sec, nsec = struct.unpack("<II", v)
     return int(sec) * 1_000_000_000 + int(nsec)
+
+
+@njit(cache=True, nogil=True)
+def _locate(
+    buf: npt.NDArray[np.uint8],
+    offs: npt.NDArray[np.int64],
+    hlen0: int,
+    check_at: npt.NDArray[np.int64],
+    expect: npt.NDArray[np.uint8],
+    dstart: npt.NDArray[np.int64],
+    dlen: npt.NDArray[np.int64],
+) -> bool:
+    """Check that each offset holds a record with a ``hlen0``-byte header whose bytes at
+    ``check_at`` equal ``expect``, and write where its data starts and how long it is.
+
+    Returns:
+        False at the first record that does not fit (or runs past ``buf``).
+    """
+    n = len(buf)
+    for i in range(len(offs)):
+        o = offs[i]
+        if o < 0 or o + 8 > n:
+            return False
+        h = np.int64(0)
+        for b in range(4):
+            h |= np.int64(buf[o + b]) << (8 * b)
+        if h != hlen0 or o + 8 + h > n:
+            return False
+        for j in range(len(check_at)):
+            if buf[o + 4 + check_at[j]] != expect[j]:
+                return False
+        d = np.int64(0)
+        for b in range(4):
+            d |= np.int64(buf[o + 4 + h + b]) << (8 * b)
+        s = o + 8 + h
+        if s + d > n:
+            return False
+        dstart[i] = s
+        dlen[i] = d
+    return True
+
+
+def locate_messages(
+    raw: bytes, offs: npt.NDArray[Any], conn_id: int
+) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64], npt.NDArray[np.int64]] | None:
+    """Where the payloads of the message records at indexed offsets of a chunk are.
+
+    The first record's header is parsed (it must be a message of ``conn_id``); every other
+    one must have a header of the same length with the same ``op`` and ``conn`` fields at the
+    same place (one compiled pass).
+
+    Args:
+        raw: The decompressed chunk.
+        offs: Record offsets in it (from the index).
+        conn_id: The connection the index is for.
+
+    Returns:
+        (the chunk as uint8, payload starts, payload lengths), or None when the records at
+        the offsets do not all look like message records of ``conn_id``.
+    """
+    buf = np.frombuffer(raw, dtype=np.uint8)
+    offs = np.ascontiguousarray(offs, dtype=np.int64)
+    empty = np.zeros(0, dtype=np.int64)
+    if len(offs) == 0:
+        return buf, empty, empty
+    o0 = int(offs[0])
+    if o0 < 0 or o0 + 8 > len(buf):
+        return None
+    (hlen0,) = struct.unpack_from("<I", raw, o0)
+    if o0 + 8 + hlen0 > len(buf):
+        return None
+    head = bytes(raw[o0 + 4 : o0 + 4 + hlen0])
+    try:
+        h = _fields(head)
+        if h.get("op") != bytes([_OP_MSG]) or _u32(h, "conn") != conn_id:
+            return None
+    except (ValueError, KeyError):
+        return None
+    at: list[int] = []
+    for key, width in (("op", 1), ("conn", 4)):
+        token = f"{key}=".encode()
+        k = head.find(token)
+        at.extend(range(k, k + len(token) + width))
+    check_at = np.array(at, dtype=np.int64)
+    expect = np.frombuffer(head, dtype=np.uint8)[check_at].copy()
+    dstart = np.empty(len(offs), dtype=np.int64)
+    dlen = np.empty(len(offs), dtype=np.int64)
+    if not _locate(buf, offs, hlen0, check_at, expect, dstart, dlen):
+        return None
+    return buf, dstart, dlen
 
 
 def _decompressor(name: str) -> Callable[[bytes], bytes]:
