@@ -413,7 +413,7 @@ def header_time_ns(
         if abs(offset) > CLOCK_MISMATCH_NS:
             columns["header.stamp"] = stamp
             return log.copy()
-    return np.where(nonzero, stamp, log).astype(np.int64)
+    return np.where(nonzero, stamp, log).astype(np.int64, copy=False)
 
 
 CLOCK_MISMATCH_NS = 60_000_000_000

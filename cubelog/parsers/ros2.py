@@ -281,7 +281,7 @@ class Reader(ReaderBase):
         result = ParsedLog(str(self.path), FORMAT, {}, meta, damage)
         first_times: list[int] = []
         for name, tr in rows.items():
-            n = sum(len(t) for t in tr.times + tr.array_times)
+            n = tr.count()
             if tr.fmt and tr.fmt != "cdr":
                 result.undecoded[name] = (tr.msgtype, n)
                 damage.warn(f"{name}: serialization format {tr.fmt!r} is not CDR; not decoded")
@@ -291,16 +291,19 @@ class Reader(ReaderBase):
                 why = failed.get(tr.msgtype, "not in the ROS 2 Humble types or the bag")
                 damage.warn(f"{name}: unknown message type {tr.msgtype} ({why}); not decoded")
                 continue
-            parts = tr.array_times + tr.times
-            times = np.concatenate(parts) if parts else np.zeros(0, np.int64)
-            if len(times):
-                first_times.append(int(times.min()))
-            if tr.sink is not None and not (tr.times or tr.arrays or tr.lazy):
+            if tr.sink is not None and not (tr.times or tr.array_times or tr.arrays or tr.lazy):
                 sink, tr.sink = tr.sink, None
+                times = sink.log_time()
+                if len(times):
+                    first_times.append(int(times.min()))
                 cols, static = sink.columns(), sink.static()
                 topic = finish_topic(name, tr.msgtype, times, cols, static, [], damage)
                 result.topics[name] = topic
                 continue
+            parts = tr.array_times + tr.times
+            times = np.concatenate(parts) if parts else np.zeros(0, np.int64)
+            if len(times):
+                first_times.append(int(times.min()))
             msgs = tr.messages()
             tr.payloads, tr.arrays = [], []
             topic = decode_topic(store, name, tr.msgtype, times, msgs, damage)
@@ -372,8 +375,9 @@ class Reader(ReaderBase):
                 if fast is not None:
                     # a lone storage file: fixed-layout topics go straight into columns
                     store = typestore(defs)[0] if single else None
-                    split_fast(fast, read_ids, store)
+                    rows_found = list(fast)
                     del fast
+                    split_fast(rows_found, read_ids, store)  # empties rows_found
                     # Cut every topic's rows out now and let the file mapping go: holding the
                     # mapped file while decoding costs more memory than the rows themselves.
                     for tr in read_ids.values():
@@ -501,7 +505,7 @@ class Reader(ReaderBase):
         if not bag.yaml:
             return
         problems: list[str] = []
-        db_counts = {n: sum(len(t) for t in tr.times + tr.array_times) for n, tr in rows.items()}
+        db_counts = {n: tr.count() for n, tr in rows.items()}
         db_counts.update({n: c for n, (_, c) in skipped.items()})
         for name, count in bag.yaml_counts.items():
             if name not in db_counts:

@@ -40,7 +40,13 @@ class TopicRows:
     """Fixed-size messages not cut out yet: (file bytes, positions, size); see ``arrays``."""
 
     sink: ColumnSink | None = None
-    """The topic decoded by the page reader straight into its columns (all its messages)."""
+    """The topic decoded by the page reader straight into its columns (all its messages; their
+    receive times are the sink's log times, not in ``array_times``)."""
+
+    def count(self) -> int:
+        """Number of messages found so far."""
+        n = sum(len(t) for t in self.times + self.array_times)
+        return n + (self.sink.filled if self.sink is not None else 0)
 
     def cut(self) -> None:
         """Copy the fixed-size parts found by the page reader out of the file."""
@@ -66,7 +72,8 @@ class TopicRows:
 
 
 _LEAF_BATCH = 4096  # leaf pages parsed at a time (16 MB of a 4 KiB-page file)
-_ROW_BATCH = 65536  # messages decoded into columns at a time
+_ROW_BATCH = 65536  # messages decoded into columns at a time (at most)
+_SPAN_BATCH = 8 << 20  # file bytes a batch of one topic's messages spans (about)
 
 
 def _release(mm: mmap.mmap, start: int, stop: int) -> None:
@@ -377,20 +384,23 @@ def _gather_rows(raw: np.ndarray, pos: np.ndarray, size: int) -> np.ndarray:
 
 
 def split_fast(
-    fast: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    fast: list[np.ndarray],
     topics: Mapping[int, TopicRows],
     store: Any = None,
 ) -> None:
     """Split the page reader's rows per topic, ordered by receive time (stable).
 
     Args:
-        fast: What :func:`fast_rows` found.
+        fast: What :func:`fast_rows` found, as a list: it is emptied (and its arrays freed)
+            once the rows are split, before fixed-layout topics are decoded into columns.
         topics: The wanted topics by topic id.
         store: A typestore for the topics' types: a fixed-layout topic (one message size, and
             the constant bytes of its first message in every message) found whole in this file
-            is then decoded straight into its columns (``TopicRows.sink``).
+            (under one topic id) is then decoded straight into its columns
+            (``TopicRows.sink``).
     """
     tids, times, dpos, dlen, raw = fast
+    fast.clear()
     if len(tids) == 0:
         return
     order = np.argsort(tids, kind="stable")
@@ -398,26 +408,31 @@ def split_fast(
     bounds = np.flatnonzero(np.diff(st)) + 1
     starts = np.concatenate(([0], bounds))
     ends = np.concatenate((bounds, [len(st)]))
+    groups = [
+        (topics.get(int(st[s0])), order[s0:e0])
+        for s0, e0 in zip(starts.tolist(), ends.tolist(), strict=True)
+    ]
+    del order, st, bounds, starts, ends, tids
+    ids_of: dict[int, int] = {}
+    for tr, _g in groups:
+        if tr is not None:
+            ids_of[id(tr)] = ids_of.get(id(tr), 0) + 1
     mv = raw.data
-    sunk: dict[int, tuple[np.ndarray, np.ndarray, int]] = {}
-    for s0, e0 in zip(starts.tolist(), ends.tolist(), strict=True):
-        tr = topics.get(int(st[s0]))
+    to_sink: list[tuple[TopicRows, np.ndarray, np.ndarray, int]] = []
+    idx = lens = np.zeros(0, dtype=np.int64)
+    while groups:
+        tr, group = groups.pop(0)
         if tr is None:
             continue
-        idx = order[s0:e0]
-        idx = idx[np.argsort(times[idx], kind="stable")]
+        idx = group[np.argsort(times[group], kind="stable")]
+        del group
         lens = dlen[idx]
-        if tr.sink is not None:  # a second topic id of the same name: decode it all later
-            tr.sink = None
-            tr.lazy.insert(0, sunk[id(tr)])
         if len(idx) and lens[0] > 0 and np.all(lens == lens[0]):
             pos, t = dpos[idx], times[idx]
-            if store is not None and not (tr.times or tr.array_times or tr.arrays):
-                tr.sink = _sink_rows(store, tr, raw, pos, int(lens[0]), t)
-                if tr.sink is not None:
-                    sunk[id(tr)] = (raw, pos, int(lens[0]))
-                    tr.array_times.append(t)
-                    continue
+            whole = not (tr.times or tr.array_times or tr.arrays or tr.lazy)
+            if store is not None and whole and ids_of[id(tr)] == 1:
+                to_sink.append((tr, pos, t, int(lens[0])))  # decoded below, when the rows
+                continue  # of the whole file are let go
             tr.lazy.append((raw, pos, int(lens[0])))
             tr.array_times.append(t)
         else:
@@ -425,6 +440,14 @@ def split_fast(
             tr.payloads.extend(
                 bytes(mv[a : a + n]) for a, n in zip(dpos[idx].tolist(), lens.tolist(), strict=True)
             )
+    del times, dpos, dlen, idx, lens
+    while to_sink:
+        tr, pos, t, size = to_sink.pop(0)
+        tr.sink = _sink_rows(store, tr, raw, pos, size, t)
+        if tr.sink is None:  # not one layout: cut out and decoded the general way
+            tr.lazy.append((raw, pos, size))
+            tr.array_times.append(t)
+        del pos, t
 
 
 def _sink_rows(
@@ -442,9 +465,13 @@ def _sink_rows(
         return None
     owner = getattr(raw.base, "obj", raw.base)  # np.frombuffer(mmap) -> memoryview -> mmap
     mm = owner if isinstance(owner, mmap.mmap) else None
-    for a in range(0, len(pos), _ROW_BATCH):  # file pages let go behind each batch
-        p = pos[a : a + _ROW_BATCH]
-        if not sink.add_at(raw, p, t[a : a + _ROW_BATCH]):
+    # file pages let go behind each batch; a batch spans about _SPAN_BATCH bytes of the file
+    # (the topic's messages are interleaved with the others')
+    span = max(int(pos.max()) - int(pos.min()), 1)
+    step = int(min(_ROW_BATCH, max(1024, len(pos) * _SPAN_BATCH // span)))
+    for a in range(0, len(pos), step):
+        p = pos[a : a + step]
+        if not sink.add_at(raw, p, t[a : a + step]):
             return None
         if mm is not None:
             _release(mm, int(p.min()), int(p.max()) + size)
