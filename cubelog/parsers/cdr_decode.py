@@ -405,15 +405,24 @@ def header_time_ns(
     if ok is not None:
         sec = np.where(ok, sec, 0)
         nsec = np.where(ok, nsec, 0)
-    stamp = sec.astype(np.int64) * 1_000_000_000 + nsec.astype(np.int64)
+    # in place where possible: a long topic's time is built without a row of temporaries
+    stamp = sec.astype(np.int64)
+    stamp *= 1_000_000_000
+    stamp += nsec.astype(np.int64, copy=False)
+    del sec, nsec
     nonzero = stamp != 0
     both = nonzero & (log != 0) if len(log) == len(stamp) else np.zeros(0, bool)
     if both.any():
-        offset = np.median((stamp[both] - log[both]).astype(np.float64))
+        diff = stamp - log
+        if not both.all():
+            diff = diff[both]
+        offset = np.median(diff.astype(np.float64), overwrite_input=True)
+        del diff
         if abs(offset) > CLOCK_MISMATCH_NS:
             columns["header.stamp"] = stamp
             return log.copy()
-    return np.where(nonzero, stamp, log).astype(np.int64, copy=False)
+    np.copyto(stamp, log, where=~nonzero)
+    return stamp
 
 
 CLOCK_MISMATCH_NS = 60_000_000_000

@@ -55,14 +55,17 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from cubelog.errors import LogFormatError
 from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, ReaderBase
 from cubelog.parsers.mcap_container import (
     MAGIC,
     OP_CHUNK,
     BoundedFile,
+    BufferPool,
     Damaged,
-    parse_chunk,
+    parse_chunk_into,
     parse_message_indexes,
     split_indexed,
     split_walk,
@@ -262,18 +265,27 @@ class Reader(Recovery, ReaderBase):
         done = 0
         # Reading, decompressing and CRC-checking chunks release the GIL: two threads do that
         # ahead (a bounded window), while this thread cuts the messages out in file order.
-        window = 4
+        # Chunks are decompressed into reusable buffers (one per chunk in flight).
+        window = 2
+        buffers = BufferPool(window + 1)  # futures i .. i + window hold one each at most
         with ThreadPoolExecutor(max_workers=2) as pool:
             futures = [
-                pool.submit(self._prepare_chunk, ci, st, use_index) for ci in chunks[:window]
+                pool.submit(self._prepare_chunk, ci, st, use_index, buffers)
+                for ci in chunks[:window]
             ]
             for i, ci in enumerate(chunks):
                 if i + window < len(chunks):
                     futures.append(
-                        pool.submit(self._prepare_chunk, chunks[i + window], st, use_index)
+                        pool.submit(
+                            self._prepare_chunk, chunks[i + window], st, use_index, buffers
+                        )
                     )
                 try:
-                    self._add_chunk(futures[i].result(), st, use_index)
+                    index, data, buf = futures[i].result()
+                    try:
+                        self._add_chunk((index, data), st, use_index)
+                    finally:
+                        buffers.give(buf)
                 except (Damaged, struct.error, IndexError, ValueError) as exc:
                     damage.bad_frames += 1
                     damage.warn(
@@ -295,11 +307,14 @@ class Reader(Recovery, ReaderBase):
             raise Damaged("short read")
         return data
 
-    def _prepare_chunk(self, ci: Any, st: State, use_index: bool) -> tuple[Any, Any]:
+    def _prepare_chunk(
+        self, ci: Any, st: State, use_index: bool, buffers: BufferPool
+    ) -> tuple[Any, Any, Any]:
         """Read, check and decompress one chunk (runs in a worker thread).
 
         Returns:
-            (index, data): data is None when no wanted channel is in the chunk.
+            (index, data, buffer): data is None when no wanted channel is in the chunk; the
+            buffer of ``buffers`` it is in (None: not from the pool) goes back when done.
         """
         rec = self._pread(ci.chunk_start_offset, ci.chunk_length)
         if rec[0] != OP_CHUNK:
@@ -322,9 +337,10 @@ class Reader(Recovery, ReaderBase):
             ):
                 index = None
         if index is not None and not any(st.wanted_id(c) for c in index):
-            return index, None
-        _t0, _crc, data = parse_chunk(rec[9:])
-        return index, data
+            return index, None, None
+        # no copy of the compressed bytes; decompressed into a buffer of the pool
+        data, buf = parse_chunk_into(memoryview(rec)[9:], buffers)
+        return index, data, buf
 
     def _add_chunk(self, prepared: tuple[Any, Any], st: State, use_index: bool) -> None:
         """Cut a prepared chunk's messages out by its message indexes when they fit, else walk
@@ -338,6 +354,8 @@ class Reader(Recovery, ReaderBase):
         if index is not None and use_index:
             # channels with a column sink are decoded straight from the chunk
             done, index = st.sink_chunk(data, index)
+        if isinstance(data, np.ndarray) and (index is None or not use_index or index):
+            data = data.tobytes()  # messages cut out below outlive the reusable buffer
         blocks = split_indexed(data, index) if index is not None and use_index else None
         if blocks is None:
             blocks, others = split_walk(data)

@@ -9,6 +9,7 @@ as one 2-D array per channel, or record by record). See :mod:`cubelog.parsers.mc
 from __future__ import annotations
 
 import io
+import queue
 import struct
 import zlib
 from collections.abc import Mapping
@@ -90,11 +91,11 @@ class Block:
     first: int = 0  # offset of the first message in its chunk (for the order of topics)
 
 
-def decompress(compression: str, data: bytes, size: int) -> bytes:
+def decompress(compression: str, data: bytes | memoryview, size: int) -> bytes:
     if size > MAX_CHUNK:
         raise Damaged(f"chunk claims {size} uncompressed bytes")
     if compression == "":
-        out = data
+        out = bytes(data)
     elif compression == "zstd":
         import zstandard
 
@@ -116,15 +117,94 @@ def decompress(compression: str, data: bytes, size: int) -> bytes:
     return out
 
 
-def parse_chunk(rec: bytes) -> tuple[int, int, bytes]:
-    """A chunk record body -> (start time, crc, uncompressed records)."""
+class BufferPool:
+    """Reusable uint8 buffers for decompressed chunks, so that each chunk is decompressed into
+    memory already held instead of a fresh bytes object (a fresh multi-megabyte object per
+    chunk per thread leaves the allocator's arenas holding several chunks' worth).
+
+    Args:
+        n: Buffers in the pool (at least the chunks in flight at once).
+    """
+
+    def __init__(self, n: int) -> None:
+        self._free: queue.SimpleQueue[npt.NDArray[np.uint8]] = queue.SimpleQueue()
+        for _ in range(n):
+            self._free.put(np.empty(0, dtype=np.uint8))
+
+    def take(self, size: int) -> npt.NDArray[np.uint8]:
+        """A buffer of at least ``size`` bytes (waits for one to be given back)."""
+        buf = self._free.get()
+        if len(buf) < size:
+            buf = np.empty(size, dtype=np.uint8)
+        return buf
+
+    def give(self, buf: npt.NDArray[np.uint8] | None) -> None:
+        """Hand a buffer back (None: nothing was taken)."""
+        if buf is not None:
+            self._free.put(buf)
+
+
+def decompress_into(
+    compression: str, data: bytes | memoryview, size: int, pool: BufferPool
+) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.uint8] | None]:
+    """:func:`decompress` into a buffer of ``pool`` (zstd and uncompressed chunks; others
+    into a fresh array).
+
+    Returns:
+        (the ``size`` uncompressed bytes, the pool buffer they are in, to give back when done;
+        None when not from the pool).
+
+    Raises:
+        Damaged: As :func:`decompress`.
+    """
+    if size > MAX_CHUNK:
+        raise Damaged(f"chunk claims {size} uncompressed bytes")
+    if compression not in ("", "zstd"):
+        return np.frombuffer(decompress(compression, data, size), dtype=np.uint8), None
+    buf = pool.take(size)
+    try:
+        out = buf[:size]
+        if compression == "":
+            if len(data) != size:
+                raise Damaged(f"chunk decompresses to {len(data)} bytes, header says {size}")
+            out[:] = np.frombuffer(data, dtype=np.uint8)
+            return out, buf
+        import zstandard
+
+        view = out.data
+        got = 0
+        try:
+            with zstandard.ZstdDecompressor().stream_reader(data) as r:
+                while got < size:
+                    n = r.readinto(view[got:])
+                    if not n:
+                        break
+                    got += n
+                extra = len(r.read(1)) if got == size else 0
+        except zstandard.ZstdError as exc:
+            raise Damaged(f"zstd: {exc}") from None
+        if got != size or extra:
+            more = "more" if extra else str(got)
+            raise Damaged(f"chunk decompresses to {more} bytes, header says {size}")
+        return out, buf
+    except BaseException:
+        pool.give(buf)
+        raise
+
+
+def parse_chunk(rec: bytes | memoryview) -> tuple[int, int, bytes]:
+    """A chunk record body -> (start time, crc, uncompressed records).
+
+    ``rec`` may be a memoryview (of the whole record read): the compressed data is handed to
+    the decompressor without a copy.
+    """
     if len(rec) < 40:
         raise Damaged("chunk record too short")
     t0, _t1, usize, crc, clen = struct.unpack_from("<QQQII", rec, 0)
     pos = 32
     if pos + clen + 8 > len(rec):
         raise Damaged("chunk compression name overruns the record")
-    comp = rec[pos : pos + clen].decode("utf-8", "replace")
+    comp = bytes(rec[pos : pos + clen]).decode("utf-8", "replace")
     pos += clen
     (dlen,) = struct.unpack_from("<Q", rec, pos)
     pos += 8
@@ -134,6 +214,36 @@ def parse_chunk(rec: bytes) -> tuple[int, int, bytes]:
     if crc and zlib.crc32(data) != crc:
         raise Damaged("chunk CRC mismatch")
     return t0, crc, data
+
+
+def parse_chunk_into(
+    rec: bytes | memoryview, pool: BufferPool
+) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.uint8] | None]:
+    """:func:`parse_chunk` decompressing into a buffer of ``pool``.
+
+    Returns:
+        (the uncompressed records, the pool buffer to give back when done with them, or None).
+
+    Raises:
+        Damaged: As :func:`parse_chunk`.
+    """
+    if len(rec) < 40:
+        raise Damaged("chunk record too short")
+    _t0, _t1, usize, crc, clen = struct.unpack_from("<QQQII", rec, 0)
+    pos = 32
+    if pos + clen + 8 > len(rec):
+        raise Damaged("chunk compression name overruns the record")
+    comp = bytes(rec[pos : pos + clen]).decode("utf-8", "replace")
+    pos += clen
+    (dlen,) = struct.unpack_from("<Q", rec, pos)
+    pos += 8
+    if pos + dlen > len(rec):
+        raise Damaged("chunk data overruns the record")
+    data, buf = decompress_into(comp, rec[pos : pos + dlen], usize, pool)
+    if crc and zlib.crc32(data.data) != crc:
+        pool.give(buf)
+        raise Damaged("chunk CRC mismatch")
+    return data, buf
 
 
 @njit(cache=True, nogil=True)
