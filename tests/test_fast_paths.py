@@ -205,3 +205,129 @@ def test_library_bag_fast_equals_general(
     assert np.array_equal(imu.columns["angular_velocity.y"], 2.0 * np.arange(n))
     assert np.array_equal(imu.columns["linear_acceleration_covariance[4]"], np.full(n, 0.5))
     assert imu.frame_id == ("imu" if switch_at is None else "")
+
+
+def _imu_bag(path: Path, n: int, switch_at: int | None, ros1: bool) -> None:
+    """An IMU bag written by rosbags' writer (ROS 1 with small chunks, or ROS 2 sqlite3); the
+    frame id (and so the message size) changes from message ``switch_at`` on."""
+    from rosbags.rosbag1 import Writer as Writer1
+    from rosbags.rosbag2 import Writer as Writer2
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    imu_t = store.types["sensor_msgs/msg/Imu"]
+    hdr_t = store.types["std_msgs/msg/Header"]
+    time_t = store.types["builtin_interfaces/msg/Time"]
+    quat_t = store.types["geometry_msgs/msg/Quaternion"]
+    vec_t = store.types["geometry_msgs/msg/Vector3"]
+    w: Any = Writer1(path) if ros1 else Writer2(path, version=9)
+    if ros1:
+        w.chunk_threshold = 8192
+    ser = store.serialize_ros1 if ros1 else store.serialize_cdr
+    with w:
+        conn = w.add_connection("/imu", "sensor_msgs/msg/Imu", typestore=store)
+        for i in range(n):
+            t = 1_700_000_000_000_000_000 + i * 2_000_000
+            frame = "imu" if switch_at is None or i < switch_at else "imu_2"
+            stamp = time_t(t // 10**9, t % 10**9)
+            header = hdr_t(i, stamp, frame) if ros1 else hdr_t(stamp, frame)
+            msg = imu_t(
+                header,
+                quat_t(0.0, 0.0, float(i), 1.0),
+                np.zeros(9),
+                vec_t(float(i), 2.0 * i, 3.0),
+                np.zeros(9),
+                vec_t(-float(i), 0.0, 9.81),
+                np.full(9, 0.5),
+            )
+            w.write(conn, t, ser(msg, "sensor_msgs/msg/Imu"))
+
+
+def test_ros1_shape_change_in_the_last_chunk(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A connection decoded into columns chunk by chunk whose last chunk mixes two message
+    sizes is read again the general way: every message is kept."""
+    p = tmp_path / "imu.bag"
+    n = 800
+    _imu_bag(p, n, n - 3, ros1=True)
+    fast, slow, _sunk = _both(p, _general_ros1, monkeypatch)
+    _assert_same(fast, slow)
+    assert len(fast.topics["/imu"]) == n
+    assert np.array_equal(fast.topics["/imu"].columns["angular_velocity.y"], 2.0 * np.arange(n))
+
+
+def test_large_ros2_bag_two_threads_equal_general(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A bag big enough that its pages are parsed, and its messages decoded, in two halves
+    at once gives what one pass and the general path give."""
+    import sqlite3
+
+    from cubelog.parsers import cdr_columns, ros2_pages
+
+    p = tmp_path / "bag"
+    n = 30_000
+    _imu_bag(p, n, None, ros1=False)
+    halves = [0]
+    pair = ros2_pages.pair
+
+    def counting(a: Any, b: Any) -> Any:
+        halves[0] += 1
+        return pair(a, b)
+
+    monkeypatch.setattr(ros2_pages, "pair", counting)
+    monkeypatch.setattr(cdr_columns, "pair", counting)
+    fast, slow, sunk = _both(p, _general_ros2, monkeypatch)
+    assert halves[0] >= 2  # the page parse and the column fill both went in halves
+    assert sunk == n
+    _assert_same(fast, slow)
+    # the page reader's rows in two halves equal one pass over all the leaf pages
+    db = next(p.glob("*.db3"))
+    con = sqlite3.connect(db.resolve().as_uri() + "?mode=ro&immutable=1", uri=True)
+    try:
+        got = ros2_pages.fast_rows(db, con)
+        assert got is not None
+        tids, times, dpos, dlen, raw = got
+        root = int(
+            con.execute("SELECT rootpage FROM sqlite_master WHERE name='messages'").fetchone()[0]
+        )
+    finally:
+        con.close()
+    page_size = int(raw[16]) << 8 | int(raw[17])
+    leaves = np.array(ros2_pages._leaf_pages(raw, root, page_size, len(raw) // page_size))
+    assert len(leaves) >= 128
+    one = [np.empty(n, dtype=np.int64) for _ in range(4)]
+    row = ros2_pages._parse_leaves(raw, leaves, page_size, page_size - int(raw[20]), 0, *one)
+    assert row == n
+    for a, b in zip((tids, times, dpos, dlen), one, strict=True):
+        assert np.array_equal(a, b)
+
+
+def test_sink_checks_exactly_the_constant_bytes() -> None:
+    """A message differing from the first in any constant byte (CDR header, string lengths and
+    contents, joint names) is refused by the sink; one differing elsewhere is decoded."""
+    from rosbags.typesys import Stores, get_typestore
+
+    from cubelog.parsers.cdr_columns import start_sink
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    js = store.types["sensor_msgs/msg/JointState"]
+    hdr = store.types["std_msgs/msg/Header"]
+    stamp = store.types["builtin_interfaces/msg/Time"](5, 6)
+    msg = js(hdr(stamp, "base"), ["a", "bb", "ccc"], np.arange(3.0), np.ones(3), np.zeros(3))
+    first = bytes(store.serialize_cdr(msg, "sensor_msgs/msg/JointState"))
+    sink = start_sink(store, "sensor_msgs/msg/JointState", first, 4 * len(first))
+    assert sink is not None
+    const = set(sink.layout.const_index.tolist())
+    assert const and len(const) < len(first)
+    for k in range(len(first)):
+        changed = bytearray(first)
+        changed[k] ^= 0x5A
+        data = np.frombuffer(bytes(changed), dtype=np.uint8)
+        before = sink.filled
+        ok = sink.add_at(data, np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64))
+        assert ok == (k not in const), k
+        assert sink.filled == before + (0 if k in const else 1)
+        if sink.filled == sink.capacity:
+            break

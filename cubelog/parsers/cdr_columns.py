@@ -20,9 +20,12 @@ from numba import njit
 
 from cubelog.parsers.cdr_decode import _rows_match, layout_of_first
 from cubelog.parsers.cdr_layout import Layout
+from cubelog.parsers.parallel import pair
 from cubelog.table import LazyColumns
 
 __all__ = ["ColumnSink", "start_sink"]
+
+_HALVES_MIN = 8192  # messages: fewer are decoded in one pass
 
 
 @njit(cache=True, nogil=True)
@@ -154,6 +157,8 @@ class ColumnSink:
         self.layout = layout
         self.capacity = capacity
         self.filled = 0
+        self.halves = False
+        """Large batches given to :meth:`add_at` are decoded in two halves at once."""
         self.ci = np.ascontiguousarray(layout.const_index, dtype=np.int64)
         self.expect = np.ascontiguousarray(
             np.frombuffer(layout.template, dtype=np.uint8)[layout.const_index]
@@ -216,7 +221,13 @@ class ColumnSink:
         log_time: npt.NDArray[np.int64],
     ) -> bool:
         """Decode the messages that start at ``pos`` in ``data`` (each ``layout.size`` bytes)
-        straight into the columns (one compiled pass, no copy of the messages).
+        straight into the columns (one compiled pass, no copy of the messages; its two halves
+        at once in two threads when :attr:`halves` is set and the batch is large).
+
+        Args:
+            data: The bytes the messages are in.
+            pos: Where each message starts.
+            log_time: The log time of each.
 
         Returns:
             False (and nothing is written) when they do not fit the layout or the room left.
@@ -224,26 +235,40 @@ class ColumnSink:
         m = len(pos)
         if self.filled + m > self.capacity:
             return False
-        ok = _fill(
-            data,
-            np.ascontiguousarray(pos, dtype=np.int64),
-            self.layout.size,
-            self.w_off,
-            self.w_mask,
-            self.w_val,
-            self.src_off,
-            self.size,
-            self.dst_off,
-            self.buf,
-            self.buf64,
-            self.buf32,
-            self.filled,
-        )
+        pos = np.ascontiguousarray(pos, dtype=np.int64)
+        if self.halves and m >= _HALVES_MIN:
+            h = m // 2
+            a, b = pair(
+                lambda: self._fill(data, pos[:h], self.filled),
+                lambda: self._fill(data, pos[h:], self.filled + h),
+            )
+            ok = a and b
+        else:
+            ok = self._fill(data, pos, self.filled)
         if not ok:
             return False
         self.log[self.filled : self.filled + m] = log_time
         self.filled += m
         return True
+
+    def _fill(self, data: npt.NDArray[np.uint8], pos: npt.NDArray[np.int64], row0: int) -> bool:
+        return bool(
+            _fill(
+                data,
+                pos,
+                self.layout.size,
+                self.w_off,
+                self.w_mask,
+                self.w_val,
+                self.src_off,
+                self.size,
+                self.dst_off,
+                self.buf,
+                self.buf64,
+                self.buf32,
+                row0,
+            )
+        )
 
     def columns(self) -> LazyColumns:
         """The filled columns (views of the first ``filled`` rows when fewer came), as the

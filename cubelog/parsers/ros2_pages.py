@@ -23,6 +23,7 @@ from numba import njit
 
 from cubelog.parsers import cdr
 from cubelog.parsers.cdr_columns import ColumnSink, start_sink
+from cubelog.parsers.parallel import pair
 
 
 @dataclass
@@ -358,7 +359,7 @@ def fast_rows(
         # leaf pages in batches; the pages read are let go behind (the file is not held whole)
         for a in range(0, len(leaves), _LEAF_BATCH):
             part = leaves[a : a + _LEAF_BATCH]
-            row = _parse_leaves(raw, part, page_size, usable, row, tids, times, dpos, dlen)
+            row = _parse_halves(raw, part, page_size, usable, row, tids, times, dpos, dlen)
             if row < 0:
                 return None
             _release(mm, int(part.min() - 1) * page_size, int(part.max()) * page_size)
@@ -369,6 +370,40 @@ def fast_rows(
     except (IndexError, ValueError, OverflowError, MemoryError):
         return None
     return tids, times, dpos, dlen, raw
+
+
+def _parse_halves(
+    raw: npt.NDArray[np.uint8],
+    leaves: npt.NDArray[np.int64],
+    page_size: int,
+    usable: int,
+    row: int,
+    tids: npt.NDArray[np.int64],
+    times: npt.NDArray[np.int64],
+    dpos: npt.NDArray[np.int64],
+    dlen: npt.NDArray[np.int64],
+) -> int:
+    """:func:`_parse_leaves` with the two halves of ``leaves`` parsed at once (two threads):
+    the second half starts at the row after the cells the first half's pages hold.
+
+    Returns:
+        As :func:`_parse_leaves` (the next row, or -1).
+    """
+    h = len(leaves) // 2
+    first = leaves[:h]
+    hdr = (first - 1) * page_size + np.where(first == 1, 100, 0)
+    if h < 64 or int(first.min()) < 1 or int(hdr.max()) + 8 > len(raw):
+        return int(_parse_leaves(raw, leaves, page_size, usable, row, tids, times, dpos, dlen))
+    cells = int(((raw[hdr + 3].astype(np.int64) << 8) | raw[hdr + 4]).sum())
+    a, b = pair(
+        lambda: _parse_leaves(raw, first, page_size, usable, row, tids, times, dpos, dlen),
+        lambda: _parse_leaves(
+            raw, leaves[h:], page_size, usable, row + cells, tids, times, dpos, dlen
+        ),
+    )
+    if a < 0 or b < 0 or a != row + cells:
+        return -1
+    return int(b)
 
 
 def _gather_rows(raw: np.ndarray, pos: np.ndarray, size: int) -> np.ndarray:
@@ -463,6 +498,7 @@ def _sink_rows(
     sink = start_sink(store, tr.msgtype, first, len(pos))
     if sink is None:
         return None
+    sink.halves = True  # batches of a whole file: two threads
     owner = getattr(raw.base, "obj", raw.base)  # np.frombuffer(mmap) -> memoryview -> mmap
     mm = owner if isinstance(owner, mmap.mmap) else None
     # file pages let go behind each batch; a batch spans about _SPAN_BATCH bytes of the file
