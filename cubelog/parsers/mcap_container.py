@@ -280,16 +280,19 @@ def _message_heads(
     end = len(data)
     prev = -31
     for i in range(len(offs)):
-        o = offs[i]
-        if o - prev < 31 or o + 31 + size > end or data[o] != OP_MESSAGE:
+        if offs[i] - prev < 31 or offs[i] + 31 + size > end or offs[i] < 0:
             return False
-        prev = o
+        prev = offs[i]
+        o = np.uint64(offs[i])  # unsigned: no negative-index wraparound in the loads
+        if data[o] != OP_MESSAGE:
+            return False
         length = np.int64(0)
         t = np.int64(0)
         for b in range(8):
-            length |= np.int64(data[o + 1 + b]) << (8 * b)
-            t |= np.int64(data[o + 15 + b]) << (8 * b)
-        if length != 22 + size or (np.int64(data[o + 9]) | np.int64(data[o + 10]) << 8) != chan:
+            length |= np.int64(data[o + np.uint64(1 + b)]) << (8 * b)
+            t |= np.int64(data[o + np.uint64(15 + b)]) << (8 * b)
+        c = np.int64(data[o + np.uint64(9)]) | np.int64(data[o + np.uint64(10)]) << 8
+        if length != 22 + size or c != chan:
             return False
         log_out[i] = t
     return True

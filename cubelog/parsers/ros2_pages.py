@@ -88,24 +88,30 @@ def _release(mm: mmap.mmap, start: int, stop: int) -> None:
             mm.madvise(mmap.MADV_DONTNEED, a, b - a)
 
 
-@njit(cache=True, nogil=True)
-def _varint(buf: npt.NDArray[np.uint8], p: int) -> tuple[int, int]:
+# Positions in the kernels below are unsigned (uint64): no negative-index wraparound code in
+# every load, which halves the time of the page parse.
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _varint(buf: npt.NDArray[np.uint8], p: np.uint64) -> tuple[int, np.uint64]:
     """An SQLite varint at ``p`` -> (value, length); length 0 when it runs past ``buf``."""
+    n = np.uint64(len(buf))
     v = np.int64(0)
     for k in range(9):
-        if p + k >= len(buf):
-            return 0, 0
-        b = np.int64(buf[p + k])
+        q = p + np.uint64(k)
+        if q >= n:
+            return np.int64(0), np.uint64(0)  # type: ignore[return-value]
+        b = np.int64(buf[q])
         if k < 8:
             v = (v << 7) | (b & 0x7F)
             if b < 0x80:
-                return v, k + 1  # type: ignore[return-value]
+                return v, np.uint64(k + 1)  # type: ignore[return-value]
         else:
             v = (v << 8) | b
-    return v, 9  # type: ignore[return-value]
+    return v, np.uint64(9)  # type: ignore[return-value]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _int_width(serial: int) -> int:
     """Bytes of an SQLite integer of serial type 1-6, 8 or 9 (-1 for anything else)."""
     if 1 <= serial <= 4:
@@ -119,17 +125,17 @@ def _int_width(serial: int) -> int:
     return -1
 
 
-@njit(cache=True, nogil=True)
-def _be_int(buf: npt.NDArray[np.uint8], p: int, serial: int) -> int:
+@njit(cache=True, nogil=True, inline="always")
+def _be_int(buf: npt.NDArray[np.uint8], p: np.uint64, serial: int) -> int:
     """The big-endian signed integer of a serial type at ``p`` (bounds checked by the caller)."""
     if serial == 8:
-        return 0
+        return np.int64(0)  # type: ignore[return-value]
     if serial == 9:
-        return 1
+        return np.int64(1)  # type: ignore[return-value]
     w = _int_width(serial)
     v = np.int64(0)
     for k in range(w):
-        v = (v << 8) | np.int64(buf[p + k])
+        v = (v << 8) | np.int64(buf[p + np.uint64(k)])
     if w < 8 and buf[p] >= 0x80:
         v -= np.int64(1) << (8 * w)
     return v  # type: ignore[return-value]
@@ -157,28 +163,35 @@ def _parse_leaves(
         The next row, or -1 when a page or cell is not in that plain shape (or more rows come
         than the arrays hold).
     """
-    n = len(raw)
+    n = np.uint64(len(raw))
+    ups = np.uint64(page_size)
+    cap = len(tids)
     for li in range(len(leaves)):
         page = leaves[li]
-        base = (page - 1) * page_size
-        hdr = base + (100 if page == 1 else 0)
-        if page < 1 or hdr + 8 > n or base + page_size > n or raw[hdr] != 0x0D:
+        if page < 1:
             return -1
-        ncell = (np.int64(raw[hdr + 3]) << 8) | np.int64(raw[hdr + 4])
-        if hdr + 8 + 2 * ncell > base + page_size:
+        base = np.uint64(page - 1) * ups
+        hdr = base + np.uint64(100 if page == 1 else 0)
+        pend = base + ups
+        if hdr + np.uint64(8) > n or pend > n or raw[hdr] != 0x0D:
+            return -1
+        ncell = (np.uint64(raw[hdr + np.uint64(3)]) << np.uint64(8)) | np.uint64(
+            raw[hdr + np.uint64(4)]
+        )
+        if hdr + np.uint64(8) + np.uint64(2) * ncell > pend:
             return -1
         for k in range(ncell):
-            if row >= len(tids):
+            if row >= cap:
                 return -1
-            at = hdr + 8 + 2 * k
-            cell = base + ((np.int64(raw[at]) << 8) | np.int64(raw[at + 1]))
+            at = hdr + np.uint64(8 + 2 * k)
+            cell = base + ((np.uint64(raw[at]) << np.uint64(8)) | np.uint64(raw[at + np.uint64(1)]))
             plen, l1 = _varint(raw, cell)
             _rowid, l2 = _varint(raw, cell + l1)
             if l1 == 0 or l2 == 0 or plen < 0 or plen > usable - 35:
                 return -1  # overflow pages: let sqlite do it
             rec = cell + l1 + l2
-            end = rec + plen
-            if end > base + page_size:
+            end = rec + np.uint64(plen)
+            if end > pend:
                 return -1
             hlen, h1 = _varint(raw, rec)
             s_id, a1 = _varint(raw, rec + h1)
@@ -187,7 +200,7 @@ def _parse_leaves(
             s_data, a4 = _varint(raw, rec + h1 + a1 + a2 + a3)
             if h1 == 0 or a1 == 0 or a2 == 0 or a3 == 0 or a4 == 0:
                 return -1
-            if h1 + a1 + a2 + a3 + a4 != hlen or s_id != 0:
+            if np.int64(h1 + a1 + a2 + a3 + a4) != hlen or s_id != 0:
                 return -1
             if s_data < 12 or s_data % 2 != 0:
                 return -1  # data that is not a blob
@@ -195,14 +208,14 @@ def _parse_leaves(
             w_ts = _int_width(s_ts)
             if w_tid < 0 or w_ts < 0:
                 return -1
-            body = rec + hlen
-            dp = body + w_tid + w_ts
+            body = rec + np.uint64(hlen)
+            dp = body + np.uint64(w_tid + w_ts)
             dl = (s_data - 12) // 2
-            if dp + dl != end or end > n:
+            if dp + np.uint64(dl) != end or end > n:
                 return -1
             tids[row] = _be_int(raw, body, s_tid)
-            times[row] = _be_int(raw, body + w_tid, s_ts)
-            dpos[row] = dp
+            times[row] = _be_int(raw, body + np.uint64(w_tid), s_ts)
+            dpos[row] = np.int64(dp)
             dlen[row] = dl
             row += 1
     return row
