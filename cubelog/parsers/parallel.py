@@ -7,6 +7,7 @@ halves side by side. Results are the same as one pass: each half writes only its
 
 from __future__ import annotations
 
+import os
 import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -19,6 +20,16 @@ U = TypeVar("U")
 
 _pool: ThreadPoolExecutor | None = None
 _lock = threading.Lock()
+
+
+def _forget_pool() -> None:
+    """In a forked child the parent's worker thread does not exist: start a new one."""
+    global _pool, _lock
+    _pool = None
+    _lock = threading.Lock()
+
+
+os.register_at_fork(after_in_child=_forget_pool)
 
 
 def _worker() -> ThreadPoolExecutor:
