@@ -23,6 +23,7 @@ from numba import njit
 
 from cubelog.parsers import cdr
 from cubelog.parsers.cdr_columns import ColumnSink, start_sink
+from cubelog.parsers.parallel import pair
 
 
 @dataclass
@@ -40,7 +41,13 @@ class TopicRows:
     """Fixed-size messages not cut out yet: (file bytes, positions, size); see ``arrays``."""
 
     sink: ColumnSink | None = None
-    """The topic decoded by the page reader straight into its columns (all its messages)."""
+    """The topic decoded by the page reader straight into its columns (all its messages; their
+    receive times are the sink's log times, not in ``array_times``)."""
+
+    def count(self) -> int:
+        """Number of messages found so far."""
+        n = sum(len(t) for t in self.times + self.array_times)
+        return n + (self.sink.filled if self.sink is not None else 0)
 
     def cut(self) -> None:
         """Copy the fixed-size parts found by the page reader out of the file."""
@@ -66,7 +73,8 @@ class TopicRows:
 
 
 _LEAF_BATCH = 4096  # leaf pages parsed at a time (16 MB of a 4 KiB-page file)
-_ROW_BATCH = 65536  # messages decoded into columns at a time
+_ROW_BATCH = 65536  # messages decoded into columns at a time (at most)
+_SPAN_BATCH = 8 << 20  # file bytes a batch of one topic's messages spans (about)
 
 
 def _release(mm: mmap.mmap, start: int, stop: int) -> None:
@@ -80,24 +88,30 @@ def _release(mm: mmap.mmap, start: int, stop: int) -> None:
             mm.madvise(mmap.MADV_DONTNEED, a, b - a)
 
 
-@njit(cache=True, nogil=True)
-def _varint(buf: npt.NDArray[np.uint8], p: int) -> tuple[int, int]:
+# Positions in the kernels below are unsigned (uint64): no negative-index wraparound code in
+# every load, which halves the time of the page parse.
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _varint(buf: npt.NDArray[np.uint8], p: np.uint64) -> tuple[int, np.uint64]:
     """An SQLite varint at ``p`` -> (value, length); length 0 when it runs past ``buf``."""
+    n = np.uint64(len(buf))
     v = np.int64(0)
     for k in range(9):
-        if p + k >= len(buf):
-            return 0, 0
-        b = np.int64(buf[p + k])
+        q = p + np.uint64(k)
+        if q >= n:
+            return np.int64(0), np.uint64(0)  # type: ignore[return-value]
+        b = np.int64(buf[q])
         if k < 8:
             v = (v << 7) | (b & 0x7F)
             if b < 0x80:
-                return v, k + 1  # type: ignore[return-value]
+                return v, np.uint64(k + 1)  # type: ignore[return-value]
         else:
             v = (v << 8) | b
-    return v, 9  # type: ignore[return-value]
+    return v, np.uint64(9)  # type: ignore[return-value]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _int_width(serial: int) -> int:
     """Bytes of an SQLite integer of serial type 1-6, 8 or 9 (-1 for anything else)."""
     if 1 <= serial <= 4:
@@ -111,17 +125,17 @@ def _int_width(serial: int) -> int:
     return -1
 
 
-@njit(cache=True, nogil=True)
-def _be_int(buf: npt.NDArray[np.uint8], p: int, serial: int) -> int:
+@njit(cache=True, nogil=True, inline="always")
+def _be_int(buf: npt.NDArray[np.uint8], p: np.uint64, serial: int) -> int:
     """The big-endian signed integer of a serial type at ``p`` (bounds checked by the caller)."""
     if serial == 8:
-        return 0
+        return np.int64(0)  # type: ignore[return-value]
     if serial == 9:
-        return 1
+        return np.int64(1)  # type: ignore[return-value]
     w = _int_width(serial)
     v = np.int64(0)
     for k in range(w):
-        v = (v << 8) | np.int64(buf[p + k])
+        v = (v << 8) | np.int64(buf[p + np.uint64(k)])
     if w < 8 and buf[p] >= 0x80:
         v -= np.int64(1) << (8 * w)
     return v  # type: ignore[return-value]
@@ -149,28 +163,35 @@ def _parse_leaves(
         The next row, or -1 when a page or cell is not in that plain shape (or more rows come
         than the arrays hold).
     """
-    n = len(raw)
+    n = np.uint64(len(raw))
+    ups = np.uint64(page_size)
+    cap = len(tids)
     for li in range(len(leaves)):
         page = leaves[li]
-        base = (page - 1) * page_size
-        hdr = base + (100 if page == 1 else 0)
-        if page < 1 or hdr + 8 > n or base + page_size > n or raw[hdr] != 0x0D:
+        if page < 1:
             return -1
-        ncell = (np.int64(raw[hdr + 3]) << 8) | np.int64(raw[hdr + 4])
-        if hdr + 8 + 2 * ncell > base + page_size:
+        base = np.uint64(page - 1) * ups
+        hdr = base + np.uint64(100 if page == 1 else 0)
+        pend = base + ups
+        if hdr + np.uint64(8) > n or pend > n or raw[hdr] != 0x0D:
+            return -1
+        ncell = (np.uint64(raw[hdr + np.uint64(3)]) << np.uint64(8)) | np.uint64(
+            raw[hdr + np.uint64(4)]
+        )
+        if hdr + np.uint64(8) + np.uint64(2) * ncell > pend:
             return -1
         for k in range(ncell):
-            if row >= len(tids):
+            if row >= cap:
                 return -1
-            at = hdr + 8 + 2 * k
-            cell = base + ((np.int64(raw[at]) << 8) | np.int64(raw[at + 1]))
+            at = hdr + np.uint64(8 + 2 * k)
+            cell = base + ((np.uint64(raw[at]) << np.uint64(8)) | np.uint64(raw[at + np.uint64(1)]))
             plen, l1 = _varint(raw, cell)
             _rowid, l2 = _varint(raw, cell + l1)
             if l1 == 0 or l2 == 0 or plen < 0 or plen > usable - 35:
                 return -1  # overflow pages: let sqlite do it
             rec = cell + l1 + l2
-            end = rec + plen
-            if end > base + page_size:
+            end = rec + np.uint64(plen)
+            if end > pend:
                 return -1
             hlen, h1 = _varint(raw, rec)
             s_id, a1 = _varint(raw, rec + h1)
@@ -179,7 +200,7 @@ def _parse_leaves(
             s_data, a4 = _varint(raw, rec + h1 + a1 + a2 + a3)
             if h1 == 0 or a1 == 0 or a2 == 0 or a3 == 0 or a4 == 0:
                 return -1
-            if h1 + a1 + a2 + a3 + a4 != hlen or s_id != 0:
+            if np.int64(h1 + a1 + a2 + a3 + a4) != hlen or s_id != 0:
                 return -1
             if s_data < 12 or s_data % 2 != 0:
                 return -1  # data that is not a blob
@@ -187,14 +208,14 @@ def _parse_leaves(
             w_ts = _int_width(s_ts)
             if w_tid < 0 or w_ts < 0:
                 return -1
-            body = rec + hlen
-            dp = body + w_tid + w_ts
+            body = rec + np.uint64(hlen)
+            dp = body + np.uint64(w_tid + w_ts)
             dl = (s_data - 12) // 2
-            if dp + dl != end or end > n:
+            if dp + np.uint64(dl) != end or end > n:
                 return -1
             tids[row] = _be_int(raw, body, s_tid)
-            times[row] = _be_int(raw, body + w_tid, s_ts)
-            dpos[row] = dp
+            times[row] = _be_int(raw, body + np.uint64(w_tid), s_ts)
+            dpos[row] = np.int64(dp)
             dlen[row] = dl
             row += 1
     return row
@@ -351,7 +372,7 @@ def fast_rows(
         # leaf pages in batches; the pages read are let go behind (the file is not held whole)
         for a in range(0, len(leaves), _LEAF_BATCH):
             part = leaves[a : a + _LEAF_BATCH]
-            row = _parse_leaves(raw, part, page_size, usable, row, tids, times, dpos, dlen)
+            row = _parse_halves(raw, part, page_size, usable, row, tids, times, dpos, dlen)
             if row < 0:
                 return None
             _release(mm, int(part.min() - 1) * page_size, int(part.max()) * page_size)
@@ -362,6 +383,40 @@ def fast_rows(
     except (IndexError, ValueError, OverflowError, MemoryError):
         return None
     return tids, times, dpos, dlen, raw
+
+
+def _parse_halves(
+    raw: npt.NDArray[np.uint8],
+    leaves: npt.NDArray[np.int64],
+    page_size: int,
+    usable: int,
+    row: int,
+    tids: npt.NDArray[np.int64],
+    times: npt.NDArray[np.int64],
+    dpos: npt.NDArray[np.int64],
+    dlen: npt.NDArray[np.int64],
+) -> int:
+    """:func:`_parse_leaves` with the two halves of ``leaves`` parsed at once (two threads):
+    the second half starts at the row after the cells the first half's pages hold.
+
+    Returns:
+        As :func:`_parse_leaves` (the next row, or -1).
+    """
+    h = len(leaves) // 2
+    first = leaves[:h]
+    hdr = (first - 1) * page_size + np.where(first == 1, 100, 0)
+    if h < 64 or int(first.min()) < 1 or int(hdr.max()) + 8 > len(raw):
+        return int(_parse_leaves(raw, leaves, page_size, usable, row, tids, times, dpos, dlen))
+    cells = int(((raw[hdr + 3].astype(np.int64) << 8) | raw[hdr + 4]).sum())
+    a, b = pair(
+        lambda: _parse_leaves(raw, first, page_size, usable, row, tids, times, dpos, dlen),
+        lambda: _parse_leaves(
+            raw, leaves[h:], page_size, usable, row + cells, tids, times, dpos, dlen
+        ),
+    )
+    if a < 0 or b < 0 or a != row + cells:
+        return -1
+    return int(b)
 
 
 def _gather_rows(raw: np.ndarray, pos: np.ndarray, size: int) -> np.ndarray:
@@ -377,20 +432,23 @@ def _gather_rows(raw: np.ndarray, pos: np.ndarray, size: int) -> np.ndarray:
 
 
 def split_fast(
-    fast: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    fast: list[np.ndarray],
     topics: Mapping[int, TopicRows],
     store: Any = None,
 ) -> None:
     """Split the page reader's rows per topic, ordered by receive time (stable).
 
     Args:
-        fast: What :func:`fast_rows` found.
+        fast: What :func:`fast_rows` found, as a list: it is emptied (and its arrays freed)
+            once the rows are split, before fixed-layout topics are decoded into columns.
         topics: The wanted topics by topic id.
         store: A typestore for the topics' types: a fixed-layout topic (one message size, and
             the constant bytes of its first message in every message) found whole in this file
-            is then decoded straight into its columns (``TopicRows.sink``).
+            (under one topic id) is then decoded straight into its columns
+            (``TopicRows.sink``).
     """
     tids, times, dpos, dlen, raw = fast
+    fast.clear()
     if len(tids) == 0:
         return
     order = np.argsort(tids, kind="stable")
@@ -398,26 +456,31 @@ def split_fast(
     bounds = np.flatnonzero(np.diff(st)) + 1
     starts = np.concatenate(([0], bounds))
     ends = np.concatenate((bounds, [len(st)]))
+    groups = [
+        (topics.get(int(st[s0])), order[s0:e0])
+        for s0, e0 in zip(starts.tolist(), ends.tolist(), strict=True)
+    ]
+    del order, st, bounds, starts, ends, tids
+    ids_of: dict[int, int] = {}
+    for tr, _g in groups:
+        if tr is not None:
+            ids_of[id(tr)] = ids_of.get(id(tr), 0) + 1
     mv = raw.data
-    sunk: dict[int, tuple[np.ndarray, np.ndarray, int]] = {}
-    for s0, e0 in zip(starts.tolist(), ends.tolist(), strict=True):
-        tr = topics.get(int(st[s0]))
+    to_sink: list[tuple[TopicRows, np.ndarray, np.ndarray, int]] = []
+    idx = lens = np.zeros(0, dtype=np.int64)
+    while groups:
+        tr, group = groups.pop(0)
         if tr is None:
             continue
-        idx = order[s0:e0]
-        idx = idx[np.argsort(times[idx], kind="stable")]
+        idx = group[np.argsort(times[group], kind="stable")]
+        del group
         lens = dlen[idx]
-        if tr.sink is not None:  # a second topic id of the same name: decode it all later
-            tr.sink = None
-            tr.lazy.insert(0, sunk[id(tr)])
         if len(idx) and lens[0] > 0 and np.all(lens == lens[0]):
             pos, t = dpos[idx], times[idx]
-            if store is not None and not (tr.times or tr.array_times or tr.arrays):
-                tr.sink = _sink_rows(store, tr, raw, pos, int(lens[0]), t)
-                if tr.sink is not None:
-                    sunk[id(tr)] = (raw, pos, int(lens[0]))
-                    tr.array_times.append(t)
-                    continue
+            whole = not (tr.times or tr.array_times or tr.arrays or tr.lazy)
+            if store is not None and whole and ids_of[id(tr)] == 1:
+                to_sink.append((tr, pos, t, int(lens[0])))  # decoded below, when the rows
+                continue  # of the whole file are let go
             tr.lazy.append((raw, pos, int(lens[0])))
             tr.array_times.append(t)
         else:
@@ -425,6 +488,14 @@ def split_fast(
             tr.payloads.extend(
                 bytes(mv[a : a + n]) for a, n in zip(dpos[idx].tolist(), lens.tolist(), strict=True)
             )
+    del times, dpos, dlen, idx, lens
+    while to_sink:
+        tr, pos, t, size = to_sink.pop(0)
+        tr.sink = _sink_rows(store, tr, raw, pos, size, t)
+        if tr.sink is None:  # not one layout: cut out and decoded the general way
+            tr.lazy.append((raw, pos, size))
+            tr.array_times.append(t)
+        del pos, t
 
 
 def _sink_rows(
@@ -440,11 +511,16 @@ def _sink_rows(
     sink = start_sink(store, tr.msgtype, first, len(pos))
     if sink is None:
         return None
+    sink.halves = True  # batches of a whole file: two threads
     owner = getattr(raw.base, "obj", raw.base)  # np.frombuffer(mmap) -> memoryview -> mmap
     mm = owner if isinstance(owner, mmap.mmap) else None
-    for a in range(0, len(pos), _ROW_BATCH):  # file pages let go behind each batch
-        p = pos[a : a + _ROW_BATCH]
-        if not sink.add_at(raw, p, t[a : a + _ROW_BATCH]):
+    # file pages let go behind each batch; a batch spans about _SPAN_BATCH bytes of the file
+    # (the topic's messages are interleaved with the others')
+    span = max(int(pos.max()) - int(pos.min()), 1)
+    step = int(min(_ROW_BATCH, max(1024, len(pos) * _SPAN_BATCH // span)))
+    for a in range(0, len(pos), step):
+        p = pos[a : a + step]
+        if not sink.add_at(raw, p, t[a : a + step]):
             return None
         if mm is not None:
             _release(mm, int(p.min()), int(p.max()) + size)
