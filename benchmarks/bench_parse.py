@@ -10,12 +10,13 @@ Prints a table, then one JSON line last with ``msgs_per_s_<format>`` (cubelog's 
 whole ``Reader.read()``, which decodes every column of a fixed-layout topic), ``speedup_mcap``,
 ``speedup_ros2``, ``speedup_ros1``, ``speedup_dataflash``, ``speedup_tlog`` (over the library's
 per-message path, warmed up on the file first) and ``peak_rss_over_arrays``
-(max over formats of (peak RSS - base RSS) / decoded array bytes, where the base is the RSS the
-probe process measures on itself after importing cubelog and the format's reader and reading a
-200-message log of that format, so that the reader's compiled kernels are loaded: the first
-numba kernel call in a process costs some 40 MB whatever the file, before decoding),
-``peak_rss_over_arrays_cold`` (the same over the RSS right after the import),
-``rss_ratio_<format>`` and ``base_rss_mb`` (the largest base).
+(max over formats of (peak RSS - import base) / decoded array bytes, where the import base is
+the RSS the probe process measures on itself right after importing cubelog and the format's
+reader, before decoding: issue 13's measure), ``rss_ratio_<format>`` (the same per format),
+``peak_rss_over_arrays_after_kernels`` and ``rss_ratio_after_kernels_<format>`` (the same over
+the RSS after a 200-message read of that format too: the first numba kernel call in a process
+costs some 40-60 MB whatever the file, which this base leaves out), and ``base_rss_mb`` (the
+largest import base).
 
 Usage: ``python benchmarks/bench_parse.py [N]``
 """
@@ -107,18 +108,18 @@ def main() -> None:
                 results[fmt] = r
     print(
         f"{'format':<10}{'messages':>10}{'cubelog msg/s':>15}{'library msg/s':>15}"
-        f"{'speedup':>9}{'arrays MB':>11}{'import MB':>11}{'base RSS MB':>13}"
-        f"{'peak RSS MB':>13}{'ratio':>7}{'cold':>7}"
+        f"{'speedup':>9}{'arrays MB':>11}{'import MB':>11}{'kernels MB':>12}"
+        f"{'peak RSS MB':>13}{'ratio':>7}{'after kernels':>15}"
     )
     ratios: dict[str, float] = {}
     colds: dict[str, float] = {}
-    bases = []
+    imports = []
     for fmt, r in results.items():
         arrays = float(r.get("array_bytes", 0) or 0)
         peak = float(r.get("peak_rss", 0) or 0)
         base = float(r.get("import_rss", 0) or 0)
         imported = float(r.get("imported_rss", 0) or 0)
-        bases.append(base / 1e6)
+        imports.append(imported / 1e6)
         ratio = max(0.0, peak - base) / arrays if arrays and peak else float("nan")
         cold = max(0.0, peak - imported) / arrays if arrays and peak else float("nan")
         ratios[fmt] = ratio
@@ -126,13 +127,14 @@ def main() -> None:
         print(
             f"{fmt:<10}{r['messages']:>10}{float(r['cubelog_msgs_per_s']):>15,.0f}"
             f"{float(r['library_msgs_per_s']):>15,.0f}{float(r['speedup']):>9.1f}"
-            f"{arrays / 1e6:>11.1f}{imported / 1e6:>11.1f}{base / 1e6:>13.1f}"
-            f"{peak / 1e6:>13.1f}{ratio:>7.2f}{cold:>7.2f}"
+            f"{arrays / 1e6:>11.1f}{imported / 1e6:>11.1f}{base / 1e6:>12.1f}"
+            f"{peak / 1e6:>13.1f}{cold:>7.2f}{ratio:>15.2f}"
         )
     print(
-        "ratio = (peak RSS - base RSS) / decoded array bytes; the base is measured in the probe "
-        "process after importing the reader and reading a 200-message log of the same format "
-        "(its compiled kernels loaded); cold = the same over the RSS right after the import"
+        "ratio = (peak RSS - import base) / decoded array bytes, the import base measured in the "
+        "probe process right after importing the reader (issue 13's measure); after kernels = "
+        "the same over the RSS after reading a 200-message log of the format too (its compiled "
+        "kernels loaded)"
     )
     out: dict[str, object] = {
         f"msgs_per_s_{f}": int(float(results[f]["cubelog_msgs_per_s"]))
@@ -142,10 +144,11 @@ def main() -> None:
     out.update(
         {f"speedup_{f}": round(float(results[f]["speedup"]), 2) for f in FORMATS if f in results}
     )
-    out.update({f"rss_ratio_{f}": round(v, 3) for f, v in ratios.items()})
-    out["peak_rss_over_arrays"] = round(max(ratios.values()), 3) if ratios else None
-    out["peak_rss_over_arrays_cold"] = round(max(colds.values()), 3) if colds else None
-    out["base_rss_mb"] = round(max(bases), 1) if bases else None
+    out.update({f"rss_ratio_{f}": round(v, 3) for f, v in colds.items()})
+    out["peak_rss_over_arrays"] = round(max(colds.values()), 3) if colds else None
+    out.update({f"rss_ratio_after_kernels_{f}": round(v, 3) for f, v in ratios.items()})
+    out["peak_rss_over_arrays_after_kernels"] = round(max(ratios.values()), 3) if ratios else None
+    out["base_rss_mb"] = round(max(imports), 1) if imports else None
     print(json.dumps(out))
 
 

@@ -57,14 +57,21 @@ END_TO_END_MAX_S = 12.0
 
 
 def make_log(path: Path, duration: float) -> float:
-    """Fly hover-com for ``duration`` s into ``path``; returns the seconds it took."""
-    from cubelog.sim.logs import write_sim_log
-    from cubelog.sim.scenario import builtin
-    from cubelog.sim.simulate import simulate
+    """Fly hover-com for ``duration`` s into ``path``, in a process of its own (so that the
+    measured process starts with none of the simulation's memory, as a new ``cubelog report``
+    does); returns the seconds it took."""
+    import subprocess
 
+    code = (
+        "import dataclasses, sys\n"
+        "from cubelog.sim.logs import write_sim_log\n"
+        "from cubelog.sim.scenario import builtin\n"
+        "from cubelog.sim.simulate import simulate\n"
+        "sc = dataclasses.replace(builtin('hover-com'), duration=float(sys.argv[2]), seed=1)\n"
+        "write_sim_log(simulate(sc), sys.argv[1])\n"
+    )
     t0 = time.perf_counter()
-    sc = dataclasses.replace(builtin("hover-com"), duration=duration, seed=1)
-    write_sim_log(simulate(sc), path)
+    subprocess.run([sys.executable, "-c", code, str(path), repr(duration)], check=True)
     return time.perf_counter() - t0
 
 

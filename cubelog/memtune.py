@@ -82,7 +82,10 @@ def tune_memory(defrag: str | None = None) -> MemoryTuning:
     mode = defrag_mode() if defrag is None else defrag
     advice_off = False
     if mode in STALLING_DEFRAG and "NUMPY_MADVISE_HUGEPAGE" not in os.environ:
-        from numpy._core import multiarray
+        try:
+            from numpy._core import multiarray
+        except ImportError:  # numpy < 2 without the numpy._core alias
+            from numpy.core import multiarray  # type: ignore[no-redef]
 
         setter = getattr(multiarray, "_set_madvise_hugepage", None)
         if setter is not None:

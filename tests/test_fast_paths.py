@@ -91,11 +91,17 @@ REAL_FILES = sorted(
 )
 
 
+NO_FIXED_LAYOUT = {"topics_and_services.mcap", "talker"}
+"""Real logs with no fixed-layout topic (strings only): nothing goes the fast way."""
+
+
 @pytest.mark.parametrize("path", REAL_FILES, ids=lambda p: p.name)
 def test_real_logs_fast_equals_general(path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     general = {".mcap": _general_mcap, ".bag": _general_ros1}.get(path.suffix, _general_ros2)
-    fast, slow, _sunk = _both(path, general, monkeypatch)
+    fast, slow, sunk = _both(path, general, monkeypatch)
     assert fast.topics  # something was decoded
+    # the fast path ran (else this compares the general path with itself)
+    assert (sunk == 0) == (path.name in NO_FIXED_LAYOUT), sunk
     _assert_same(fast, slow)
 
 

@@ -73,7 +73,8 @@ def scan_windows(fw: FileWindows, progress: Progress | None) -> Scan:
     while True:
         data = fw.read(base)
         m = int(data.shape[0])
-        final = base + m >= total
+        # a window too short for its tail margin is the last (a file that shrank as it was read)
+        final = base + m >= total or m <= md.DF_TAIL
         limit = m if final else m - md.DF_TAIL
         start = 0
         k_win = k
