@@ -21,7 +21,7 @@ demo: venv
 	mkdir -p $(OUT)
 	$(BIN)/cubelog simulate --scenario hover-com --seed 1 --out $(OUT)/hover-com.mcap
 	$(BIN)/cubelog replay $(OUT)/hover-com.mcap --check --out $(OUT)/hover-com-esc.cubelog
-	$(BIN)/cubelog compare $(OUT)/hover-com.mcap --estimators esc,kf,ekf,batch --out $(OUT)/compare.cubelog
+	$(BIN)/cubelog compare $(OUT)/hover-com.mcap --estimators esc,kf,ekf,batch,ident --out $(OUT)/compare.cubelog
 	$(BIN)/cubelog report $(OUT)/hover-com.mcap $(OUT)/compare.cubelog -o $(OUT)/report.html
 	$(BIN)/cubelog report $(OUT)/hover-com.mcap $(OUT)/compare.cubelog -o $(OUT)/report.pdf
 
