@@ -26,6 +26,22 @@ def test_pair_raises_what_a_half_raised() -> None:
         pair(lambda: 1, boom)
 
 
+def test_pair_raises_the_first_halfs_error_when_both_fail_after_both_ended() -> None:
+    done = threading.Event()
+
+    def slow_boom() -> int:
+        threading.Event().wait(0.05)
+        done.set()
+        raise ValueError("second half")
+
+    def boom() -> int:
+        raise KeyError("first half")
+
+    with pytest.raises(KeyError, match="first half"):
+        pair(boom, slow_boom)
+    assert done.is_set()  # the second half had ended (it may share the first's buffers)
+
+
 def _in_child(q: multiprocessing.Queue[int]) -> None:
     q.put(sum(pair(lambda: 20, lambda: 22)))
 

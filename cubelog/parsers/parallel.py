@@ -51,11 +51,14 @@ def pair(first: Callable[[], T], second: Callable[[], U]) -> tuple[T, U]:
         Both results.
 
     Raises:
-        Exception: Whatever either half raised (the first half's error first).
+        Exception: Whatever either half raised (the first half's error when both did).
+
+    Neither half may call :func:`pair` itself: the single worker would wait on itself.
     """
     fut = _worker().submit(second)
     try:
         a = first()
-    finally:
-        b = fut.result()  # wait even when the first half failed: it may share buffers
-    return a, b
+    except BaseException:
+        fut.exception()  # wait even when the first half failed: it may share buffers
+        raise
+    return a, fut.result()
