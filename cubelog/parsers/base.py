@@ -444,6 +444,41 @@ class FileWindows:
             raise LogFormatError(self.path, f"cannot read: {exc}", offset) from None
         return self._buf[: m or 0]
 
+    def scan(
+        self,
+        tail: int,
+        frame: Callable[[npt.NDArray[np.uint8], int, int], tuple[int, bool]],
+        progress: Progress | None,
+    ) -> int:
+        """Frame the whole file window by window.
+
+        ``frame(data, base, limit)`` frames the records of the window ``data`` (at file offset
+        ``base``) that start before ``limit`` and returns how far it got and whether the stream
+        ended. The next window starts there: each window but the last keeps ``tail`` bytes of
+        look-ahead, so a record near its end is framed in the next one. A window too short for
+        that margin is the last (a file that shrank as it was read).
+
+        Returns:
+            The file offset where framing ended.
+        """
+        total = self.total
+        if progress:
+            progress(0, total)
+        base = 0
+        while True:
+            data = self.read(base)
+            m = int(data.shape[0])
+            final = base + m >= total or m <= tail
+            start, ended = frame(data, base, m if final else m - tail)
+            if ended or final:
+                break
+            base += start
+            if progress:
+                progress(base, total)
+        if progress:
+            progress(total, total)
+        return base + start
+
     def close(self) -> None:
         """Close the file."""
         self._f.close()

@@ -53,54 +53,45 @@ class Scan:
 
 def scan_windows(fw: FileWindows, progress: Progress | None) -> Scan:
     """Find every record window by window (:func:`_mavdecode.scan_dataflash_window`)."""
-    total = fw.total
-    if progress:
-        progress(0, total)
     lengths = np.full(256, -1, np.int32)
     lengths[FMT_TYPE] = FMT_LEN
     gens = np.zeros(256, np.int32)
     stats = np.zeros(6, np.int64)
     stats[5] = 1
-    cap = max(1024, total // 48 + 16)
-    off = np.empty(cap, np.int64)
-    types = np.empty(cap, np.uint8)
-    gen = np.empty(cap, np.int32)
+    cap = max(1024, fw.total // 48 + 16)
+    idx: list[np.ndarray] = [
+        np.empty(cap, np.int64),
+        np.empty(cap, np.uint8),
+        np.empty(cap, np.int32),
+    ]
+    k = 0
     fmt_rows: list[npt.NDArray[np.uint8]] = []
     fmt_gens: list[npt.NDArray[np.int32]] = []
     windows: list[tuple[int, int, int]] = []
-    base = 0
-    k = 0
-    while True:
-        data = fw.read(base)
-        m = int(data.shape[0])
-        # a window too short for its tail margin is the last (a file that shrank as it was read)
-        final = base + m >= total or m <= md.DF_TAIL
-        limit = m if final else m - md.DF_TAIL
+
+    def frame(data: npt.NDArray[np.uint8], base: int, limit: int) -> tuple[int, bool]:
+        nonlocal k
         start = 0
         k_win = k
         while True:
+            off, types, gen = idx
             k = md.scan_dataflash_window(
                 data, start, limit, base, lengths, gens, FMT_TYPE, off, types, gen, k, stats
             )
             start = int(stats[4])
             if int(stats[3]) != md.FULL:
                 break
-            cap *= 2
-            off, types, gen = grow(off, k, cap), grow(types, k, cap), grow(gen, k, cap)
+            idx[:] = [grow(a, k, 2 * a.shape[0]) for a in idx]
         if k > k_win:
             windows.append((base, k_win, k))
             fi = k_win + np.flatnonzero(types[k_win:k] == FMT_TYPE)
             if fi.size:
                 fmt_rows.append(rows(data, off[fi] - base, FMT_LEN))
                 fmt_gens.append(gen[fi])
-        if int(stats[3]) == md.END or final:
-            end = base + start
-            break
-        base += start
-        if progress:
-            progress(base, total)
-    if progress:
-        progress(total, total)
+        return start, int(stats[3]) == md.END
+
+    end = fw.scan(md.DF_TAIL, frame, progress)
+    off, types, gen = idx
     return Scan(
         off[:k],
         types[:k],

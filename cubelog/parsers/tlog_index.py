@@ -38,126 +38,87 @@ class Scan:
     end: int
 
 
+class _Framer:
+    """The tlog scan kernel's state across calls: the record index, the message groups (grown
+    when full) and the kernel's counters."""
+
+    def __init__(self, cap: int) -> None:
+        self.d = _dialect()
+        self.k = 0
+        self.off = np.empty(cap, np.int64)
+        self.gid = np.empty(cap, np.int32)
+        self.ghead = np.full(self.d.crc_extra.shape[0], -1, np.int32)
+        gcap = 64
+        self.gmid = np.empty(gcap, np.int32)
+        self.gsrc = np.empty(gcap, np.int32)
+        self.gnext = np.empty(gcap, np.int32)
+        self.gcount = np.empty(gcap, np.int64)
+        self.gfirst = np.empty(gcap, np.int64)
+        self.stats = np.zeros(7, np.int64)
+        self.stats[5] = 1
+
+    def frame(self, data: npt.NDArray[np.uint8], limit: int, base: int) -> tuple[int, int]:
+        """Frame ``data`` (at file offset ``base``) up to ``limit``, growing what fills up;
+        returns the kernel's status and how far it got."""
+        start = 0
+        while True:
+            self.k = md.scan_tlog_window(
+                data, start, limit, base, self.d.crc_extra, self.d.max_len, self.off,
+                self.gid, self.k, self.ghead, self.gmid, self.gsrc, self.gnext, self.gcount,
+                self.gfirst, self.stats,
+            )  # fmt: skip
+            status, start = int(self.stats[3]), int(self.stats[4])
+            if status == md.FULL:
+                cap = 2 * self.off.shape[0]
+                self.off, self.gid = grow(self.off, self.k, cap), grow(self.gid, self.k, cap)
+            elif status == md.GROUPS_FULL:
+                ng, gcap = int(self.stats[6]), 2 * self.gmid.shape[0]
+                self.gmid, self.gsrc, self.gnext, self.gcount, self.gfirst = (
+                    grow(a, ng, gcap)
+                    for a in (self.gmid, self.gsrc, self.gnext, self.gcount, self.gfirst)
+                )
+            else:
+                return status, start
+
+    def result(self, windows: list[tuple[int, int, int]], end: int) -> Scan:
+        """The scan so far, ending at file offset ``end``."""
+        k, ng = self.k, int(self.stats[6])
+        return Scan(
+            self.off[:k],
+            self.gid[:k],
+            self.gmid[:ng],
+            self.gsrc[:ng],
+            self.gcount[:ng],
+            self.gfirst[:ng],
+            windows,
+            int(self.stats[0]),
+            int(self.stats[1]),
+            bool(self.stats[2]),
+            end,
+        )
+
+
 def scan_windows(fw: FileWindows, progress: Progress | None) -> Scan:
     """Frame a whole tlog window by window (:func:`_mavdecode.scan_tlog_window`)."""
-    d = _dialect()
-    total = fw.total
-    if progress:
-        progress(0, total)
-    cap = max(1024, total // 48)
-    off = np.empty(cap, np.int64)
-    gid = np.empty(cap, np.int32)
-    gcap = 64
-    ghead = np.full(d.crc_extra.shape[0], -1, np.int32)
-    gmid = np.empty(gcap, np.int32)
-    gsrc = np.empty(gcap, np.int32)
-    gnext = np.empty(gcap, np.int32)
-    gcount = np.empty(gcap, np.int64)
-    gfirst = np.empty(gcap, np.int64)
-    stats = np.zeros(7, np.int64)
-    stats[5] = 1
+    fr = _Framer(max(1024, fw.total // 48))
     windows: list[tuple[int, int, int]] = []
-    base = 0
-    k = 0
-    while True:
-        data = fw.read(base)
-        m = int(data.shape[0])
-        # a window too short for its tail margin is the last (a file that shrank as it was read)
-        final = base + m >= total or m <= md.TLOG_TAIL
-        limit = m if final else m - md.TLOG_TAIL
-        start = 0
-        k_win = k
-        while True:
-            k = md.scan_tlog_window(
-                data, start, limit, base, d.crc_extra, d.max_len, off, gid, k,
-                ghead, gmid, gsrc, gnext, gcount, gfirst, stats,
-            )  # fmt: skip
-            status = int(stats[3])
-            start = int(stats[4])
-            if status == md.FULL:
-                cap *= 2
-                off, gid = grow(off, k, cap), grow(gid, k, cap)
-            elif status == md.GROUPS_FULL:
-                ng = int(stats[6])
-                gcap *= 2
-                gmid, gsrc, gnext = (
-                    grow(gmid, ng, gcap),
-                    grow(gsrc, ng, gcap),
-                    grow(gnext, ng, gcap),
-                )
-                gcount, gfirst = grow(gcount, ng, gcap), grow(gfirst, ng, gcap)
-            else:
-                break
-        if k > k_win:
-            windows.append((base, k_win, k))
-        if status == md.END or final:
-            end = base + start
-            break
-        base += start
-        if progress:
-            progress(base, total)
-    if progress:
-        progress(total, total)
-    ng = int(stats[6])
-    return Scan(
-        off[:k],
-        gid[:k],
-        gmid[:ng],
-        gsrc[:ng],
-        gcount[:ng],
-        gfirst[:ng],
-        windows,
-        int(stats[0]),
-        int(stats[1]),
-        bool(stats[2]),
-        end,
-    )
+
+    def frame(data: npt.NDArray[np.uint8], base: int, limit: int) -> tuple[int, bool]:
+        k0 = fr.k
+        status, start = fr.frame(data, limit, base)
+        if fr.k > k0:
+            windows.append((base, k0, fr.k))
+        return start, status == md.END
+
+    end = fw.scan(md.TLOG_TAIL, frame, progress)
+    return fr.result(windows, end)
 
 
 def scan_buffer(data: npt.NDArray[np.uint8]) -> Scan:
     """Frame a tlog held in memory in one window (the whole buffer)."""
-    d = _dialect()
-    cap = int(data.shape[0]) // 16 + 1  # the shortest record is 16 bytes
-    off = np.empty(cap, np.int64)
-    gid = np.empty(cap, np.int32)
-    gcap = 64
-    ghead = np.full(d.crc_extra.shape[0], -1, np.int32)
-    gmid = np.empty(gcap, np.int32)
-    gsrc = np.empty(gcap, np.int32)
-    gnext = np.empty(gcap, np.int32)
-    gcount = np.empty(gcap, np.int64)
-    gfirst = np.empty(gcap, np.int64)
-    stats = np.zeros(7, np.int64)
-    stats[5] = 1
-    k = 0
-    start = 0
-    n = int(data.shape[0])
-    while True:
-        k = md.scan_tlog_window(
-            data, start, n, 0, d.crc_extra, d.max_len, off, gid, k,
-            ghead, gmid, gsrc, gnext, gcount, gfirst, stats,
-        )  # fmt: skip
-        start = int(stats[4])
-        if int(stats[3]) != md.GROUPS_FULL:
-            break
-        ng = int(stats[6])
-        gcap *= 2
-        gmid, gsrc, gnext = grow(gmid, ng, gcap), grow(gsrc, ng, gcap), grow(gnext, ng, gcap)
-        gcount, gfirst = grow(gcount, ng, gcap), grow(gfirst, ng, gcap)
-    ng = int(stats[6])
-    return Scan(
-        off[:k],
-        gid[:k],
-        gmid[:ng],
-        gsrc[:ng],
-        gcount[:ng],
-        gfirst[:ng],
-        [(0, 0, k)] if k else [],
-        int(stats[0]),
-        int(stats[1]),
-        bool(stats[2]),
-        start,
-    )
+    fr = _Framer(int(data.shape[0]) // 16 + 1)  # the shortest record is 16 bytes
+    _, start = fr.frame(data, int(data.shape[0]), 0)
+    return fr.result([(0, 0, fr.k)] if fr.k else [], start)
 
 
 @dataclass
