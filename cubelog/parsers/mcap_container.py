@@ -192,11 +192,12 @@ def decompress_into(
         raise
 
 
-def parse_chunk(rec: bytes | memoryview) -> tuple[int, int, bytes]:
-    """A chunk record body -> (start time, crc, uncompressed records).
+def _chunk_header(rec: bytes | memoryview) -> tuple[int, int, int, str, bytes | memoryview]:
+    """A chunk record body -> (start time, uncompressed size, crc, compression, compressed
+    data: a slice of ``rec``, so no copy of a memoryview).
 
-    ``rec`` may be a memoryview (of the whole record read): the compressed data is handed to
-    the decompressor without a copy.
+    Raises:
+        Damaged: When a field overruns the record.
     """
     if len(rec) < 40:
         raise Damaged("chunk record too short")
@@ -210,7 +211,17 @@ def parse_chunk(rec: bytes | memoryview) -> tuple[int, int, bytes]:
     pos += 8
     if pos + dlen > len(rec):
         raise Damaged("chunk data overruns the record")
-    data = decompress(comp, rec[pos : pos + dlen], usize)
+    return t0, usize, crc, comp, rec[pos : pos + dlen]
+
+
+def parse_chunk(rec: bytes | memoryview) -> tuple[int, int, bytes]:
+    """A chunk record body -> (start time, crc, uncompressed records).
+
+    ``rec`` may be a memoryview (of the whole record read): the compressed data is handed to
+    the decompressor without a copy.
+    """
+    t0, usize, crc, comp, body = _chunk_header(rec)
+    data = decompress(comp, body, usize)
     if crc and zlib.crc32(data) != crc:
         raise Damaged("chunk CRC mismatch")
     return t0, crc, data
@@ -227,19 +238,8 @@ def parse_chunk_into(
     Raises:
         Damaged: As :func:`parse_chunk`.
     """
-    if len(rec) < 40:
-        raise Damaged("chunk record too short")
-    _t0, _t1, usize, crc, clen = struct.unpack_from("<QQQII", rec, 0)
-    pos = 32
-    if pos + clen + 8 > len(rec):
-        raise Damaged("chunk compression name overruns the record")
-    comp = bytes(rec[pos : pos + clen]).decode("utf-8", "replace")
-    pos += clen
-    (dlen,) = struct.unpack_from("<Q", rec, pos)
-    pos += 8
-    if pos + dlen > len(rec):
-        raise Damaged("chunk data overruns the record")
-    data, buf = decompress_into(comp, rec[pos : pos + dlen], usize, pool)
+    _t0, usize, crc, comp, body = _chunk_header(rec)
+    data, buf = decompress_into(comp, body, usize, pool)
     if crc and zlib.crc32(data.data) != crc:
         pool.give(buf)
         raise Damaged("chunk CRC mismatch")
@@ -411,5 +411,3 @@ def parse_message_indexes(blob: bytes) -> dict[int, npt.NDArray[np.int64]]:
         out[cid] = ent[:, 1].astype(np.int64)
         pos += 9 + length
     return out
-
-
