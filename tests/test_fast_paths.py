@@ -74,9 +74,16 @@ def _both(
         sunk[0] += len(rows) if ok else 0
         return ok
 
+    commit = ColumnSink.commit
+
+    def counting_commits(self: ColumnSink, rows: int) -> None:  # rows filled in two threads
+        commit(self, rows)
+        sunk[0] += rows
+
     with monkeypatch.context() as m:
         m.setattr(ColumnSink, "add_at", counting)
         m.setattr(ColumnSink, "add", counting_rows)
+        m.setattr(ColumnSink, "commit", counting_commits)
         fast = read_log(path)
     with monkeypatch.context() as m:
         general(m)  # type: ignore[operator]
@@ -396,3 +403,127 @@ def test_sink_checks_exactly_the_constant_bytes() -> None:
         assert sink.filled == before + (0 if k in const else 1)
         if sink.filled == sink.capacity:
             break
+
+
+# ------------------------------------------------- MCAP: a chunk's channels in two halves
+
+
+def _big_library_mcap(
+    path: Path, n: int, switch_at: int | None, compression: str = "zstd"
+) -> None:
+    """An MCAP by mcap_ros2's writer with chunks of thousands of messages (so that their
+    decoding is split in two threads): ``/fixed`` and ``/changes`` as in
+    :func:`_library_mcap`, plus ``/ints`` (another layout)."""
+    from mcap.writer import CompressionType
+    from mcap_ros2.writer import Writer
+
+    comp = {"zstd": CompressionType.ZSTD, "none": CompressionType.NONE}[compression]
+    with path.open("wb") as f:
+        w = Writer(f, chunk_size=1 << 20, compression=comp, enable_crcs=compression == "zstd")
+        schema = w.register_msgdef("cubetest/msg/Vec", IMU_DEF)
+        ints = w.register_msgdef("cubetest/msg/Ints", "int64 a\nuint8 b\nfloat32 c\n")
+        for i in range(n):
+            t = 1_700_000_000_000_000_000 + i * 1_000_000
+            for topic in ("/fixed", "/changes"):
+                frame = "base" if topic == "/fixed" or switch_at is None or i < switch_at else "b2"
+                msg = {
+                    "header": {
+                        "stamp": {"sec": t // 10**9, "nanosec": t % 10**9},
+                        "frame_id": frame,
+                    },
+                    "v": [float(i), -float(i), 0.5 * i],
+                    "n": i,
+                }
+                w.write_message(topic, schema, msg, log_time=t, publish_time=t, sequence=i)
+            w.write_message(
+                "/ints", ints, {"a": -i, "b": i % 256, "c": i / 4}, log_time=t, publish_time=t
+            )
+        w.finish()
+
+
+def _one_pass(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every chunk's sink channels decoded in one thread (the small-chunk path)."""
+    from cubelog.parsers import mcap_container
+
+    monkeypatch.setattr(mcap_container, "PAIR_MIN", 1 << 62)
+
+
+def _counting_pairs(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    from cubelog.parsers import mcap_container
+
+    calls = [0]
+    pair = mcap_container.pair
+
+    def counting(a: Any, b: Any) -> Any:
+        calls[0] += 1
+        return pair(a, b)
+
+    monkeypatch.setattr(mcap_container, "pair", counting)
+    return calls
+
+
+@pytest.mark.parametrize("switch_at", [None, 9000, 19_999])
+def test_large_library_mcap_two_threads_equal_general(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, switch_at: int | None
+) -> None:
+    """Chunks of some 13,000 messages: their channels are decoded in two halves at once, and
+    that equals the general path and one pass, also when a topic changes shape mid-file."""
+    from cubelog.parsers import mcap_container
+
+    p = tmp_path / "big.mcap"
+    n = 20_000
+    _big_library_mcap(p, n, switch_at)
+    calls = _counting_pairs(monkeypatch)
+    fast, slow, sunk = _both(p, _general_mcap, monkeypatch)
+    assert calls[0] >= 2  # the chunks went in two halves (> PAIR_MIN messages each)
+    assert sunk >= 2 * n  # /fixed and /ints (and /changes up to its switch) the fast way
+    _assert_same(fast, slow)
+    with monkeypatch.context() as m:
+        _one_pass(m)
+        single = read_log(p)
+    _assert_same(fast, single)
+    assert mcap_container.PAIR_MIN < 1 << 62  # the context is undone
+    fixed = fast.topics["/fixed"]
+    assert np.array_equal(fixed.columns["v[1]"], -np.arange(float(n)))
+    assert np.array_equal(fast.topics["/ints"].columns["a"], -np.arange(n, dtype=np.int64))
+    assert np.array_equal(fast.topics["/ints"].columns["c"], np.arange(n, dtype=np.float32) / 4)
+
+
+@pytest.mark.parametrize("where", [0.3, 0.7])
+def test_damaged_chunk_half_two_threads_equal_one_pass(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, where: float
+) -> None:
+    """A message record damaged in the first or the second half of a chunk: the threaded
+    read gives what one pass gives (the damaged chunk's channel the general way, the other
+    channels and chunks kept), and says the same about the damage."""
+    p = tmp_path / "big.mcap"
+    n = 20_000
+    _big_library_mcap(p, n, None, compression="none")
+    raw = bytearray(p.read_bytes())
+    # the record of the /fixed message at `where` of the second chunk: its length made absurd
+    from mcap.reader import make_reader
+
+    from cubelog.parsers.mcap_container import parse_message_indexes
+
+    with p.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    cid = next(c.id for c in summary.channels.values() if c.topic == "/fixed")
+    chunk = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)[1]
+    end = chunk.chunk_start_offset + chunk.chunk_length
+    offs = np.sort(parse_message_indexes(bytes(raw[end : end + chunk.message_index_length]))[cid])
+    assert len(offs) > 2000
+    records = chunk.chunk_start_offset + 9 + 32 + 8  # uncompressed: compression name ""
+    at = records + int(offs[int(where * len(offs))])
+    assert raw[at] == 0x05 and int.from_bytes(raw[at + 9 : at + 11], "little") == cid
+    raw[at + 1 : at + 9] = (1 << 40).to_bytes(8, "little")
+    p.write_bytes(bytes(raw))
+    calls = _counting_pairs(monkeypatch)
+    threaded = read_log(p)
+    assert calls[0] >= 1
+    with monkeypatch.context() as m:
+        _one_pass(m)
+        single = read_log(p)
+    _assert_same(threaded, single)
+    assert threaded.damage.warnings  # the damage is told
+    assert len(threaded.topics["/ints"]) >= n // 2  # what the other chunks hold is kept

@@ -251,6 +251,38 @@ class ColumnSink:
         self.filled += m
         return True
 
+    def fill_rows(
+        self, data: npt.NDArray[np.uint8], pos: npt.NDArray[np.int64], row0: int
+    ) -> bool:
+        """Decode the messages at ``pos`` into rows ``row0 ..`` without counting them (the
+        caller writes their log times to :attr:`log` and calls :meth:`commit`): two threads
+        may fill disjoint rows at once (the kernel releases the GIL).
+
+        Args:
+            data: The bytes the messages are in.
+            pos: Where each message starts.
+            row0: The first row to write.
+
+        Returns:
+            False when they do not fit the layout or the rows (rows written are then unused).
+        """
+        if row0 < self.filled or row0 + len(pos) > self.capacity:
+            return False
+        return self._fill(data, np.ascontiguousarray(pos, dtype=np.int64), row0)
+
+    def commit(self, m: int) -> None:
+        """Count ``m`` more rows as filled (by :meth:`fill_rows`, their log times written).
+
+        Args:
+            m: Rows filled after the last filled one.
+
+        Raises:
+            ValueError: When that is more than the capacity.
+        """
+        if m < 0 or self.filled + m > self.capacity:
+            raise ValueError(f"{m} rows do not fit ({self.filled} of {self.capacity} filled)")
+        self.filled += m
+
     def _fill(self, data: npt.NDArray[np.uint8], pos: npt.NDArray[np.int64], row0: int) -> bool:
         return bool(
             _fill(

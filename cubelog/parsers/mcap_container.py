@@ -12,13 +12,15 @@ import io
 import queue
 import struct
 import zlib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 from numba import njit
+
+from cubelog.parsers.parallel import pair
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -27,6 +29,22 @@ OP_CHUNK = 0x06
 OP_MESSAGE_INDEX = 0x07
 
 MAX_CHUNK = 4 * 2**30
+
+
+def _crc_function() -> Callable[[Any], int]:
+    """The CRC-32 (zlib's polynomial) of a bytes-like object: ``fastcrc`` where installed
+    (pymavlink depends on it; some 7x faster than zlib on a 4 MB chunk), else ``zlib``."""
+    try:
+        from fastcrc import crc32 as fast
+    except ImportError:
+        return zlib.crc32
+    if fast.iso_hdlc(b"123456789") != zlib.crc32(b"123456789"):
+        return zlib.crc32  # pragma: no cover - another polynomial: never trust it
+    return fast.iso_hdlc  # type: ignore[no-any-return]
+
+
+crc32: Callable[[Any], int] = _crc_function()
+"""CRC-32 of a whole record (as ``zlib.crc32(data)``), the fastest implementation installed."""
 FOOTER_LEN = 1 + 8 + 20  # opcode, record length, summary_start, summary_offset_start, crc
 PARTS: dict[int, str] = {
     0x01: "header",
@@ -222,7 +240,7 @@ def parse_chunk(rec: bytes | memoryview) -> tuple[int, int, bytes]:
     """
     t0, usize, crc, comp, body = _chunk_header(rec)
     data = decompress(comp, body, usize)
-    if crc and zlib.crc32(data) != crc:
+    if crc and crc32(data) != crc:
         raise Damaged("chunk CRC mismatch")
     return t0, crc, data
 
@@ -240,7 +258,7 @@ def parse_chunk_into(
     """
     _t0, usize, crc, comp, body = _chunk_header(rec)
     data, buf = decompress_into(comp, body, usize, pool)
-    if crc and zlib.crc32(data.data) != crc:
+    if crc and crc32(data) != crc:
         pool.give(buf)
         raise Damaged("chunk CRC mismatch")
     return data, buf
@@ -298,11 +316,11 @@ def _message_heads(
     return True
 
 
-def sink_indexed(data: bytes, offs: npt.NDArray[np.int64], cid: int, sink: Any) -> bool:
+def sink_indexed(data: Any, offs: npt.NDArray[np.int64], cid: int, sink: Any) -> bool:
     """Decode one channel's messages of a chunk straight into its column sink.
 
     Args:
-        data: The decompressed chunk.
+        data: The decompressed chunk (bytes or a uint8 array).
         offs: The channel's message offsets in it (from the message index).
         cid: The channel id.
         sink: A :class:`cubelog.parsers.cdr_columns.ColumnSink`.
@@ -316,6 +334,64 @@ def sink_indexed(data: bytes, offs: npt.NDArray[np.int64], cid: int, sink: Any) 
     if not _message_heads(arr, offs, cid, sink.layout.size, log):
         return False
     return bool(sink.add_at(arr, offs + 31, log))
+
+
+PAIR_MIN = 8192
+"""Messages of one chunk that go to column sinks from which their decoding is split in two
+halves run at once (fewer are decoded in one pass; see :func:`sink_many`)."""
+
+
+def sink_many(data: Any, jobs: Sequence[tuple[int, npt.NDArray[np.int64], Any]]) -> list[bool]:
+    """Decode several channels' messages of one chunk straight into their column sinks.
+
+    From :data:`PAIR_MIN` messages on, each channel's messages are split in two halves (by
+    position in the chunk) and the first halves of all channels are decoded in this thread
+    while a second thread decodes the second halves into the rows after them
+    (:func:`cubelog.parsers.parallel.pair`; the kernels release the GIL). The result is that
+    of :func:`sink_indexed` on each channel in turn.
+
+    Args:
+        data: The decompressed chunk (bytes or a uint8 array).
+        jobs: (channel id, its message offsets in the chunk, its
+            :class:`cubelog.parsers.cdr_columns.ColumnSink`), one sink per channel.
+
+    Returns:
+        Per job, whether its messages were decoded (False: they do not fit the sink; no row
+        of it was counted).
+    """
+    arr = np.frombuffer(data, dtype=np.uint8)
+    if sum(len(offs) for _c, offs, _s in jobs) < PAIR_MIN:
+        return [sink_indexed(arr, offs, cid, sink) for cid, offs, sink in jobs]
+    parts = [(cid, np.sort(offs), sink) for cid, offs, sink in jobs]
+    rooms = [sink.filled + len(offs) <= sink.capacity for _c, offs, sink in parts]
+
+    def half(second: bool) -> list[bool]:
+        out: list[bool] = []
+        for (cid, offs, sink), room in zip(parts, rooms, strict=True):
+            h = len(offs) // 2
+            lo, hi = (h, len(offs)) if second else (0, h)
+            if not room:
+                out.append(False)
+                continue
+            at = sink.filled + lo
+            log = sink.log[at : at + hi - lo]  # the rows' log times, counted only if all fit
+            pos = offs[lo:hi]
+            out.append(
+                len(log) == len(pos)
+                and bool(_message_heads(arr, pos, cid, sink.layout.size, log))
+                and sink.fill_rows(arr, pos + 31, at)
+            )
+        return out
+
+    first, second = pair(lambda: half(False), lambda: half(True))
+    done: list[bool] = []
+    for (_cid, offs, sink), a, b in zip(parts, first, second, strict=True):
+        h = len(offs) // 2
+        ok = a and b and (h == 0 or int(offs[h]) - int(offs[h - 1]) >= 31)
+        if ok:
+            sink.commit(len(offs))
+        done.append(ok)
+    return done
 
 
 def split_indexed(

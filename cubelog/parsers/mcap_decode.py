@@ -22,7 +22,8 @@ import numpy.typing as npt
 from cubelog.parsers import cdr
 from cubelog.parsers.base import Damage, LogMeta, ParsedLog, check_times
 from cubelog.parsers.cdr_columns import ColumnSink, start_sink
-from cubelog.parsers.mcap_container import Block, sink_indexed
+from cubelog.parsers.mcap_container import Block, sink_many
+from cubelog.parsers.parallel import pair
 from cubelog.parsers.rostypes import normalise_msgtype
 from cubelog.table import Topic
 
@@ -165,7 +166,9 @@ def finish(path: Path, st: State, meta: LogMeta, damage: Damage) -> ParsedLog:
 
     result = ParsedLog(str(path), FORMAT, {}, meta, damage)
     starts: list[int] = []
-    for ch in st.ordered_channels():
+    channels = st.ordered_channels()
+    sunk_cols, sunk = _sink_times(channels)
+    for ch in channels:
         ch.flush()
         schema = st.schemas.get(ch.schema_id)
         mtype = normalise_msgtype(schema.name) if schema is not None else ""
@@ -182,7 +185,9 @@ def finish(path: Path, st: State, meta: LogMeta, damage: Damage) -> ParsedLog:
         cols: MutableMapping[str, np.ndarray]
         try:
             if sink is not None:
-                cols, static = sink.columns(), sink.static()
+                cols, static = (
+                    sunk_cols.pop(ch.id) if ch.id in sunk_cols else (sink.columns(), sink.static())
+                )
             else:
                 cols, static = decode_channel(ch, schema, stores, bad)
         except Undecodable as exc:
@@ -203,7 +208,7 @@ def finish(path: Path, st: State, meta: LogMeta, damage: Damage) -> ParsedLog:
         if len(log) == 0:  # every message was bad
             result.undecoded[ch.topic] = (mtype, ch.count)
             continue
-        time_ns = cdr.header_time_ns(cols, log)
+        time_ns = sunk.pop(ch.id) if ch.id in sunk else cdr.header_time_ns(cols, log)
         frame_id = static.pop("header.frame_id", "")
         topic = Topic(
             ch.topic,
@@ -222,6 +227,53 @@ def finish(path: Path, st: State, meta: LogMeta, damage: Damage) -> ParsedLog:
     if starts:
         meta.start_ns = min(starts)
     return result
+
+PAIR_ROWS = 1 << 20
+"""Rows of the sink-decoded channels from which their times are built in two threads."""
+
+
+def _sink_times(
+    channels: Sequence[Channel],
+) -> tuple[
+    dict[int, tuple[MutableMapping[str, np.ndarray], dict[str, object]]],
+    dict[int, npt.NDArray[np.int64]],
+]:
+    """The columns, static fields and message times of the channels decoded into column
+    sinks (the header stamps where non-zero, :func:`cubelog.parsers.cdr.header_time_ns`):
+    from :data:`PAIR_ROWS` rows in all, in two threads at once, each its share of the channels
+    (numpy releases the GIL over whole columns).
+
+    Args:
+        channels: The channels (those without a filled sink are left out).
+
+    Returns:
+        (columns and static fields by channel id, times by channel id).
+    """
+    todo = [ch for ch in channels if ch.sink is not None and ch.count and ch.sink.filled]
+    cols: dict[int, tuple[MutableMapping[str, np.ndarray], dict[str, object]]] = {
+        ch.id: (ch.sink.columns(), ch.sink.static()) for ch in todo if ch.sink is not None
+    }
+
+    def times(group: Sequence[Channel]) -> dict[int, npt.NDArray[np.int64]]:
+        out: dict[int, npt.NDArray[np.int64]] = {}
+        for ch in group:
+            assert ch.sink is not None
+            out[ch.id] = cdr.header_time_ns(cols[ch.id][0], ch.sink.log_time())
+        return out
+
+    rows = sum(ch.count for ch in todo)
+    if rows < PAIR_ROWS or len(todo) < 2:
+        return cols, times(todo)
+    # two groups of about equal rows, the largest channels first
+    groups: tuple[list[Channel], list[Channel]] = ([], [])
+    load = [0, 0]
+    for ch in sorted(todo, key=lambda c: -c.count):
+        k = 0 if load[0] <= load[1] else 1
+        groups[k].append(ch)
+        load[k] += ch.count
+    a, b = pair(lambda: times(groups[0]), lambda: times(groups[1]))
+    return cols, {**a, **b}
+
 
 def decode_channel(
     ch: Channel,
@@ -366,15 +418,18 @@ class State:
             (decoded, rest): (first offset, channel, count) of the channels decoded, and the
             index of the others (to cut out the general way).
         """
-        done: list[tuple[int, int, int]] = []
-        rest: dict[int, npt.NDArray[np.int64]] = {}
+        jobs: list[tuple[int, npt.NDArray[np.int64], ColumnSink]] = []
         for cid, offs in index.items():
             ch = self.channels.get(cid)
             sink = ch.sink if ch is not None and not ch.redo else None
-            if sink is not None and len(offs) and sink_indexed(data, offs, cid, sink):
+            if sink is not None and len(offs):
+                jobs.append((cid, offs, sink))
+        done: list[tuple[int, int, int]] = []
+        for (cid, offs, _sink), ok in zip(jobs, sink_many(data, jobs), strict=True):
+            if ok:
                 done.append((int(offs.min()), cid, len(offs)))
-                continue
-            rest[cid] = offs
+        taken = {cid for _first, cid, _n in done}
+        rest = {cid: offs for cid, offs in index.items() if cid not in taken}
         return done, rest
 
     def add_parts(
