@@ -442,23 +442,31 @@ def _big_library_mcap(
 
 
 def _one_pass(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Every chunk's sink channels decoded in one thread (the small-chunk path)."""
-    from cubelog.parsers import mcap_container
+    """Every chunk's sink channels decoded, and their times built, in one thread (the path of
+    small chunks and logs)."""
+    from cubelog.parsers import mcap_container, mcap_decode
 
     monkeypatch.setattr(mcap_container, "PAIR_MIN", 1 << 62)
+    monkeypatch.setattr(mcap_decode, "PAIR_ROWS", 1 << 62)
 
 
 def _counting_pairs(monkeypatch: pytest.MonkeyPatch) -> list[int]:
-    from cubelog.parsers import mcap_container
+    """Count the two-thread passes: [chunk decodes, topic-time builds]."""
+    from cubelog.parsers import mcap_container, mcap_decode
 
-    calls = [0]
+    calls = [0, 0]
     pair = mcap_container.pair
 
-    def counting(a: Any, b: Any) -> Any:
-        calls[0] += 1
-        return pair(a, b)
+    def counting(k: int) -> Any:
+        def run(a: Any, b: Any) -> Any:
+            calls[k] += 1
+            return pair(a, b)
 
-    monkeypatch.setattr(mcap_container, "pair", counting)
+        return run
+
+    monkeypatch.setattr(mcap_container, "pair", counting(0))
+    monkeypatch.setattr(mcap_decode, "pair", counting(1))
+    monkeypatch.setattr(mcap_decode, "PAIR_ROWS", 1000)  # the times too, on this small log
     return calls
 
 
@@ -476,6 +484,7 @@ def test_large_library_mcap_two_threads_equal_general(
     calls = _counting_pairs(monkeypatch)
     fast, slow, sunk = _both(p, _general_mcap, monkeypatch)
     assert calls[0] >= 2  # the chunks went in two halves (> PAIR_MIN messages each)
+    assert calls[1] == 1  # and the sink topics' times were built in two threads
     assert sunk >= 2 * n  # /fixed and /ints (and /changes up to its switch) the fast way
     _assert_same(fast, slow)
     with monkeypatch.context() as m:

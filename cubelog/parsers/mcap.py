@@ -16,6 +16,13 @@ Reading (:class:`Reader`):
   columns (:mod:`cubelog.parsers.cdr_columns`), so its raw messages are never held whole; a
   channel that changes shape later in the file is read again and decoded the general way.
   When the statistics count more messages than the indexes list, the chunks are walked.
+- Both cores work: two threads read, decompress and CRC-check the next chunks (the zstd, read
+  and CRC calls release the GIL) while the chunk in hand is decoded; a chunk of at least
+  :data:`~cubelog.parsers.mcap_container.PAIR_MIN` sink messages is decoded in two halves at
+  once (each channel's first half here, its second half in a second thread, into disjoint
+  rows: :func:`~cubelog.parsers.mcap_container.sink_many`), and the sink channels' times are
+  built in two threads from :data:`~cubelog.parsers.mcap_decode.PAIR_ROWS` rows. Smaller
+  chunks and logs are decoded in one pass. The columns are the same either way.
 - Without a readable summary (no summary section, or a truncated / damaged end) the file is
   read front to back with the library's ``StreamReader`` (the machinery of
   ``NonSeekingReader``), which keeps every record before the damage. A file that ends inside
@@ -266,20 +273,18 @@ class Reader(Recovery, ReaderBase):
         # Reading, decompressing and CRC-checking chunks release the GIL: two threads do that
         # ahead (a bounded window), while this thread cuts the messages out in file order.
         # Chunks are decompressed into reusable buffers (one per chunk in flight).
-        # The compressed records are read into reusable buffers too (one per worker).
         window = 2
         buffers = BufferPool(window + 1)  # futures i .. i + window hold one each at most
-        raw = BufferPool(2)
         with ThreadPoolExecutor(max_workers=2) as pool:
             futures = [
-                pool.submit(self._prepare_chunk, ci, st, use_index, buffers, raw)
+                pool.submit(self._prepare_chunk, ci, st, use_index, buffers)
                 for ci in chunks[:window]
             ]
             for i, ci in enumerate(chunks):
                 if i + window < len(chunks):
                     futures.append(
                         pool.submit(
-                            self._prepare_chunk, chunks[i + window], st, use_index, buffers, raw
+                            self._prepare_chunk, chunks[i + window], st, use_index, buffers
                         )
                     )
                 try:
@@ -309,56 +314,16 @@ class Reader(Recovery, ReaderBase):
             raise Damaged("short read")
         return data
 
-    def _pread_into(self, offset: int, length: int, pool: BufferPool) -> Any:
-        """:meth:`_pread` into a buffer of ``pool`` (no fresh object per chunk).
-
-        Returns:
-            The buffer; its first ``length`` bytes are those read. Give it back when done.
-
-        Raises:
-            Damaged: When the range is outside the file or cannot be read whole.
-        """
-        assert self._f is not None
-        if offset < 0 or length < 0 or offset + length > self._size:
-            raise Damaged(f"record at {offset} (+{length}) is outside the file")
-        buf = pool.take(length)
-        try:
-            got = os.preadv(self._f.fileno(), [buf[:length].data], offset)
-        except BaseException:
-            pool.give(buf)
-            raise
-        if got != length:
-            pool.give(buf)
-            raise Damaged("short read")
-        return buf
-
     def _prepare_chunk(
-        self, ci: Any, st: State, use_index: bool, buffers: BufferPool, raw: BufferPool
+        self, ci: Any, st: State, use_index: bool, buffers: BufferPool
     ) -> tuple[Any, Any, Any]:
         """Read, check and decompress one chunk (runs in a worker thread).
-
-        Args:
-            ci: The chunk's index record.
-            st: What the reader has collected (which channels are wanted).
-            use_index: Whether the message indexes are used.
-            buffers: Reusable buffers for the decompressed records.
-            raw: Reusable buffers for the compressed record (given back here).
 
         Returns:
             (index, data, buffer): data is None when no wanted channel is in the chunk; the
             buffer of ``buffers`` it is in (None: not from the pool) goes back when done.
         """
-        rbuf = self._pread_into(ci.chunk_start_offset, ci.chunk_length, raw)
-        try:
-            return self._prepare_read(ci, rbuf[: ci.chunk_length].data, st, buffers)
-        finally:
-            raw.give(rbuf)
-
-    def _prepare_read(
-        self, ci: Any, rec: memoryview, st: State, buffers: BufferPool
-    ) -> tuple[Any, Any, Any]:
-        """:meth:`_prepare_chunk` once the chunk record ``rec`` is read (nothing returned
-        refers to it)."""
+        rec = self._pread(ci.chunk_start_offset, ci.chunk_length)
         if rec[0] != OP_CHUNK:
             raise Damaged("chunk index does not point at a chunk")
         (rlen,) = struct.unpack_from("<Q", rec, 1)
@@ -381,7 +346,7 @@ class Reader(Recovery, ReaderBase):
         if index is not None and not any(st.wanted_id(c) for c in index):
             return index, None, None
         # no copy of the compressed bytes; decompressed into a buffer of the pool
-        data, buf = parse_chunk_into(rec[9:], buffers)
+        data, buf = parse_chunk_into(memoryview(rec)[9:], buffers)
         return index, data, buf
 
     def _add_chunk(self, prepared: tuple[Any, Any], st: State, use_index: bool) -> None:

@@ -167,12 +167,17 @@ def finish(path: Path, st: State, meta: LogMeta, damage: Damage) -> ParsedLog:
     result = ParsedLog(str(path), FORMAT, {}, meta, damage)
     starts: list[int] = []
     channels = st.ordered_channels()
-    sunk_cols, sunk = _sink_times(channels)
+    sunk = _sink_times(channels)
     for ch in channels:
         ch.flush()
         schema = st.schemas.get(ch.schema_id)
         mtype = normalise_msgtype(schema.name) if schema is not None else ""
         sink, ch.sink = ch.sink, None
+        if ch.id in sunk:  # decoded chunk by chunk, its times built already
+            done = sunk.pop(ch.id)
+            starts.append(done.log_min)
+            _add_topic(result, ch, mtype, done.columns, done.static, done.time_ns)
+            continue
         if ch.count == 0 or not (ch.blocks or sink is not None):
             result.undecoded[ch.topic] = (mtype, ch.count)
             continue
@@ -185,9 +190,7 @@ def finish(path: Path, st: State, meta: LogMeta, damage: Damage) -> ParsedLog:
         cols: MutableMapping[str, np.ndarray]
         try:
             if sink is not None:
-                cols, static = (
-                    sunk_cols.pop(ch.id) if ch.id in sunk_cols else (sink.columns(), sink.static())
-                )
+                cols, static = sink.columns(), sink.static()
             else:
                 cols, static = decode_channel(ch, schema, stores, bad)
         except Undecodable as exc:
@@ -208,62 +211,87 @@ def finish(path: Path, st: State, meta: LogMeta, damage: Damage) -> ParsedLog:
         if len(log) == 0:  # every message was bad
             result.undecoded[ch.topic] = (mtype, ch.count)
             continue
-        time_ns = sunk.pop(ch.id) if ch.id in sunk else cdr.header_time_ns(cols, log)
-        frame_id = static.pop("header.frame_id", "")
-        topic = Topic(
-            ch.topic,
-            mtype,
-            time_ns,
-            cols,
-            frame_id if isinstance(frame_id, str) else "",
-            {},
-            static,
-        )
-        if ch.topic in result.topics:  # two channels on one topic: keep both
-            topic = replace(topic, name=f"{ch.topic}#{ch.id}")
-        result.topics[topic.name] = check_times(topic, damage)
+        _add_topic(result, ch, mtype, cols, static, cdr.header_time_ns(cols, log))
     for name, (mtype, count) in st.skipped.items():
         result.undecoded.setdefault(name, (mtype, count))
     if starts:
         meta.start_ns = min(starts)
     return result
 
-PAIR_ROWS = 1 << 20
-"""Rows of the sink-decoded channels from which their times are built in two threads."""
+def _add_topic(
+    result: ParsedLog,
+    ch: Channel,
+    mtype: str,
+    cols: MutableMapping[str, np.ndarray],
+    static: dict[str, object],
+    time_ns: npt.NDArray[np.int64],
+) -> None:
+    """Add a decoded channel to ``result`` as a topic (time-checked; a second channel on the
+    same topic as ``topic#id``)."""
+    frame_id = static.pop("header.frame_id", "")
+    topic = Topic(
+        ch.topic,
+        mtype,
+        time_ns,
+        cols,
+        frame_id if isinstance(frame_id, str) else "",
+        {},
+        static,
+    )
+    if ch.topic in result.topics:  # two channels on one topic: keep both
+        topic = replace(topic, name=f"{ch.topic}#{ch.id}")
+    result.topics[topic.name] = check_times(topic, result.damage)
 
 
-def _sink_times(
-    channels: Sequence[Channel],
-) -> tuple[
-    dict[int, tuple[MutableMapping[str, np.ndarray], dict[str, object]]],
-    dict[int, npt.NDArray[np.int64]],
-]:
+PAIR_ROWS = 1 << 22
+"""Rows of the sink-decoded channels from which their times are built in two threads. The
+second thread's temporaries (one topic's times at once) cost some 2 % more peak memory over
+the decoded arrays (bench_parse.py's probe of a 1 M-message MCAP); below this many rows the
+time saved is under some 20 ms, so smaller logs build them in one thread."""
+
+
+@dataclass
+class SinkTopic:
+    """A channel decoded into a column sink, ready to become a topic."""
+
+    columns: MutableMapping[str, np.ndarray]
+    static: dict[str, object]
+    time_ns: npt.NDArray[np.int64]
+    log_min: int  # the earliest log time (for ``meta.start_ns``)
+
+
+def _sink_times(channels: Sequence[Channel]) -> dict[int, SinkTopic]:
     """The columns, static fields and message times of the channels decoded into column
     sinks (the header stamps where non-zero, :func:`cubelog.parsers.cdr.header_time_ns`):
     from :data:`PAIR_ROWS` rows in all, in two threads at once, each its share of the channels
-    (numpy releases the GIL over whole columns).
+    (numpy releases the GIL over whole columns). Each sink's log times are let go as soon as
+    its times are built (so that a log's times are never held twice).
 
     Args:
         channels: The channels (those without a filled sink are left out).
 
     Returns:
-        (columns and static fields by channel id, times by channel id).
+        The sink channels by id.
     """
     todo = [ch for ch in channels if ch.sink is not None and ch.count and ch.sink.filled]
-    cols: dict[int, tuple[MutableMapping[str, np.ndarray], dict[str, object]]] = {
-        ch.id: (ch.sink.columns(), ch.sink.static()) for ch in todo if ch.sink is not None
-    }
 
-    def times(group: Sequence[Channel]) -> dict[int, npt.NDArray[np.int64]]:
-        out: dict[int, npt.NDArray[np.int64]] = {}
+    def times(group: Sequence[Channel]) -> dict[int, SinkTopic]:
+        out: dict[int, SinkTopic] = {}
         for ch in group:
-            assert ch.sink is not None
-            out[ch.id] = cdr.header_time_ns(cols[ch.id][0], ch.sink.log_time())
+            sink = ch.sink
+            assert sink is not None
+            cols = sink.columns()
+            log = sink.log_time()
+            out[ch.id] = SinkTopic(
+                cols, sink.static(), cdr.header_time_ns(cols, log), int(log.min())
+            )
+            del log
+            sink.log = np.zeros(0, dtype=np.int64)  # not a view: the rows are let go
         return out
 
     rows = sum(ch.count for ch in todo)
     if rows < PAIR_ROWS or len(todo) < 2:
-        return cols, times(todo)
+        return times(todo)
     # two groups of about equal rows, the largest channels first
     groups: tuple[list[Channel], list[Channel]] = ([], [])
     load = [0, 0]
@@ -272,7 +300,7 @@ def _sink_times(
         groups[k].append(ch)
         load[k] += ch.count
     a, b = pair(lambda: times(groups[0]), lambda: times(groups[1]))
-    return cols, {**a, **b}
+    return {**a, **b}
 
 
 def decode_channel(
