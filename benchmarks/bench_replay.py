@@ -55,8 +55,7 @@ def _best(cmd: list[str], n: int = 3) -> float:
 SPLIT = r"""
 import json, sys, time
 t0 = time.perf_counter()
-from cubelog.cli.blas_probe import preload_cython_blas
-preload_cython_blas()
+import cubelog.jit  # numba, after its BLAS probe shortcut (as every kernel module does)
 from cubelog.compare.options import ReplayOptions
 from cubelog.log.flightlog import load_for_replay
 from cubelog.model.geometry import geo_array

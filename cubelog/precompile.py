@@ -7,8 +7,10 @@ estimator on it and writes its HTML report: the same library calls as ``cubelog 
 simulator writes (ROS 1 and 2 bags, ULog, DataFlash, tlog) and reads each back. So every kernel
 those commands run is compiled for the argument types they pass, and stored where
 numba caches (next to the sources; in a user cache folder when site-packages is read-only; in
-``NUMBA_CACHE_DIR`` when that is set). Without it nothing breaks: the first command compiles what
-it needs and caches it the same way.
+``NUMBA_CACHE_DIR`` when that is set). It also writes cubelog's own bytecode (``compileall``, as
+``pip install`` does for a non-editable install), which an editable install under
+``PYTHONDONTWRITEBYTECODE`` would otherwise compile from source in every command (~0.1 s).
+Without it nothing breaks: the first command compiles what it needs and caches it the same way.
 
 This module sits above every layer (like :mod:`cubelog.api`).
 """
@@ -44,7 +46,7 @@ def precompile(duration: float = PRECOMPILE_DURATION_S) -> dict[str, float]:
 
     Returns:
         Wall time of each step, s (``simulate``, ``replay``, ``compare``, ``report``,
-        ``formats``).
+        ``formats``, ``bytecode``).
 
     Raises:
         CubelogError: When a step fails (as the commands would).
@@ -91,7 +93,22 @@ def precompile(duration: float = PRECOMPILE_DURATION_S) -> dict[str, float]:
             write_sim_log(short, other, fmt)
             read_log(other)
         times["formats"] = time.perf_counter() - t0
+    times["bytecode"] = compile_bytecode()
     return times
+
+
+def compile_bytecode() -> float:
+    """Write the ``.pyc`` of every cubelog module next to its source (where that folder is
+    writable; elsewhere, e.g. a read-only site-packages that pip compiled, nothing changes).
+
+    Returns:
+        Wall time, s.
+    """
+    import compileall
+
+    t0 = time.perf_counter()
+    compileall.compile_dir(Path(__file__).resolve().parent, quiet=2, workers=1)
+    return time.perf_counter() - t0
 
 
 def main() -> None:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "cubelog"
 
-BASE = {"cubelog.errors", "cubelog.schema", "cubelog.table", "cubelog.version"}
+BASE = {"cubelog.errors", "cubelog.jit", "cubelog.schema", "cubelog.table", "cubelog.version"}
 """Leaf modules every layer may import."""
 
 ALLOWED: dict[str, set[str]] = {

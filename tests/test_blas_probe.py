@@ -1,5 +1,5 @@
-"""The CLI's shortcut for numba's BLAS probe: scipy.linalg is not imported to run a kernel, and
-BLAS, LAPACK and scipy.linalg work as without it."""
+"""cubelog.jit's shortcut for numba's BLAS probe: scipy.linalg is not imported to run a kernel,
+and BLAS, LAPACK and scipy.linalg work as without it."""
 
 from __future__ import annotations
 
@@ -10,9 +10,11 @@ import sys
 PROBE = r"""
 import json, sys
 import numpy as np
-from cubelog.cli.blas_probe import preload_cython_blas
-pre = preload_cython_blas() if sys.argv[1] == "pre" else False
 import numba
+if sys.argv[1] == "plain":  # numba's own first kernel, before any cubelog kernel module
+    numba.njit(lambda x: x + 1.0)(1.0)
+import cubelog.jit  # what every cubelog kernel module imports first
+pre = "scipy.linalg.cython_blas" in sys.modules and "scipy.linalg" not in sys.modules
 from cubelog.model.esc import geometry_terms_all
 from cubelog.model.geometry import geo_array
 from cubelog.model.params import Params
@@ -56,8 +58,8 @@ def test_a_kernel_runs_without_importing_scipy_linalg_and_linalg_still_works() -
 def test_preload_does_nothing_once_scipy_linalg_is_imported() -> None:
     code = (
         "import scipy.linalg, sys\n"
-        "from cubelog.cli.blas_probe import preload_cython_blas\n"
         "n = len(sys.meta_path)\n"
+        "from cubelog.jit import preload_cython_blas\n"
         "print(preload_cython_blas(), len(sys.meta_path) == n)\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 import sys
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from typing import Annotated, NoReturn
 
 import typer
@@ -85,11 +85,36 @@ def _main(
     """cubelog: flight logs in, estimates and reports out."""
 
 
+def leave(code: int) -> NoReturn:
+    """End the process with ``code``, skipping the interpreter's teardown when nothing watches.
+
+    Python's teardown frees numba's compiled code and its typing registries one object at a
+    time: some 0.2 s after every command that ran a kernel. What teardown does that a command
+    relies on is done here first, in the interpreter's order: ``threading``'s exit hooks and
+    the join of the other non-daemon threads (``threading._shutdown``, as at a normal exit:
+    thread pools are told to stop first, so idle workers do not block), then the ``atexit``
+    handlers (logging, temporary folders, process pools), then the standard streams are
+    flushed; then ``os._exit``. Under a tracer or a profiler (coverage, ``python -m cProfile``),
+    or off the main thread, this is a plain ``sys.exit``, so that they write their results.
+    """
+    import threading
+
+    shutdown = getattr(threading, "_shutdown", None)
+    watched = sys.gettrace() is not None or sys.getprofile() is not None
+    if watched or shutdown is None or threading.current_thread() is not threading.main_thread():
+        sys.exit(code)
+    import atexit
+
+    shutdown()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        with suppress(OSError, ValueError):  # a closed pipe (| head): nothing more to write
+            stream.flush()
+    os._exit(code)
+
+
 def main() -> None:
     """Console-script entry point: usage errors too are one line on stderr, exit code 2."""
-    from cubelog.cli.blas_probe import preload_cython_blas
-
-    preload_cython_blas()  # numba's first kernel then skips importing scipy.linalg
     try:  # typer >= 0.20 vendors click
         from typer._click import exceptions as cx
     except ImportError:  # pragma: no cover - older typer depends on click
@@ -111,7 +136,7 @@ def main() -> None:
         error_line(exc.format_message() + hint)
         sys.exit(2)
     except exits as exc:
-        sys.exit(getattr(exc, "exit_code", 0))
+        leave(int(getattr(exc, "exit_code", 0) or 0))
     except cx.ClickException as exc:
         error_line(exc.format_message())
         sys.exit(2)
@@ -121,4 +146,4 @@ def main() -> None:
     except KeyboardInterrupt:
         err_console.print("cubelog: interrupted")
         sys.exit(130)
-    sys.exit(rc if isinstance(rc, int) else 0)
+    leave(rc if isinstance(rc, int) else 0)

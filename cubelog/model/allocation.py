@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 
+from cubelog.jit import njit
 from cubelog.model.geometry import m_tau_sc
 from cubelog.model.params import VehicleParams
 

@@ -12,8 +12,8 @@ import math
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 
+from cubelog.jit import njit
 from cubelog.model.params import ControllerParams
 from cubelog.model.rotation import mat3, mtv3
 

@@ -27,8 +27,8 @@ import math
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 
+from cubelog.jit import njit
 from cubelog.model.params import EscParams
 
 FloatArray = npt.NDArray[np.float64]

@@ -22,8 +22,8 @@ import math
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 
+from cubelog.jit import njit
 from cubelog.model.geometry import m_tau_sc, net_force_sc
 from cubelog.model.params import PlantErrors, VehicleParams
 from cubelog.model.rotation import cross3, mat3, mv3, quat_integrate_t, rot_of_quat

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import importlib
 import os
-from collections.abc import Collection
+from collections.abc import Callable, Collection
 from pathlib import Path
 from types import ModuleType
 
@@ -36,6 +36,16 @@ FORMAT_MODULES: dict[str, str] = {
     "parquet": "cubelog.parsers.export",  # also the CSV export (same folder layout)
 }
 
+DETECTORS: dict[str, str] = {
+    "ros2": "cubelog.parsers.ros2_bag:detect",
+    "mcap": "cubelog.parsers.magic:detect_mcap",
+    "ros1": "cubelog.parsers.magic:detect_ros1",
+    "dataflash": "cubelog.parsers.magic:detect_dataflash",
+}
+"""Formats whose ``detect`` lives outside the reader module (the same function the reader
+exports): :func:`detect_format` rules them out without importing their readers. The others'
+``detect`` is their reader module's."""
+
 HEAD_BYTES = 64
 
 
@@ -46,6 +56,12 @@ def format_module(name: str) -> ModuleType:
         KeyError: For an unknown format name.
     """
     return importlib.import_module(FORMAT_MODULES[name])
+
+
+def _detector(name: str) -> Callable[[Path, bytes], bool]:
+    module, _, attr = DETECTORS.get(name, f"{FORMAT_MODULES[name]}:detect").partition(":")
+    func: Callable[[Path, bytes], bool] = getattr(importlib.import_module(module), attr)
+    return func
 
 
 def _head(path: Path) -> bytes:
@@ -76,10 +92,10 @@ def detect_format(path: str | Path) -> str:
             raise LogFormatError(p, "empty file, expected a flight log", 0)
     for name in FORMAT_MODULES:
         try:
-            module = format_module(name)
+            detect = _detector(name)
         except ModuleNotFoundError:
             continue
-        if module.detect(p, head):
+        if detect(p, head):
             return name
     if p.is_dir():
         raise LogFormatError(

@@ -27,8 +27,8 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 
+from cubelog.jit import njit
 from cubelog.parsers._mavframe import DF_HEAD1, DF_HEAD2, MAGIC_V1, MAGIC_V2, _frame_shape, _x25
 
 # the longest tlog record (8 + 10 + 255 + 2 + 13) plus the look-ahead at the next record's magic

@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
+
+from cubelog.jit import njit
 
 MAGIC_V1 = 0xFE
 MAGIC_V2 = 0xFD

@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 
+from cubelog.jit import njit
 from cubelog.parsers.cdr_decode import _rows_match, layout_of_first
 from cubelog.parsers.cdr_layout import Layout
 from cubelog.parsers.parallel import pair

@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 
+from cubelog.jit import njit
 from cubelog.parsers.cdr_layout import (
     _BASE,
     _NAME,

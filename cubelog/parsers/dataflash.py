@@ -81,6 +81,7 @@ from cubelog.parsers.dataflash_write import _fmt_record as _fmt_record
 from cubelog.parsers.dataflash_write import _fmtu_record as _fmtu_record
 from cubelog.parsers.dataflash_write import _rec as _rec
 from cubelog.parsers.dataflash_write import schema_topics, write
+from cubelog.parsers.magic import detect_dataflash as detect
 from cubelog.table import Topic
 
 FORMAT = "dataflash"
@@ -94,19 +95,6 @@ REPEATED_STAMPS_OK = _HEADER_TYPES
 # bytes the reader holds of the file at a time
 WINDOW = 1 << 21
 MULT_PREFIX = {0.0: "", 1.0: "", 1e-1: "d", 1e-2: "c", 1e-3: "m", 1e-6: "µ", 1e-9: "n"}
-
-
-def detect(path: Path, head: bytes) -> bool:
-    """Whether a file is a DataFlash log: it starts with an FMT record ``A3 95 80``.
-
-    Args:
-        path: The file (unused: detection is by content).
-        head: The first bytes of the file.
-
-    Returns:
-        True for ``A3 95 80`` followed by a record length byte of at least 5.
-    """
-    return len(head) >= 5 and head[:3] == b"\xa3\x95\x80" and head[4] >= 5
 
 
 def _plan(f: _Fmt) -> _Plan | str:

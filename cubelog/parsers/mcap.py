@@ -25,8 +25,9 @@ Reading (:class:`Reader`):
   ``damage.bad_frames``; messages that rosbags cannot deserialise are dropped the same way.
 - Each channel is decoded in bulk (:func:`cubelog.parsers.cdr.decode_auto`: one structured
   dtype per message shape, rosbags per message only for odd shapes). Types come from the
-  file's schemas (``ros2msg``, ``ros2idl``, ``ros1msg``) on top of the stock ROS 2 Humble /
-  ROS 1 Noetic types (:mod:`cubelog.parsers.rostypes`). JSON channels are decoded with
+  file's schemas (``ros2msg``, ``ros2idl``, ``ros1msg``): alone when they define every type
+  they use, else on top of the stock ROS 2 Humble / ROS 1 Noetic types
+  (:mod:`cubelog.parsers.rostypes`). JSON channels are decoded with
   ``json.loads``: numeric leaves become columns (``a.b``, ``a.c[1]``), constant strings static.
 - Column naming is that of :mod:`cubelog.parsers.cdr`. Topic time is the header stamp where
   non-zero, else the MCAP log time (:func:`cubelog.parsers.cdr.header_time_ns`); the stamp
@@ -59,6 +60,7 @@ import numpy as np
 
 from cubelog.errors import LogFormatError
 from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, ReaderBase
+from cubelog.parsers.magic import detect_mcap as detect
 from cubelog.parsers.mcap_container import (
     MAGIC,
     OP_CHUNK,
@@ -78,19 +80,6 @@ from cubelog.parsers.mcap_write import OFFERED_QOS as OFFERED_QOS
 from cubelog.parsers.mcap_write import write
 
 __all__ = ["FORMAT", "MAGIC", "Reader", "detect", "write"]
-
-
-def detect(path: Path, head: bytes) -> bool:
-    """Whether ``path`` is an MCAP file (by its magic bytes).
-
-    Args:
-        path: The file or folder.
-        head: Its first bytes (empty for a folder).
-
-    Returns:
-        True for a file starting with ``\\x89MCAP0\\r\\n``.
-    """
-    return Path(path).is_file() and head.startswith(MAGIC)
 
 
 class Reader(Recovery, ReaderBase):

@@ -18,9 +18,11 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 
-MAGIC = b"\x89MCAP0\r\n"
+from cubelog.jit import njit
+from cubelog.parsers import magic
+
+MAGIC = magic.MCAP
 
 OP_MESSAGE = 0x05
 OP_CHUNK = 0x06

@@ -41,6 +41,7 @@ from cubelog.errors import LogFormatError
 from cubelog.parsers import cdr
 from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, ReaderBase
 from cubelog.parsers.cdr_columns import start_sink
+from cubelog.parsers.magic import detect_ros1 as detect
 from cubelog.parsers.ros1_records import (
     _OP_IDX,
     MAGIC,
@@ -59,19 +60,6 @@ FORMAT = "ros1"
 __all__ = ["FORMAT", "METADATA_TOPIC", "Reader", "detect", "write"]
 
 _IDX_DTYPE = np.dtype([("sec", "<u4"), ("nsec", "<u4"), ("offset", "<u4")])
-
-
-def detect(path: Path, head: bytes) -> bool:
-    """Whether a file is a ROS 1 bag (version 2.0).
-
-    Args:
-        path: The file (unused: detection is by content).
-        head: Its first bytes.
-
-    Returns:
-        True when ``head`` starts with ``#ROSBAG V2.0\\n``.
-    """
-    return head.startswith(MAGIC)
 
 
 # ---------------------------------------------------------------- fast (indexed) path

@@ -12,11 +12,12 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 
-from cubelog.parsers import cdr
+from cubelog.jit import njit
+from cubelog.parsers import cdr, magic
 
-MAGIC = b"#ROSBAG V2.0\n"
+MAGIC = magic.ROS1
+
 METADATA_TOPIC = "/cubelog/metadata"
 _OP_MSG, _OP_BAGHEADER, _OP_IDX, _OP_CHUNK, _OP_CHUNKINFO, _OP_CONN = 2, 3, 4, 5, 6, 7
 

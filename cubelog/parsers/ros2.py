@@ -10,8 +10,9 @@ Reading
     pages, a pending ``-wal``, damage). In a bag of one storage file, a topic whose messages
     all have the fixed layout of its first one is decoded from the file straight into its
     columns (:mod:`cubelog.parsers.cdr_columns`); the others are decoded as below. Messages
-    are ordered per topic by receive timestamp. The ``message_definitions`` are registered on
-    top of the ROS 2 Humble types (:func:`cubelog.parsers.rostypes.typestore_for`). This reads
+    are ordered per topic by receive timestamp. The ``message_definitions`` make the typestore
+    alone when they define every type they use, else they are registered on top of the ROS 2
+    Humble types (:func:`cubelog.parsers.rostypes.typestore_for`). This reads
     bags whose ``metadata.yaml`` disagrees with the database (the ``talker`` test bag, which
     rosbags' ``AnyReader`` reads as empty); the disagreement is reported in
     ``damage.warnings``. Every ``.db3`` listed in ``metadata.yaml`` is read (by basename when
@@ -55,7 +56,15 @@ import numpy as np
 
 from cubelog.errors import LogFormatError
 from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, ReaderBase, check_times
-from cubelog.parsers.ros2_bag import BagInfo, bag_info, custom_data, yaml_facts
+from cubelog.parsers.ros2_bag import (
+    SQLITE_MAGIC,
+    BagInfo,
+    _uri,
+    bag_info,
+    custom_data,
+    detect,
+    yaml_facts,
+)
 from cubelog.parsers.ros2_pages import TopicRows, split_fast
 from cubelog.parsers.ros2_pages import fast_rows as _fast_rows
 from cubelog.parsers.ros2_write import serialize_topic, write
@@ -63,32 +72,8 @@ from cubelog.parsers.ros_decode import decode_topic, finish_topic, typestore
 from cubelog.table import Topic
 
 FORMAT = "ros2"
-SQLITE_MAGIC = b"SQLite format 3\x00"
-MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 __all__ = ["FORMAT", "Reader", "decode_topic", "detect", "serialize_topic", "typestore", "write"]
-
-
-# ---------------------------------------------------------------- detection
-
-
-def _is_rosbag_db(path: Path) -> bool:
-    try:
-        with path.open("rb") as f:
-            if f.read(16) != SQLITE_MAGIC:
-                return False
-        con = sqlite3.connect(_uri(path), uri=True)
-        try:
-            names = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
-        finally:
-            con.close()
-    except (OSError, sqlite3.Error, ValueError):
-        return False
-    return {"topics", "messages"} <= names
-
-
-def _uri(path: Path) -> str:
-    return path.resolve().as_uri() + "?mode=ro&immutable=1"
 
 
 def _connect(path: Path) -> sqlite3.Connection:
@@ -102,33 +87,6 @@ def _connect(path: Path) -> sqlite3.Connection:
         except sqlite3.Error:
             pass
     return sqlite3.connect(_uri(path), uri=True)
-
-
-def detect(path: Path, head: bytes) -> bool:
-    """Whether ``path`` is a ROS 2 bag.
-
-    Args:
-        path: A folder (a bag when it holds ``metadata.yaml``, or a rosbag2 ``.db3``/``.mcap``),
-            a ``.db3`` file (SQLite with ``topics`` and ``messages`` tables) or an ``.mcap``
-            beside a ``metadata.yaml``.
-        head: The first bytes of a file (empty for a folder).
-
-    Returns:
-        True for a ROS 2 bag.
-    """
-    p = Path(path)
-    try:
-        if p.is_dir():
-            if (p / "metadata.yaml").is_file():
-                return True
-            return any(_is_rosbag_db(f) for f in sorted(p.glob("*.db3")))
-        if head.startswith(SQLITE_MAGIC):
-            return _is_rosbag_db(p)
-        if head.startswith(MCAP_MAGIC):
-            return (p.parent / "metadata.yaml").is_file()
-    except OSError:
-        return False
-    return False
 
 
 # ---------------------------------------------------------------- reader
@@ -550,5 +508,3 @@ def _concat(parts: list[Topic], damage: Damage) -> Topic:
         a.static,
     )
     return check_times(t, damage)
-
-

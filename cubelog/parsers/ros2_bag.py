@@ -3,16 +3,21 @@
 :func:`bag_info` finds the storage files (every ``.db3`` listed in ``metadata.yaml``, by
 basename when the listed path does not exist) and the per-topic types, QoS and counts;
 :func:`yaml_facts` and :func:`custom_data` turn ``metadata.yaml`` into ``LogMeta`` entries (see
-:mod:`cubelog.parsers.ros2`).
+:mod:`cubelog.parsers.ros2`); :func:`detect` tells a bag (the ROS 2 reader's ``detect``, here so
+that format detection does not import the reader).
 """
 
 from __future__ import annotations
 
+import sqlite3
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from cubelog.parsers.base import Damage, LogMeta
+from cubelog.parsers.magic import MCAP as MCAP_MAGIC
+
+SQLITE_MAGIC = b"SQLite format 3\x00"
 
 
 @dataclass
@@ -73,7 +78,6 @@ def bag_info(path: Path, damage: Damage) -> BagInfo:
     return bag
 
 
-
 def yaml_facts(bag: BagInfo) -> dict[str, str]:
     y = bag.yaml
     facts: dict[str, str] = {"storage_identifier": bag.storage}
@@ -108,3 +112,50 @@ def custom_data(custom: object, meta: LogMeta) -> None:
             meta.metadata.setdefault("rosbag2.custom_data", {})[str(key)] = str(value)
 
 
+# ---------------------------------------------------------------- detection
+
+
+def _is_rosbag_db(path: Path) -> bool:
+    try:
+        with path.open("rb") as f:
+            if f.read(16) != SQLITE_MAGIC:
+                return False
+        con = sqlite3.connect(_uri(path), uri=True)
+        try:
+            names = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        finally:
+            con.close()
+    except (OSError, sqlite3.Error, ValueError):
+        return False
+    return {"topics", "messages"} <= names
+
+
+def _uri(path: Path) -> str:
+    return path.resolve().as_uri() + "?mode=ro&immutable=1"
+
+
+def detect(path: Path, head: bytes) -> bool:
+    """Whether ``path`` is a ROS 2 bag.
+
+    Args:
+        path: A folder (a bag when it holds ``metadata.yaml``, or a rosbag2 ``.db3``/``.mcap``),
+            a ``.db3`` file (SQLite with ``topics`` and ``messages`` tables) or an ``.mcap``
+            beside a ``metadata.yaml``.
+        head: The first bytes of a file (empty for a folder).
+
+    Returns:
+        True for a ROS 2 bag.
+    """
+    p = Path(path)
+    try:
+        if p.is_dir():
+            if (p / "metadata.yaml").is_file():
+                return True
+            return any(_is_rosbag_db(f) for f in sorted(p.glob("*.db3")))
+        if head.startswith(SQLITE_MAGIC):
+            return _is_rosbag_db(p)
+        if head.startswith(MCAP_MAGIC):
+            return (p.parent / "metadata.yaml").is_file()
+    except OSError:
+        return False
+    return False

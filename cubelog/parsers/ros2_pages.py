@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 
+from cubelog.jit import njit
 from cubelog.parsers import cdr
 from cubelog.parsers.cdr_columns import ColumnSink, start_sink
 from cubelog.parsers.parallel import pair

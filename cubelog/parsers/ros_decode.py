@@ -31,7 +31,7 @@ def _store(defs: tuple[tuple[str, str, str], ...], ros1: bool) -> tuple[Any, dic
 def typestore(
     defs: Mapping[str, tuple[str, str]], *, ros1: bool = False
 ) -> tuple[Any, dict[str, str]]:
-    """A (cached) typestore with embedded definitions on top of the stock types.
+    """A (cached) typestore of the embedded definitions (:func:`rostypes.typestore_for`).
 
     Args:
         defs: Message type to (encoding, definition text).

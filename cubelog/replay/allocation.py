@@ -9,9 +9,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 
 from cubelog.errors import ReplayError
+from cubelog.jit import njit
 from cubelog.log.flightlog import FlightLog, _same_clock, hold
 from cubelog.model.allocation import SERVO_SAT, THRUST_SAT, allocate_sc, limits_array
 from cubelog.model.esc import geometry_terms_all

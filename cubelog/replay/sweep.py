@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit, prange
 
 from cubelog.errors import ConfigError
+from cubelog.jit import njit, prange
 from cubelog.model.esc import COEF_SIZE, STATE_SIZE, coefficients, esc_run, initial_state
 from cubelog.model.params import EscParams, Params
 from cubelog.replay.inputs import ReplayInputs

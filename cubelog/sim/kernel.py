@@ -32,8 +32,8 @@ from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 
+from cubelog.jit import njit
 from cubelog.model.allocation import allocate_sc
 from cubelog.model.control import attitude_control_t, position_control_t, yaw_error
 from cubelog.model.esc import S_GAMMA, S_PHAT, S_V, esc_run, geometry_terms

@@ -22,8 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 
+from cubelog.jit import njit
 from cubelog.model.rotation import (
     euler_from_quat,
     mattvec,

@@ -1,16 +1,19 @@
-"""numba's BLAS probe without the import of ``scipy.linalg``: a third of a second off every
-command that runs a compiled kernel.
+"""numba for cubelog's kernels: every kernel module takes ``njit`` (and ``prange``) from here,
+so that numba's BLAS probe skips importing ``scipy.linalg``, in a command and in a notebook alike:
+0.2-0.3 s and ~13 MB off the first kernel a process runs.
 
 The first time numba compiles or loads a cached kernel it imports its array implementations,
 and one of them checks that a BLAS is there with ``import scipy.linalg.cython_blas``. Python
 runs ``scipy/linalg/__init__.py`` first, which imports most of ``scipy.linalg`` and scipy's
 array-API layer (0.3 s warm, more on a busy machine), although the probe needs only the one
-extension module. :func:`preload_cython_blas` loads that extension module by itself and
-registers it under its own name, so the probe finds it; ``import scipy.linalg`` later runs the
-package as always and reuses the module (it is the same file, loaded once). numba calls BLAS
-and LAPACK through scipy's capsules; those imports are untouched.
+extension module. :func:`preload_cython_blas`, run when this module is imported, loads that
+extension module by itself and registers it under its own name, so the probe finds it;
+``import scipy.linalg`` later runs the package as always and reuses the module (it is the same
+file, loaded once). numba calls BLAS and LAPACK through scipy's capsules; those imports are
+untouched.
 
-Anything unexpected (no scipy, another layout) leaves everything as it was.
+Anything unexpected (no scipy, another layout) leaves everything as it was. A leaf module:
+every layer may import it.
 """
 
 from __future__ import annotations
@@ -88,3 +91,10 @@ def preload_cython_blas() -> bool:
     sys.modules[MODULE] = module
     sys.meta_path.insert(0, _LinkOnImport())
     return True
+
+
+preload_cython_blas()
+
+from numba import njit, prange  # noqa: E402  (after the preload, on purpose)
+
+__all__ = ["njit", "prange", "preload_cython_blas"]
