@@ -7,6 +7,9 @@ import json
 import subprocess
 import sys
 
+import numpy as np
+import pytest
+
 PROBE = r"""
 import json, sys
 import numpy as np
@@ -64,3 +67,49 @@ def test_preload_does_nothing_once_scipy_linalg_is_imported() -> None:
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert proc.stdout.split() == ["False", "True"]
+
+
+FALLBACK = r"""
+import importlib.machinery, importlib.util, json, sys
+import numpy as np
+case = sys.argv[1]
+find, suffixes = importlib.util.find_spec, list(importlib.machinery.EXTENSION_SUFFIXES)
+exec_module = importlib.machinery.ExtensionFileLoader.exec_module
+if case == "no-scipy":  # scipy not found
+    importlib.util.find_spec = lambda name, *a: None if name == "scipy" else find(name, *a)
+elif case == "other-layout":  # no cython_blas extension where it is expected
+    importlib.machinery.EXTENSION_SUFFIXES[:] = [".not-an-extension"]
+elif case == "load-fails":  # the extension does not load
+    def broken(self, module):
+        if module.__name__ == "scipy.linalg.cython_blas":
+            raise ImportError("broken on purpose")
+        exec_module(self, module)
+    importlib.machinery.ExtensionFileLoader.exec_module = broken
+n = len(sys.meta_path)
+import cubelog.jit
+after = {"preloaded": "scipy.linalg.cython_blas" in sys.modules, "hooked": len(sys.meta_path) != n}
+importlib.util.find_spec = find  # as it was, for numba's own imports
+importlib.machinery.EXTENSION_SUFFIXES[:] = suffixes
+importlib.machinery.ExtensionFileLoader.exec_module = exec_module
+from cubelog.jit import njit
+
+@njit
+def solve(a, b):
+    return np.linalg.solve(a, b)
+
+a = np.array([[4.0, 1.0], [1.0, 3.0]])
+after["solve"] = solve(a, np.array([1.0, 2.0])).tolist()
+print(json.dumps(after))
+"""
+
+
+@pytest.mark.parametrize("case", ["no-scipy", "other-layout", "load-fails"])
+def test_when_the_shortcut_cannot_apply_nothing_changes(case: str) -> None:
+    """No scipy, another layout, or an extension that fails to load: the preload leaves the
+    import system as it was, and numba's kernels (BLAS, LAPACK) work as without it."""
+    proc = subprocess.run(
+        [sys.executable, "-c", FALLBACK, case], capture_output=True, text=True, check=True
+    )
+    out = json.loads(proc.stdout)
+    assert out["preloaded"] is False and out["hooked"] is False
+    assert np.allclose(out["solve"], np.linalg.solve([[4.0, 1.0], [1.0, 3.0]], [1.0, 2.0]))
