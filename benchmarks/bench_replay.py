@@ -9,11 +9,15 @@ Prints a table, then one JSON line last with ``esc_samples_per_s``, ``speedup_vs
   i.e. the identical code interpreted) on a 20k-sample slice, in the same run.
 - end to end: ``cubelog replay LOG`` on that log (an MCAP of ~4 M messages) in a fresh process
   with a warm compile cache, as a user runs it.
-- split: the same replay through the library calls the command makes, in a fresh process, timed
-  per phase (best of 2): ``startup`` (interpreter, imports), ``kernels`` (numba's first kernel:
-  its target set-up, the ESC's cached kernels), ``decode`` (``load_for_replay`` of the topics a
-  replay reads, MCAP decoding), ``rest`` (parameters, aligned inputs, the ESC, the summary), so
-  that the end-to-end figure can be read as decode against the rest.
+- split: the same replay through the library calls the command makes (its memory tuning first,
+  :mod:`cubelog.memtune`), in a fresh process, timed per phase (best of 2): ``startup``
+  (interpreter, imports), ``kernels`` (numba's first kernel: its target set-up, the ESC's cached
+  kernels), ``decode`` (``load_for_replay`` of the topics a replay reads, MCAP decoding),
+  ``rest`` (parameters, aligned inputs, the ESC, the summary), so that the end-to-end figure can
+  be read as decode against the rest; and the same process without the memory tuning
+  (``replay_10min_lib_untuned_s`` against ``replay_10min_lib_s``): what the tuning is worth on
+  this machine (it depends on the kernel's huge-page ``defrag`` setting and on how full the
+  page cache is).
 - sweep: ``cubelog replay LOG --sweep`` of 27 combinations against one replay, on hover-com.
 - demo: ``cubelog replay`` of the 150 s hover-com log in a new process, warm compile cache (best
   of 3), beside ``cubelog info`` of the same log and ``python -c "import numba"`` (the floor any
@@ -55,6 +59,9 @@ def _best(cmd: list[str], n: int = 3) -> float:
 SPLIT = r"""
 import json, sys, time
 t0 = time.perf_counter()
+if sys.argv[2] == "tune":
+    from cubelog.memtune import tune_memory
+    tune_memory()  # what every cubelog command does first
 import cubelog.jit  # numba, after its BLAS probe shortcut (as every kernel module does)
 from cubelog.compare.options import ReplayOptions
 from cubelog.log.flightlog import load_for_replay
@@ -76,13 +83,17 @@ print(json.dumps({"startup": t1 - t0, "kernels": t2 - t1, "decode": t3 - t2, "re
 """
 
 
-def _split(log: Path, n: int = 2) -> dict[str, float]:
-    """Per-phase wall times of a replay in a new process (see :data:`SPLIT`), best of ``n``."""
+def _split(log: Path, n: int = 2, tune: bool = True) -> dict[str, float]:
+    """Per-phase wall times of a replay in a new process (see :data:`SPLIT`), best of ``n``;
+    with the command's memory tuning (:mod:`cubelog.memtune`) or without it."""
     runs = []
     for _ in range(n):
         t0 = time.perf_counter()
         proc = subprocess.run(
-            [sys.executable, "-c", SPLIT, str(log)], check=True, capture_output=True, text=True
+            [sys.executable, "-c", SPLIT, str(log), "tune" if tune else "plain"],
+            check=True,
+            capture_output=True,
+            text=True,
         )
         wall = time.perf_counter() - t0
         runs.append({**json.loads(proc.stdout), "total": wall})
@@ -191,6 +202,7 @@ def main() -> None:
         e2e = min(times)
         size_mb = os.path.getsize(log_path) / 1e6
         split = _split(log_path)
+        untuned = _split(log_path, tune=False)
 
         # A 27-combination sweep against a single replay, both end to end, on the default log.
         h = Path(tmp) / "hover.mcap"
@@ -236,6 +248,10 @@ def main() -> None:
         + f"; process {split['total']:.2f} s"
     )
     print(
+        "  the same library calls without the memory tuning every command does first "
+        f"(cubelog.memtune): process {untuned['total']:.2f} s (decode {untuned['decode']:.2f} s)"
+    )
+    print(
         f"hover-com: single replay {single_s:.2f} s, 27-combination sweep {sweep_s:.2f} s "
         f"({sweep_s / single_s:.2f}x)"
     )
@@ -268,6 +284,8 @@ def main() -> None:
                 "replay_10min_rest_s": round(
                     split["total"] - split["decode"], 2
                 ),  # startup, kernels, inputs, ESC, summary, interpreter exit
+                "replay_10min_lib_s": round(split["total"], 2),
+                "replay_10min_lib_untuned_s": round(untuned["total"], 2),
                 "sweep27_over_single": round(sweep_s / single_s, 2),
                 "replay_demo_s": round(replay_demo, 2),
                 "info_demo_s": round(info_demo, 2),

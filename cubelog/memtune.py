@@ -1,14 +1,16 @@
-"""Process memory settings for commands that work through long logs (``cubelog report``).
+"""Process memory settings for the commands (every ``cubelog`` command calls it first).
 
-A 1-hour log decodes to about 2 GB of arrays, and a report makes as much again in signals,
-aligned inputs and temporaries. What that costs beyond the arithmetic is the kernel handing out
-fresh pages, and two defaults make it dearer than it need be:
+A 10-minute 1 kHz log decodes to some 300 MB of arrays, a 1-hour log to about 2 GB, and a
+replay or a report makes as much again in signals, aligned inputs and temporaries. What that
+costs beyond the arithmetic is the kernel handing out fresh pages, and two defaults make it
+dearer than it need be:
 
 - numpy advises the kernel to back every large array with huge pages. Where the kernel's
   transparent-huge-page ``defrag`` setting is ``madvise`` (or ``always``, ``defer+madvise``),
   each such fault compacts memory on the spot to find a free 2 MB page, which can cost several
-  times the page's own zeroing (compare ``python benchmarks/bench_report.py`` with and
-  without ``--no-tune``).
+  times the page's own zeroing, and many times more when the page cache fills the memory
+  (compare ``python benchmarks/bench_report.py`` with and without ``--no-tune``, and
+  ``python benchmarks/bench_replay.py``'s ``replay_10min_untuned_s``).
 - glibc gives every allocation above 32 MB its own ``mmap``, and returns it to the kernel when
   freed, so the next array of that size is faulted in again, page by page.
 

@@ -73,3 +73,25 @@ def test_glibc_keeps_large_blocks_in_its_heap() -> None:
 
     got = _probe("never")
     assert got["heap_reuse"] is (platform.libc_ver()[0] == "glibc")
+
+
+COMMAND = """
+import atexit, sys
+from numpy._core import multiarray
+atexit.register(lambda: print("advice", multiarray._get_madvise_hugepage()))
+sys.argv = ["cubelog", "--version"]
+from cubelog.cli.app import main
+main()
+"""
+
+
+def test_every_command_starts_with_the_tuning() -> None:
+    """The ``cubelog`` entry point tunes its process before any command runs."""
+    from cubelog.memtune import STALLING_DEFRAG
+
+    env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
+    out = subprocess.run(
+        [sys.executable, "-c", COMMAND], capture_output=True, text=True, env=env, check=True
+    )
+    stalls = defrag_mode() in STALLING_DEFRAG
+    assert out.stdout.strip().splitlines()[-1] == f"advice {not stalls}"

@@ -120,6 +120,9 @@ def main() -> None:
     except ImportError:  # pragma: no cover - older typer depends on click
         from click import exceptions as cx  # type: ignore[no-redef]
 
+    from cubelog.memtune import tune_memory
+
+    tune_memory()  # a log's arrays: cheap fresh pages for this process (cubelog.memtune)
     exits: tuple[type[BaseException], ...] = (typer.Exit,)
     if hasattr(cx, "Exit"):
         exits = (*exits, cx.Exit)

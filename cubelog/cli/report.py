@@ -47,10 +47,7 @@ def report(
 
     A log given without saved results is replayed with --estimators and the replay options."""
     from cubelog.compare import parse_estimators
-    from cubelog.memtune import tune_memory
     from cubelog.reports import check_suffix, report_from_paths
-
-    tune_memory()  # a long log's arrays: cheap fresh pages for this process
 
     try:
         check_suffix(out)
