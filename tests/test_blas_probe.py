@@ -1,5 +1,5 @@
-"""The CLI's shortcut for numba's BLAS probe: scipy.linalg is not imported to run a kernel, and
-BLAS, LAPACK and scipy.linalg work as without it."""
+"""cubelog.jit's shortcut for numba's BLAS probe: scipy.linalg is not imported to run a kernel,
+and BLAS, LAPACK and scipy.linalg work as without it."""
 
 from __future__ import annotations
 
@@ -7,12 +7,17 @@ import json
 import subprocess
 import sys
 
+import numpy as np
+import pytest
+
 PROBE = r"""
 import json, sys
 import numpy as np
-from cubelog.cli.blas_probe import preload_cython_blas
-pre = preload_cython_blas() if sys.argv[1] == "pre" else False
 import numba
+if sys.argv[1] == "plain":  # numba's own first kernel, before any cubelog kernel module
+    numba.njit(lambda x: x + 1.0)(1.0)
+import cubelog.jit  # what every cubelog kernel module imports first
+pre = "scipy.linalg.cython_blas" in sys.modules and "scipy.linalg" not in sys.modules
 from cubelog.model.esc import geometry_terms_all
 from cubelog.model.geometry import geo_array
 from cubelog.model.params import Params
@@ -56,9 +61,55 @@ def test_a_kernel_runs_without_importing_scipy_linalg_and_linalg_still_works() -
 def test_preload_does_nothing_once_scipy_linalg_is_imported() -> None:
     code = (
         "import scipy.linalg, sys\n"
-        "from cubelog.cli.blas_probe import preload_cython_blas\n"
         "n = len(sys.meta_path)\n"
+        "from cubelog.jit import preload_cython_blas\n"
         "print(preload_cython_blas(), len(sys.meta_path) == n)\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert proc.stdout.split() == ["False", "True"]
+
+
+FALLBACK = r"""
+import importlib.machinery, importlib.util, json, sys
+import numpy as np
+case = sys.argv[1]
+find, suffixes = importlib.util.find_spec, list(importlib.machinery.EXTENSION_SUFFIXES)
+exec_module = importlib.machinery.ExtensionFileLoader.exec_module
+if case == "no-scipy":  # scipy not found
+    importlib.util.find_spec = lambda name, *a: None if name == "scipy" else find(name, *a)
+elif case == "other-layout":  # no cython_blas extension where it is expected
+    importlib.machinery.EXTENSION_SUFFIXES[:] = [".not-an-extension"]
+elif case == "load-fails":  # the extension does not load
+    def broken(self, module):
+        if module.__name__ == "scipy.linalg.cython_blas":
+            raise ImportError("broken on purpose")
+        exec_module(self, module)
+    importlib.machinery.ExtensionFileLoader.exec_module = broken
+n = len(sys.meta_path)
+import cubelog.jit
+after = {"preloaded": "scipy.linalg.cython_blas" in sys.modules, "hooked": len(sys.meta_path) != n}
+importlib.util.find_spec = find  # as it was, for numba's own imports
+importlib.machinery.EXTENSION_SUFFIXES[:] = suffixes
+importlib.machinery.ExtensionFileLoader.exec_module = exec_module
+from cubelog.jit import njit
+
+@njit
+def solve(a, b):
+    return np.linalg.solve(a, b)
+
+a = np.array([[4.0, 1.0], [1.0, 3.0]])
+after["solve"] = solve(a, np.array([1.0, 2.0])).tolist()
+print(json.dumps(after))
+"""
+
+
+@pytest.mark.parametrize("case", ["no-scipy", "other-layout", "load-fails"])
+def test_when_the_shortcut_cannot_apply_nothing_changes(case: str) -> None:
+    """No scipy, another layout, or an extension that fails to load: the preload leaves the
+    import system as it was, and numba's kernels (BLAS, LAPACK) work as without it."""
+    proc = subprocess.run(
+        [sys.executable, "-c", FALLBACK, case], capture_output=True, text=True, check=True
+    )
+    out = json.loads(proc.stdout)
+    assert out["preloaded"] is False and out["hooked"] is False
+    assert np.allclose(out["solve"], np.linalg.solve([[4.0, 1.0], [1.0, 3.0]], [1.0, 2.0]))

@@ -18,11 +18,12 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 
+from cubelog.jit import njit
+from cubelog.parsers import magic
 from cubelog.parsers.parallel import pair
 
-MAGIC = b"\x89MCAP0\r\n"
+MAGIC = magic.MCAP
 
 OP_MESSAGE = 0x05
 OP_CHUNK = 0x06
