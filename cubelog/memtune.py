@@ -25,13 +25,15 @@ import os
 import platform
 import sys
 from dataclasses import dataclass
-from pathlib import Path
 
-THP_DEFRAG = Path("/sys/kernel/mm/transparent_hugepage/defrag")
-"""Where Linux says when a huge-page fault may compact memory."""
+from cubelog.parsers.pagealloc import (
+    STALLING_DEFRAG,
+    THP_DEFRAG,
+    defrag_mode,
+    hugepage_setter,
+)
 
-STALLING_DEFRAG = frozenset({"always", "madvise", "defer+madvise"})
-"""``defrag`` settings under which a fault in an ``madvise``-d region compacts on the spot."""
+__all__ = ["STALLING_DEFRAG", "THP_DEFRAG", "MemoryTuning", "defrag_mode", "tune_memory"]
 
 M_MMAP_MAX = -4
 """glibc's ``mallopt`` parameter: how many blocks may be given their own ``mmap``."""
@@ -50,26 +52,6 @@ class MemoryTuning:
     heap_reuse: bool
 
 
-def defrag_mode(path: Path = THP_DEFRAG) -> str | None:
-    """The kernel's transparent-huge-page ``defrag`` mode (the bracketed word), or None where
-    there is none (not Linux, no THP).
-
-    Args:
-        path: The sysfs file (a parameter for tests).
-
-    Returns:
-        The mode, e.g. ``"madvise"``, or None.
-    """
-    try:
-        text = path.read_text()
-    except OSError:
-        return None
-    start, end = text.find("["), text.find("]")
-    if start < 0 or end <= start:
-        return None
-    return text[start + 1 : end]
-
-
 def tune_memory(defrag: str | None = None) -> MemoryTuning:
     """Make fresh pages cheap for this process (see the module's docstring).
 
@@ -82,12 +64,7 @@ def tune_memory(defrag: str | None = None) -> MemoryTuning:
     mode = defrag_mode() if defrag is None else defrag
     advice_off = False
     if mode in STALLING_DEFRAG and "NUMPY_MADVISE_HUGEPAGE" not in os.environ:
-        try:
-            from numpy._core import multiarray
-        except ImportError:  # numpy < 2 without the numpy._core alias
-            from numpy.core import multiarray  # type: ignore[no-redef]
-
-        setter = getattr(multiarray, "_set_madvise_hugepage", None)
+        setter = hugepage_setter()
         if setter is not None:
             setter(False)
             advice_off = True

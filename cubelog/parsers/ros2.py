@@ -55,6 +55,7 @@ import numpy as np
 
 from cubelog.errors import LogFormatError
 from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, ReaderBase, check_times
+from cubelog.parsers.pagealloc import no_hugepage_advice
 from cubelog.parsers.ros2_bag import BagInfo, bag_info, custom_data, yaml_facts
 from cubelog.parsers.ros2_pages import TopicRows, split_fast
 from cubelog.parsers.ros2_pages import fast_rows as _fast_rows
@@ -170,7 +171,8 @@ class Reader(ReaderBase):
         """
         self.open()
         try:
-            return self._read(topics, progress)
+            with no_hugepage_advice():  # the columns' pages found without compaction stalls
+                return self._read(topics, progress)
         except LogFormatError:
             raise
         except MemoryError:

@@ -1,0 +1,107 @@
+"""Fresh pages for one read's arrays without numpy's huge-page advice (scoped, not process-wide).
+
+numpy advises the kernel to back every large array with transparent huge pages. Where the
+kernel's THP ``defrag`` mode is ``always``, ``madvise`` or ``defer+madvise``, a fault in such a
+region compacts memory on the spot to find a free 2 MB page; on a busy machine (or a VM whose
+host hands out memory lazily) that makes the first touch of a large array many times dearer
+than zeroing it, and very variable: a ROS 2 bag of 1 M messages decodes to some 250 MB of
+columns, whose first touch then took 1-4 s instead of 0.1-0.2 s. :func:`no_hugepage_advice`
+turns the advice off while a reader allocates its columns and restores it after, so the library
+changes nothing process-wide (:mod:`cubelog.memtune` is the process-wide setting of a command).
+Only how pages are found changes, never a value.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+__all__ = [
+    "STALLING_DEFRAG",
+    "THP_DEFRAG",
+    "defrag_mode",
+    "hugepage_setter",
+    "no_hugepage_advice",
+]
+
+THP_DEFRAG = Path("/sys/kernel/mm/transparent_hugepage/defrag")
+"""Where Linux says when a huge-page fault may compact memory."""
+
+STALLING_DEFRAG = frozenset({"always", "madvise", "defer+madvise"})
+"""``defrag`` settings under which a fault in an ``madvise``-d region compacts on the spot."""
+
+_lock = threading.Lock()
+_depth = 0  # nested or concurrent scopes: the advice is restored when the last one ends
+_saved = True
+_mode: list[str | None] = []  # the kernel's defrag mode, read once
+
+
+def defrag_mode(path: Path = THP_DEFRAG) -> str | None:
+    """The kernel's transparent-huge-page ``defrag`` mode (the bracketed word), or None where
+    there is none (not Linux, no THP).
+
+    Args:
+        path: The sysfs file (a parameter for tests).
+
+    Returns:
+        The mode, e.g. ``"madvise"``, or None.
+    """
+    try:
+        text = path.read_text()
+    except OSError:
+        return None
+    start, end = text.find("["), text.find("]")
+    if start < 0 or end <= start:
+        return None
+    return text[start + 1 : end]
+
+
+def hugepage_setter() -> Callable[[bool], bool] | None:
+    """numpy's switch of the huge-page advice, if this numpy has one.
+
+    Returns:
+        ``_set_madvise_hugepage`` (it takes the new setting and returns the previous one), or
+        None.
+    """
+    try:
+        from numpy._core import multiarray
+    except ImportError:  # numpy < 2 without the numpy._core alias
+        from numpy.core import multiarray  # type: ignore[no-redef]
+    setter = getattr(multiarray, "_set_madvise_hugepage", None)
+    return setter if callable(setter) else None
+
+
+def _stalls() -> bool:
+    if not _mode:
+        _mode.append(defrag_mode())
+    return _mode[0] in STALLING_DEFRAG and "NUMPY_MADVISE_HUGEPAGE" not in os.environ
+
+
+@contextmanager
+def no_hugepage_advice() -> Iterator[None]:
+    """Within the block, numpy does not advise huge pages for large arrays (where the kernel
+    would compact memory at each such fault, and the user has not set
+    ``NUMPY_MADVISE_HUGEPAGE``); the previous setting is restored after it.
+
+    Yields:
+        Nothing.
+    """
+    global _depth, _saved
+    setter = hugepage_setter() if _stalls() else None
+    if setter is None:
+        yield
+        return
+    with _lock:
+        if _depth == 0:
+            _saved = bool(setter(False))
+        _depth += 1
+    try:
+        yield
+    finally:
+        with _lock:
+            _depth -= 1
+            if _depth == 0:
+                setter(_saved)
