@@ -26,7 +26,7 @@ def _general_mcap(monkeypatch: pytest.MonkeyPatch) -> None:
 def _general_ros2(monkeypatch: pytest.MonkeyPatch) -> None:
     from cubelog.parsers import ros2_pages
 
-    monkeypatch.setattr(ros2_pages, "_sink_rows", lambda *a: None)
+    monkeypatch.setattr(ros2_pages, "_start_sink", lambda *a: None)
 
 
 def _general_ros1(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -396,3 +396,102 @@ def test_sink_checks_exactly_the_constant_bytes() -> None:
         assert sink.filled == before + (0 if k in const else 1)
         if sink.filled == sink.capacity:
             break
+
+
+def _mixed_bag(path: Path, n: int) -> None:
+    """A rosbag2 bag (rosbags' writer) of three interleaved topics: ``/imu`` (fixed layout, its
+    receive times out of row order in places), ``/imu_b`` (fixed size, its frame id changes to
+    another of the same length two thirds in: one size, not one layout) and ``/chatter``
+    (strings of varying length)."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    imu_t = store.types["sensor_msgs/msg/Imu"]
+    hdr_t = store.types["std_msgs/msg/Header"]
+    time_t = store.types["builtin_interfaces/msg/Time"]
+    quat_t = store.types["geometry_msgs/msg/Quaternion"]
+    vec_t = store.types["geometry_msgs/msg/Vector3"]
+    str_t = store.types["std_msgs/msg/String"]
+    rng = np.random.default_rng(3)
+    with Writer(path, version=9) as w:
+        imu = w.add_connection("/imu", "sensor_msgs/msg/Imu", typestore=store)
+        imu_b = w.add_connection("/imu_b", "sensor_msgs/msg/Imu", typestore=store)
+        chat = w.add_connection("/chatter", "std_msgs/msg/String", typestore=store)
+        for i in range(n):
+            t = 1_700_000_000_000_000_000 + i * 2_000_000
+            late = 7_000_000 if i % 97 == 5 else 0  # /imu: received before the previous few
+            for conn, frame in ((imu, "imu"), (imu_b, "ia" if i < 2 * n // 3 else "ib")):
+                stamp = time_t(t // 10**9, t % 10**9) if conn is imu_b else time_t(0, 0)
+                msg = imu_t(
+                    hdr_t(stamp, frame),
+                    quat_t(0.0, 0.0, float(i), 1.0),
+                    rng.normal(size=9),
+                    vec_t(float(i), 2.0 * i, 3.0),
+                    np.zeros(9),
+                    vec_t(-float(i), 0.0, 9.81),
+                    np.full(9, 0.5),
+                )
+                at = t + 1000 - (late if conn is imu else 0)
+                w.write(conn, at, store.serialize_cdr(msg, "sensor_msgs/msg/Imu"))
+            if i % 3 == 0:
+                text = "x" * int(rng.integers(0, 40))
+                w.write(chat, t + 2000, store.serialize_cdr(str_t(text), "std_msgs/msg/String"))
+
+
+def test_ros2_spans_unsorted_and_mixed_topics_equal_general(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The page reader's per-topic split (a counting sort, the time sort skipped where the
+    receive times are in order) and the fill of every sink in one walk over the file, span by
+    span, give what the general path and the sqlite3 scan give: a topic with receive times out
+    of row order, one whose constant bytes change after many spans were decoded into columns,
+    and one of varying size."""
+    import sqlite3
+
+    from cubelog.parsers import cdr_columns, ros2, ros2_pages
+
+    p = tmp_path / "bag"
+    n = 3000
+    _mixed_bag(p, n)
+    monkeypatch.setattr(ros2_pages, "_FILL_SPAN", 1 << 16)  # many spans in a small file
+    calls: dict[int, int] = {}
+    add_at = cdr_columns.ColumnSink.add_at
+
+    def counting(self: Any, data: np.ndarray, pos: np.ndarray, t: np.ndarray) -> bool:
+        calls[id(self)] = calls.get(id(self), 0) + 1
+        return bool(add_at(self, data, pos, t))
+
+    monkeypatch.setattr(cdr_columns.ColumnSink, "add_at", counting)
+    fast, slow, sunk = _both(p, _general_ros2, monkeypatch)
+    _assert_same(fast, slow)
+    assert sorted(calls.values())[-1] >= 8  # /imu_b was decoded in many spans
+    assert sunk >= n  # /imu (and /imu_b before its change) went straight into columns
+    imu = fast.topics["/imu"]
+    order = np.argsort(imu.time_ns, kind="stable")
+    assert "/imu" in fast.damage.unsorted_topics or np.array_equal(order, np.arange(n))
+    assert len(imu) == n and len(fast.topics["/imu_b"]) == n
+    assert fast.topics["/imu_b"].frame_id == ""  # two frame ids: no constant one
+    assert len(fast.topics["/chatter"]) == len(range(0, n, 3))
+    with monkeypatch.context() as m:
+        m.setattr(ros2, "_fast_rows", lambda path, con: None)
+        scan = read_log(p)
+    _assert_same(fast, scan)
+    # the counting split equals the sort it replaces, on the rows of this file
+    db = next(p.glob("*.db3"))
+    con = sqlite3.connect(db.resolve().as_uri() + "?mode=ro&immutable=1", uri=True)
+    try:
+        got = ros2_pages.fast_rows(db, con)
+    finally:
+        con.close()
+    assert got is not None
+    tids, times, dpos, dlen, _raw = got
+    assert not np.all(np.diff(times[tids == tids[0]]) >= 0)  # rows out of time order
+    dense = ros2_pages._groups(tids, times, dpos, dlen)
+    monkeypatch.setattr(ros2_pages, "_DENSE_IDS", 1)
+    sort = ros2_pages._groups(tids, times, dpos, dlen)
+    assert [g[0] for g in dense] == [g[0] for g in sort] == sorted(set(tids.tolist()))
+    for a, b in zip(dense, sort, strict=True):
+        assert a[4] == b[4]
+        for x, y in zip(a[1:4], b[1:4], strict=True):
+            assert np.array_equal(x, y)

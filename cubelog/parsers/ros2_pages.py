@@ -75,6 +75,8 @@ class TopicRows:
 _LEAF_BATCH = 4096  # leaf pages parsed at a time (16 MB of a 4 KiB-page file)
 _ROW_BATCH = 65536  # messages decoded into columns at a time (at most)
 _SPAN_BATCH = 8 << 20  # file bytes a batch of one topic's messages spans (about)
+_FILL_SPAN = 16 << 20  # file bytes whose messages of every topic are decoded at a time (a
+# multiple of every page size)
 
 
 def _release(mm: mmap.mmap, start: int, stop: int) -> None:
@@ -431,6 +433,103 @@ def _gather_rows(raw: np.ndarray, pos: np.ndarray, size: int) -> np.ndarray:
     return windows[pos]
 
 
+_DENSE_IDS = 1 << 16  # topic ids spanning more than this are split by a sort instead
+
+
+@njit(cache=True, nogil=True)
+def _tally(
+    tids: npt.NDArray[np.int64],
+    times: npt.NDArray[np.int64],
+    dlen: npt.NDArray[np.int64],
+    lo: int,
+    count: npt.NDArray[np.int64],
+    sorted_: npt.NDArray[np.bool_],
+    same: npt.NDArray[np.bool_],
+) -> None:
+    """Per topic id ``lo + k``: its rows (``count``), whether its receive times never go back
+    in row order (``sorted_``) and whether all its messages have the first one's size
+    (``same``). ``count`` is zero and the flags True on entry."""
+    last_t = np.zeros(len(count), dtype=np.int64)
+    first_len = np.zeros(len(count), dtype=np.int64)
+    for i in range(len(tids)):
+        k = tids[i] - lo
+        if count[k] == 0:
+            first_len[k] = dlen[i]
+        else:
+            if times[i] < last_t[k]:
+                sorted_[k] = False
+            if dlen[i] != first_len[k]:
+                same[k] = False
+        last_t[k] = times[i]
+        count[k] += 1
+
+
+@njit(cache=True, nogil=True)
+def _scatter(
+    tids: npt.NDArray[np.int64],
+    lo: int,
+    start: npt.NDArray[np.int64],
+    columns: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64]],
+    out: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64]],
+) -> None:
+    """Rows grouped by topic id, in row order within a topic (a counting sort: the stable sort
+    by topic id): row ``i`` of each of ``columns`` goes to the next free row of its topic's
+    range in ``out``, which starts at ``start[tid - lo]``."""
+    at = start.copy()
+    a, b, c = columns
+    oa, ob, oc = out
+    for i in range(len(tids)):
+        k = tids[i] - lo
+        j = at[k]
+        oa[j] = a[i]
+        ob[j] = b[i]
+        oc[j] = c[i]
+        at[k] = j + 1
+
+
+def _groups(
+    tids: np.ndarray, times: np.ndarray, dpos: np.ndarray, dlen: np.ndarray
+) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray, bool]]:
+    """The rows of each topic id, ordered by receive time (stable), in topic id order.
+
+    Returns:
+        (topic id, times, positions, lengths, whether all lengths are equal) per topic id.
+    """
+    lo, hi = int(tids.min()), int(tids.max())
+    if hi - lo >= _DENSE_IDS:  # odd ids: a sort (the same order)
+        order = np.argsort(tids, kind="stable")
+        st = tids[order]
+        bounds = np.flatnonzero(np.diff(st)) + 1
+        out = []
+        for s0, e0 in zip([0, *bounds.tolist()], [*bounds.tolist(), len(st)], strict=True):
+            idx = order[s0:e0]
+            idx = idx[np.argsort(times[idx], kind="stable")]
+            lens = dlen[idx]
+            out.append((int(st[s0]), times[idx], dpos[idx], lens, bool(np.all(lens == lens[0]))))
+        return out
+    n_ids = hi - lo + 1
+    count = np.zeros(n_ids, dtype=np.int64)
+    sorted_ = np.ones(n_ids, dtype=np.bool_)
+    same = np.ones(n_ids, dtype=np.bool_)
+    _tally(tids, times, dlen, lo, count, sorted_, same)
+    start = np.zeros(n_ids, dtype=np.int64)
+    np.cumsum(count[:-1], out=start[1:])
+    if n_ids == 1:  # one topic: the rows as they are
+        g_t, g_pos, g_len = times, dpos, dlen
+    else:
+        g_t, g_pos, g_len = np.empty_like(times), np.empty_like(dpos), np.empty_like(dlen)
+        _scatter(tids, lo, start, (times, dpos, dlen), (g_t, g_pos, g_len))
+    out = []
+    for k in np.flatnonzero(count).tolist():
+        a, b = int(start[k]), int(start[k] + count[k])
+        t, pos, lens = g_t[a:b], g_pos[a:b], g_len[a:b]
+        if not sorted_[k]:  # a stable sort of times already in order is no change: skipped
+            idx = np.argsort(t, kind="stable")
+            t, pos, lens = t[idx], pos[idx], lens[idx]
+        out.append((lo + k, t, pos, lens, bool(same[k])))
+    return out
+
+
 def split_fast(
     fast: list[np.ndarray],
     topics: Mapping[int, TopicRows],
@@ -451,77 +550,114 @@ def split_fast(
     fast.clear()
     if len(tids) == 0:
         return
-    order = np.argsort(tids, kind="stable")
-    st = tids[order]
-    bounds = np.flatnonzero(np.diff(st)) + 1
-    starts = np.concatenate(([0], bounds))
-    ends = np.concatenate((bounds, [len(st)]))
-    groups = [
-        (topics.get(int(st[s0])), order[s0:e0])
-        for s0, e0 in zip(starts.tolist(), ends.tolist(), strict=True)
-    ]
-    del order, st, bounds, starts, ends, tids
+    groups = _groups(tids, times, dpos, dlen)
+    del tids, times, dpos, dlen
     ids_of: dict[int, int] = {}
-    for tr, _g in groups:
+    for tid, *_rest in groups:
+        tr = topics.get(tid)
         if tr is not None:
             ids_of[id(tr)] = ids_of.get(id(tr), 0) + 1
     mv = raw.data
-    to_sink: list[tuple[TopicRows, np.ndarray, np.ndarray, int]] = []
-    idx = lens = np.zeros(0, dtype=np.int64)
-    while groups:
-        tr, group = groups.pop(0)
+    to_sink: list[tuple[TopicRows, ColumnSink, np.ndarray, np.ndarray, int]] = []
+    for tid, t, pos, lens, same in groups:
+        tr = topics.get(tid)
         if tr is None:
             continue
-        idx = group[np.argsort(times[group], kind="stable")]
-        del group
-        lens = dlen[idx]
-        if len(idx) and lens[0] > 0 and np.all(lens == lens[0]):
-            pos, t = dpos[idx], times[idx]
+        if len(t) and lens[0] > 0 and same:
+            size = int(lens[0])
             whole = not (tr.times or tr.array_times or tr.arrays or tr.lazy)
             if store is not None and whole and ids_of[id(tr)] == 1:
-                to_sink.append((tr, pos, t, int(lens[0])))  # decoded below, when the rows
-                continue  # of the whole file are let go
-            tr.lazy.append((raw, pos, int(lens[0])))
-            tr.array_times.append(t)
-        else:
-            tr.times.append(times[idx])
-            tr.payloads.extend(
-                bytes(mv[a : a + n]) for a, n in zip(dpos[idx].tolist(), lens.tolist(), strict=True)
-            )
-    del times, dpos, dlen, idx, lens
-    while to_sink:
-        tr, pos, t, size = to_sink.pop(0)
-        tr.sink = _sink_rows(store, tr, raw, pos, size, t)
-        if tr.sink is None:  # not one layout: cut out and decoded the general way
+                sink = _start_sink(store, tr, raw, pos, size)
+                if sink is not None:
+                    to_sink.append((tr, sink, pos, t, size))  # filled below, all at once
+                    continue
             tr.lazy.append((raw, pos, size))
             tr.array_times.append(t)
-        del pos, t
+        else:
+            tr.times.append(t)
+            tr.payloads.extend(
+                bytes(mv[a : a + n]) for a, n in zip(pos.tolist(), lens.tolist(), strict=True)
+            )
+    del groups
+    for tr, sink, pos, t, size in _fill_sinks(raw, to_sink):
+        if sink is None:  # not one layout: cut out and decoded the general way
+            tr.lazy.append((raw, pos, size))
+            tr.array_times.append(t)
+        else:
+            tr.sink = sink
 
 
-def _sink_rows(
-    store: Any, tr: TopicRows, raw: np.ndarray, pos: np.ndarray, size: int, t: np.ndarray
+def _start_sink(
+    store: Any, tr: TopicRows, raw: np.ndarray, pos: np.ndarray, size: int
 ) -> ColumnSink | None:
-    """A topic's same-size messages decoded straight from the file into a column sink (None
-    when they do not all have the layout of the first one)."""
+    """A column sink for a topic's same-size messages, from its first one (None when the
+    topic is not CDR of a known type, or has no fixed layout)."""
     if tr.fmt not in ("", "cdr") or tr.msgtype not in store.fielddefs:
         return None
     if len(pos) == 0 or int(pos.min()) < 0 or int(pos.max()) + size > len(raw):
         return None
     first = raw[int(pos[0]) : int(pos[0]) + size].tobytes()
     sink = start_sink(store, tr.msgtype, first, len(pos))
-    if sink is None:
-        return None
-    sink.halves = True  # batches of a whole file: two threads
+    if sink is not None:
+        sink.halves = True  # batches of a whole file: two threads
+    return sink
+
+
+def _fill_sinks(
+    raw: np.ndarray, jobs: list[tuple[TopicRows, ColumnSink, np.ndarray, np.ndarray, int]]
+) -> list[tuple[TopicRows, ColumnSink | None, np.ndarray, np.ndarray, int]]:
+    """Decode each topic's messages from the file straight into its sink.
+
+    The file is walked once for all the topics whose messages lie on pages in increasing file
+    order (SQLite fills a page from its end, so not the messages themselves), in spans of
+    :data:`_FILL_SPAN` bytes (the file pages of a span are let go once its messages are
+    decoded); the others (messages reordered by receive time) topic after topic.
+
+    Returns:
+        The jobs, each with its filled sink, or None where a message did not fit the layout.
+    """
     owner = getattr(raw.base, "obj", raw.base)  # np.frombuffer(mmap) -> memoryview -> mmap
     mm = owner if isinstance(owner, mmap.mmap) else None
-    # file pages let go behind each batch; a batch spans about _SPAN_BATCH bytes of the file
-    # (the topic's messages are interleaved with the others')
+    sinks: list[ColumnSink | None] = [sink for _tr, sink, *_r in jobs]
+    # the span of each message (a page never straddles two: spans are whole pages)
+    spans = [pos // _FILL_SPAN for _tr, _s, pos, _t, _z in jobs]
+    ordered = [bool(np.all(k[1:] >= k[:-1])) for k in spans]
+    walk = [j for j in range(len(jobs)) if ordered[j] and len(spans[j])]
+    if walk:
+        lo = min(int(spans[j][0]) for j in walk)
+        hi = max(int(spans[j][-1]) for j in walk) + 1
+        cuts = {j: np.searchsorted(spans[j], np.arange(lo, hi + 1)).tolist() for j in walk}
+        for e in range(hi - lo):
+            for j in walk:
+                sink, pos, t = sinks[j], jobs[j][2], jobs[j][3]
+                a, b = cuts[j][e], cuts[j][e + 1]
+                if sink is not None and b > a and not sink.add_at(raw, pos[a:b], t[a:b]):
+                    sinks[j] = None
+            if mm is not None:
+                _release(mm, (lo + e) * _FILL_SPAN, (lo + e + 1) * _FILL_SPAN)
+    del spans
+    for j, (_tr, sink_, pos, t, size) in enumerate(jobs):
+        if not ordered[j] and not _fill_one(sink_, raw, mm, pos, t, size):
+            sinks[j] = None
+    return [(tr, sinks[j], pos, t, size) for j, (tr, _s, pos, t, size) in enumerate(jobs)]
+
+
+def _fill_one(
+    sink: ColumnSink,
+    raw: np.ndarray,
+    mm: mmap.mmap | None,
+    pos: np.ndarray,
+    t: np.ndarray,
+    size: int,
+) -> bool:
+    """One topic's messages into its sink, in batches spanning about :data:`_SPAN_BATCH`
+    bytes of the file (let go behind each batch). Returns False when one did not fit."""
     span = max(int(pos.max()) - int(pos.min()), 1)
     step = int(min(_ROW_BATCH, max(1024, len(pos) * _SPAN_BATCH // span)))
     for a in range(0, len(pos), step):
         p = pos[a : a + step]
         if not sink.add_at(raw, p, t[a : a + step]):
-            return None
+            return False
         if mm is not None:
             _release(mm, int(p.min()), int(p.max()) + size)
-    return sink
+    return True
