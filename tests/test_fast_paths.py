@@ -24,9 +24,9 @@ def _general_mcap(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def _general_ros2(monkeypatch: pytest.MonkeyPatch) -> None:
-    from cubelog.parsers import ros2_pages
+    from cubelog.parsers import ros2_split
 
-    monkeypatch.setattr(ros2_pages, "_start_sink", lambda *a: None)
+    monkeypatch.setattr(ros2_split, "_start_sink", lambda *a: None)
 
 
 def _general_ros1(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -449,12 +449,12 @@ def test_ros2_spans_unsorted_and_mixed_topics_equal_general(
     and one of varying size."""
     import sqlite3
 
-    from cubelog.parsers import cdr_columns, ros2, ros2_pages
+    from cubelog.parsers import cdr_columns, ros2, ros2_pages, ros2_split
 
     p = tmp_path / "bag"
     n = 3000
     _mixed_bag(p, n)
-    monkeypatch.setattr(ros2_pages, "_FILL_SPAN", 1 << 16)  # many spans in a small file
+    monkeypatch.setattr(ros2_split, "_FILL_SPAN", 1 << 16)  # many spans in a small file
     calls: dict[int, int] = {}
     add_at = cdr_columns.ColumnSink.add_at
 
@@ -487,9 +487,9 @@ def test_ros2_spans_unsorted_and_mixed_topics_equal_general(
     assert got is not None
     tids, times, dpos, dlen, _raw = got
     assert not np.all(np.diff(times[tids == tids[0]]) >= 0)  # rows out of time order
-    dense = ros2_pages._groups(tids, times, dpos, dlen)
-    monkeypatch.setattr(ros2_pages, "_DENSE_IDS", 1)
-    sort = ros2_pages._groups(tids, times, dpos, dlen)
+    dense = ros2_split._groups(tids, times, dpos, dlen)
+    monkeypatch.setattr(ros2_split, "_DENSE_IDS", 1)
+    sort = ros2_split._groups(tids, times, dpos, dlen)
     assert [g[0] for g in dense] == [g[0] for g in sort] == sorted(set(tids.tolist()))
     for a, b in zip(dense, sort, strict=True):
         assert a[4] == b[4]

@@ -57,8 +57,9 @@ from cubelog.errors import LogFormatError
 from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, ReaderBase, check_times
 from cubelog.parsers.pagealloc import no_hugepage_advice
 from cubelog.parsers.ros2_bag import BagInfo, bag_info, custom_data, yaml_facts
-from cubelog.parsers.ros2_pages import TopicRows, split_fast
+from cubelog.parsers.ros2_pages import TopicRows
 from cubelog.parsers.ros2_pages import fast_rows as _fast_rows
+from cubelog.parsers.ros2_split import split_fast
 from cubelog.parsers.ros2_write import serialize_topic, write
 from cubelog.parsers.ros_decode import decode_topic, finish_topic, typestore
 from cubelog.table import Topic
