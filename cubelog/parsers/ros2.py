@@ -9,8 +9,11 @@ Reading
     whole), or with one ``sqlite3`` scan when the file is not in that plain shape (overflow
     pages, a pending ``-wal``, damage). In a bag of one storage file, a topic whose messages
     all have the fixed layout of its first one is decoded from the file straight into its
-    columns (:mod:`cubelog.parsers.cdr_columns`); the others are decoded as below. Messages
-    are ordered per topic by receive timestamp. The ``message_definitions`` are registered on
+    columns (:mod:`cubelog.parsers.cdr_columns`, :mod:`cubelog.parsers.ros2_split`); the
+    others are decoded as below. Messages are ordered per topic by receive timestamp. While a
+    bag is read, numpy does not advise huge pages for its arrays
+    (:func:`cubelog.parsers.pagealloc.no_hugepage_advice`: their first touch would stall on
+    memory compaction). The ``message_definitions`` are registered on
     top of the ROS 2 Humble types (:func:`cubelog.parsers.rostypes.typestore_for`). This reads
     bags whose ``metadata.yaml`` disagrees with the database (the ``talker`` test bag, which
     rosbags' ``AnyReader`` reads as empty); the disagreement is reported in
