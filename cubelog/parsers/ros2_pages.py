@@ -139,6 +139,40 @@ def _be_int(buf: npt.NDArray[np.uint8], p: np.uint64, serial: int) -> int:
     return v  # type: ignore[return-value]
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _varint_in(buf: npt.NDArray[np.uint8], p: np.uint64) -> tuple[int, np.uint64]:
+    """:func:`_varint` where the caller has checked that 9 bytes follow ``p`` (no checks)."""
+    b = np.int64(buf[p])
+    if b < 0x80:
+        return b, np.uint64(1)  # type: ignore[return-value]
+    v = b & 0x7F
+    for k in range(1, 8):
+        b = np.int64(buf[p + np.uint64(k)])
+        v = (v << 7) | (b & 0x7F)
+        if b < 0x80:
+            return v, np.uint64(k + 1)  # type: ignore[return-value]
+    v = (v << 8) | np.int64(buf[p + np.uint64(8)])
+    return v, np.uint64(9)  # type: ignore[return-value]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _be_int_fast(buf: npt.NDArray[np.uint8], p: np.uint64, serial: int) -> int:
+    """:func:`_be_int`, the one-byte and eight-byte integers (a rosbag2 topic id and
+    timestamp) without the general loop."""
+    if serial == 1:
+        v = np.int64(buf[p])
+        return v - 256 if v >= 128 else v  # type: ignore[return-value]
+    if serial == 6:
+        u = np.uint64(0)
+        for k in range(8):
+            u = (u << np.uint64(8)) | np.uint64(buf[p + np.uint64(k)])
+        return np.int64(u)  # type: ignore[return-value]
+    return _be_int(buf, p, serial)
+
+
+_CELL_HEAD = 63  # most bytes a cell's two varints and its record's five header varints take
+
+
 @njit(cache=True, nogil=True)
 def _parse_leaves(
     raw: npt.NDArray[np.uint8],
@@ -178,25 +212,37 @@ def _parse_leaves(
         )
         if hdr + np.uint64(8) + np.uint64(2) * ncell > pend:
             return -1
+        if row + np.int64(ncell) > cap:
+            return -1
         for k in range(ncell):
-            if row >= cap:
-                return -1
             at = hdr + np.uint64(8 + 2 * k)
             cell = base + ((np.uint64(raw[at]) << np.uint64(8)) | np.uint64(raw[at + np.uint64(1)]))
-            plen, l1 = _varint(raw, cell)
-            _rowid, l2 = _varint(raw, cell + l1)
-            if l1 == 0 or l2 == 0 or plen < 0 or plen > usable - 35:
+            if cell + np.uint64(_CELL_HEAD) <= pend:  # every varint inside the page: unchecked
+                plen, l1 = _varint_in(raw, cell)
+                _rowid, l2 = _varint_in(raw, cell + l1)
+                rec = cell + l1 + l2
+                hlen, h1 = _varint_in(raw, rec)
+                s_id, a1 = _varint_in(raw, rec + h1)
+                s_tid, a2 = _varint_in(raw, rec + h1 + a1)
+                s_ts, a3 = _varint_in(raw, rec + h1 + a1 + a2)
+                s_data, a4 = _varint_in(raw, rec + h1 + a1 + a2 + a3)
+            else:
+                plen, l1 = _varint(raw, cell)
+                _rowid, l2 = _varint(raw, cell + l1)
+                if l1 == 0 or l2 == 0:
+                    return -1
+                rec = cell + l1 + l2
+                hlen, h1 = _varint(raw, rec)
+                s_id, a1 = _varint(raw, rec + h1)
+                s_tid, a2 = _varint(raw, rec + h1 + a1)
+                s_ts, a3 = _varint(raw, rec + h1 + a1 + a2)
+                s_data, a4 = _varint(raw, rec + h1 + a1 + a2 + a3)
+                if h1 == 0 or a1 == 0 or a2 == 0 or a3 == 0 or a4 == 0:
+                    return -1
+            if plen < 0 or plen > usable - 35:
                 return -1  # overflow pages: let sqlite do it
-            rec = cell + l1 + l2
             end = rec + np.uint64(plen)
             if end > pend:
-                return -1
-            hlen, h1 = _varint(raw, rec)
-            s_id, a1 = _varint(raw, rec + h1)
-            s_tid, a2 = _varint(raw, rec + h1 + a1)
-            s_ts, a3 = _varint(raw, rec + h1 + a1 + a2)
-            s_data, a4 = _varint(raw, rec + h1 + a1 + a2 + a3)
-            if h1 == 0 or a1 == 0 or a2 == 0 or a3 == 0 or a4 == 0:
                 return -1
             if np.int64(h1 + a1 + a2 + a3 + a4) != hlen or s_id != 0:
                 return -1
@@ -211,8 +257,8 @@ def _parse_leaves(
             dl = (s_data - 12) // 2
             if dp + np.uint64(dl) != end or end > n:
                 return -1
-            tids[row] = _be_int(raw, body, s_tid)
-            times[row] = _be_int(raw, body + np.uint64(w_tid), s_ts)
+            tids[row] = _be_int_fast(raw, body, s_tid)
+            times[row] = _be_int_fast(raw, body + np.uint64(w_tid), s_ts)
             dpos[row] = np.int64(dp)
             dlen[row] = dl
             row += 1
