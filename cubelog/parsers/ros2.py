@@ -9,10 +9,13 @@ Reading
     whole), or with one ``sqlite3`` scan when the file is not in that plain shape (overflow
     pages, a pending ``-wal``, damage). In a bag of one storage file, a topic whose messages
     all have the fixed layout of its first one is decoded from the file straight into its
-    columns (:mod:`cubelog.parsers.cdr_columns`); the others are decoded as below. Messages
-    are ordered per topic by receive timestamp. The ``message_definitions`` make the typestore
-    alone when they define every type they use, else they are registered on top of the ROS 2
-    Humble types (:func:`cubelog.parsers.rostypes.typestore_for`). This reads
+    columns (:mod:`cubelog.parsers.cdr_columns`, :mod:`cubelog.parsers.ros2_split`); the
+    others are decoded as below. Messages are ordered per topic by receive timestamp. While a
+    bag is read, numpy does not advise huge pages for its arrays
+    (:func:`cubelog.parsers.pagealloc.no_hugepage_advice`: their first touch would stall on
+    memory compaction). The ``message_definitions`` make the typestore alone when they define
+    every type they use, else they are registered on top of the ROS 2 Humble types
+    (:func:`cubelog.parsers.rostypes.typestore_for`). This reads
     bags whose ``metadata.yaml`` disagrees with the database (the ``talker`` test bag, which
     rosbags' ``AnyReader`` reads as empty); the disagreement is reported in
     ``damage.warnings``. Every ``.db3`` listed in ``metadata.yaml`` is read (by basename when
@@ -56,6 +59,7 @@ import numpy as np
 
 from cubelog.errors import LogFormatError
 from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, ReaderBase, check_times
+from cubelog.parsers.pagealloc import no_hugepage_advice
 from cubelog.parsers.ros2_bag import (
     SQLITE_MAGIC,
     BagInfo,
@@ -65,8 +69,9 @@ from cubelog.parsers.ros2_bag import (
     detect,
     yaml_facts,
 )
-from cubelog.parsers.ros2_pages import TopicRows, split_fast
+from cubelog.parsers.ros2_pages import TopicRows
 from cubelog.parsers.ros2_pages import fast_rows as _fast_rows
+from cubelog.parsers.ros2_split import split_fast
 from cubelog.parsers.ros2_write import serialize_topic, write
 from cubelog.parsers.ros_decode import decode_topic, finish_topic, typestore
 from cubelog.table import Topic
@@ -128,7 +133,8 @@ class Reader(ReaderBase):
         """
         self.open()
         try:
-            return self._read(topics, progress)
+            with no_hugepage_advice():  # the columns' pages found without compaction stalls
+                return self._read(topics, progress)
         except LogFormatError:
             raise
         except MemoryError:

@@ -2,9 +2,10 @@
 
 :func:`fast_rows` parses the table leaf pages of a plain database (no ``-wal`` content, no
 overflow pages, the rosbag2 column layout) without a Python object per message and returns the
-topic ids, timestamps and blob positions; :func:`split_fast` hands them to each topic's
-:class:`TopicRows` (fixed-size messages as one lazy ``(n, size)`` cut of the file). Any oddity
-returns None, and the reader falls back to one ``sqlite3`` scan.
+topic ids, timestamps and blob positions; :func:`cubelog.parsers.ros2_split.split_fast` hands
+them to each topic's :class:`TopicRows` (fixed-size messages as one lazy ``(n, size)`` cut of
+the file, or decoded straight into columns). Any oddity returns None, and the reader falls back
+to one ``sqlite3`` scan.
 """
 
 from __future__ import annotations
@@ -12,17 +13,16 @@ from __future__ import annotations
 import contextlib
 import mmap
 import sqlite3
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from cubelog.jit import njit
 from cubelog.parsers import cdr
-from cubelog.parsers.cdr_columns import ColumnSink, start_sink
+from cubelog.parsers.cdr_columns import ColumnSink
 from cubelog.parsers.parallel import pair
 
 
@@ -73,11 +73,9 @@ class TopicRows:
 
 
 _LEAF_BATCH = 4096  # leaf pages parsed at a time (16 MB of a 4 KiB-page file)
-_ROW_BATCH = 65536  # messages decoded into columns at a time (at most)
-_SPAN_BATCH = 8 << 20  # file bytes a batch of one topic's messages spans (about)
 
 
-def _release(mm: mmap.mmap, start: int, stop: int) -> None:
+def release_pages(mm: mmap.mmap, start: int, stop: int) -> None:
     """Let the kernel drop the mapped file pages in ``[start, stop)`` from this process (they
     are read back from the page cache if touched again): the RSS stays near the columns."""
     page = mmap.PAGESIZE
@@ -141,6 +139,40 @@ def _be_int(buf: npt.NDArray[np.uint8], p: np.uint64, serial: int) -> int:
     return v  # type: ignore[return-value]
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _varint_in(buf: npt.NDArray[np.uint8], p: np.uint64) -> tuple[int, np.uint64]:
+    """:func:`_varint` where the caller has checked that 9 bytes follow ``p`` (no checks)."""
+    b = np.int64(buf[p])
+    if b < 0x80:
+        return b, np.uint64(1)  # type: ignore[return-value]
+    v = b & 0x7F
+    for k in range(1, 8):
+        b = np.int64(buf[p + np.uint64(k)])
+        v = (v << 7) | (b & 0x7F)
+        if b < 0x80:
+            return v, np.uint64(k + 1)  # type: ignore[return-value]
+    v = (v << 8) | np.int64(buf[p + np.uint64(8)])
+    return v, np.uint64(9)  # type: ignore[return-value]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _be_int_fast(buf: npt.NDArray[np.uint8], p: np.uint64, serial: int) -> int:
+    """:func:`_be_int`, the one-byte and eight-byte integers (a rosbag2 topic id and
+    timestamp) without the general loop."""
+    if serial == 1:
+        v = np.int64(buf[p])
+        return v - 256 if v >= 128 else v  # type: ignore[return-value]
+    if serial == 6:
+        u = np.uint64(0)
+        for k in range(8):
+            u = (u << np.uint64(8)) | np.uint64(buf[p + np.uint64(k)])
+        return np.int64(u)  # type: ignore[return-value]
+    return _be_int(buf, p, serial)
+
+
+_CELL_HEAD = 63  # most bytes a cell's two varints and its record's five header varints take
+
+
 @njit(cache=True, nogil=True)
 def _parse_leaves(
     raw: npt.NDArray[np.uint8],
@@ -180,25 +212,37 @@ def _parse_leaves(
         )
         if hdr + np.uint64(8) + np.uint64(2) * ncell > pend:
             return -1
+        if row + np.int64(ncell) > cap:
+            return -1
         for k in range(ncell):
-            if row >= cap:
-                return -1
             at = hdr + np.uint64(8 + 2 * k)
             cell = base + ((np.uint64(raw[at]) << np.uint64(8)) | np.uint64(raw[at + np.uint64(1)]))
-            plen, l1 = _varint(raw, cell)
-            _rowid, l2 = _varint(raw, cell + l1)
-            if l1 == 0 or l2 == 0 or plen < 0 or plen > usable - 35:
+            if cell + np.uint64(_CELL_HEAD) <= pend:  # every varint inside the page: unchecked
+                plen, l1 = _varint_in(raw, cell)
+                _rowid, l2 = _varint_in(raw, cell + l1)
+                rec = cell + l1 + l2
+                hlen, h1 = _varint_in(raw, rec)
+                s_id, a1 = _varint_in(raw, rec + h1)
+                s_tid, a2 = _varint_in(raw, rec + h1 + a1)
+                s_ts, a3 = _varint_in(raw, rec + h1 + a1 + a2)
+                s_data, a4 = _varint_in(raw, rec + h1 + a1 + a2 + a3)
+            else:
+                plen, l1 = _varint(raw, cell)
+                _rowid, l2 = _varint(raw, cell + l1)
+                if l1 == 0 or l2 == 0:
+                    return -1
+                rec = cell + l1 + l2
+                hlen, h1 = _varint(raw, rec)
+                s_id, a1 = _varint(raw, rec + h1)
+                s_tid, a2 = _varint(raw, rec + h1 + a1)
+                s_ts, a3 = _varint(raw, rec + h1 + a1 + a2)
+                s_data, a4 = _varint(raw, rec + h1 + a1 + a2 + a3)
+                if h1 == 0 or a1 == 0 or a2 == 0 or a3 == 0 or a4 == 0:
+                    return -1
+            if plen < 0 or plen > usable - 35:
                 return -1  # overflow pages: let sqlite do it
-            rec = cell + l1 + l2
             end = rec + np.uint64(plen)
             if end > pend:
-                return -1
-            hlen, h1 = _varint(raw, rec)
-            s_id, a1 = _varint(raw, rec + h1)
-            s_tid, a2 = _varint(raw, rec + h1 + a1)
-            s_ts, a3 = _varint(raw, rec + h1 + a1 + a2)
-            s_data, a4 = _varint(raw, rec + h1 + a1 + a2 + a3)
-            if h1 == 0 or a1 == 0 or a2 == 0 or a3 == 0 or a4 == 0:
                 return -1
             if np.int64(h1 + a1 + a2 + a3 + a4) != hlen or s_id != 0:
                 return -1
@@ -213,8 +257,8 @@ def _parse_leaves(
             dl = (s_data - 12) // 2
             if dp + np.uint64(dl) != end or end > n:
                 return -1
-            tids[row] = _be_int(raw, body, s_tid)
-            times[row] = _be_int(raw, body + np.uint64(w_tid), s_ts)
+            tids[row] = _be_int_fast(raw, body, s_tid)
+            times[row] = _be_int_fast(raw, body + np.uint64(w_tid), s_ts)
             dpos[row] = np.int64(dp)
             dlen[row] = dl
             row += 1
@@ -375,7 +419,7 @@ def fast_rows(
             row = _parse_halves(raw, part, page_size, usable, row, tids, times, dpos, dlen)
             if row < 0:
                 return None
-            _release(mm, int(part.min() - 1) * page_size, int(part.max()) * page_size)
+            release_pages(mm, int(part.min() - 1) * page_size, int(part.max()) * page_size)
         if row != expect:
             return None
     except NoFastPath:
@@ -429,99 +473,3 @@ def _gather_rows(raw: np.ndarray, pos: np.ndarray, size: int) -> np.ndarray:
         raise NoFastPath("row outside the file")
     windows = np.lib.stride_tricks.sliding_window_view(raw, size)
     return windows[pos]
-
-
-def split_fast(
-    fast: list[np.ndarray],
-    topics: Mapping[int, TopicRows],
-    store: Any = None,
-) -> None:
-    """Split the page reader's rows per topic, ordered by receive time (stable).
-
-    Args:
-        fast: What :func:`fast_rows` found, as a list: it is emptied (and its arrays freed)
-            once the rows are split, before fixed-layout topics are decoded into columns.
-        topics: The wanted topics by topic id.
-        store: A typestore for the topics' types: a fixed-layout topic (one message size, and
-            the constant bytes of its first message in every message) found whole in this file
-            (under one topic id) is then decoded straight into its columns
-            (``TopicRows.sink``).
-    """
-    tids, times, dpos, dlen, raw = fast
-    fast.clear()
-    if len(tids) == 0:
-        return
-    order = np.argsort(tids, kind="stable")
-    st = tids[order]
-    bounds = np.flatnonzero(np.diff(st)) + 1
-    starts = np.concatenate(([0], bounds))
-    ends = np.concatenate((bounds, [len(st)]))
-    groups = [
-        (topics.get(int(st[s0])), order[s0:e0])
-        for s0, e0 in zip(starts.tolist(), ends.tolist(), strict=True)
-    ]
-    del order, st, bounds, starts, ends, tids
-    ids_of: dict[int, int] = {}
-    for tr, _g in groups:
-        if tr is not None:
-            ids_of[id(tr)] = ids_of.get(id(tr), 0) + 1
-    mv = raw.data
-    to_sink: list[tuple[TopicRows, np.ndarray, np.ndarray, int]] = []
-    idx = lens = np.zeros(0, dtype=np.int64)
-    while groups:
-        tr, group = groups.pop(0)
-        if tr is None:
-            continue
-        idx = group[np.argsort(times[group], kind="stable")]
-        del group
-        lens = dlen[idx]
-        if len(idx) and lens[0] > 0 and np.all(lens == lens[0]):
-            pos, t = dpos[idx], times[idx]
-            whole = not (tr.times or tr.array_times or tr.arrays or tr.lazy)
-            if store is not None and whole and ids_of[id(tr)] == 1:
-                to_sink.append((tr, pos, t, int(lens[0])))  # decoded below, when the rows
-                continue  # of the whole file are let go
-            tr.lazy.append((raw, pos, int(lens[0])))
-            tr.array_times.append(t)
-        else:
-            tr.times.append(times[idx])
-            tr.payloads.extend(
-                bytes(mv[a : a + n]) for a, n in zip(dpos[idx].tolist(), lens.tolist(), strict=True)
-            )
-    del times, dpos, dlen, idx, lens
-    while to_sink:
-        tr, pos, t, size = to_sink.pop(0)
-        tr.sink = _sink_rows(store, tr, raw, pos, size, t)
-        if tr.sink is None:  # not one layout: cut out and decoded the general way
-            tr.lazy.append((raw, pos, size))
-            tr.array_times.append(t)
-        del pos, t
-
-
-def _sink_rows(
-    store: Any, tr: TopicRows, raw: np.ndarray, pos: np.ndarray, size: int, t: np.ndarray
-) -> ColumnSink | None:
-    """A topic's same-size messages decoded straight from the file into a column sink (None
-    when they do not all have the layout of the first one)."""
-    if tr.fmt not in ("", "cdr") or tr.msgtype not in store.fielddefs:
-        return None
-    if len(pos) == 0 or int(pos.min()) < 0 or int(pos.max()) + size > len(raw):
-        return None
-    first = raw[int(pos[0]) : int(pos[0]) + size].tobytes()
-    sink = start_sink(store, tr.msgtype, first, len(pos))
-    if sink is None:
-        return None
-    sink.halves = True  # batches of a whole file: two threads
-    owner = getattr(raw.base, "obj", raw.base)  # np.frombuffer(mmap) -> memoryview -> mmap
-    mm = owner if isinstance(owner, mmap.mmap) else None
-    # file pages let go behind each batch; a batch spans about _SPAN_BATCH bytes of the file
-    # (the topic's messages are interleaved with the others')
-    span = max(int(pos.max()) - int(pos.min()), 1)
-    step = int(min(_ROW_BATCH, max(1024, len(pos) * _SPAN_BATCH // span)))
-    for a in range(0, len(pos), step):
-        p = pos[a : a + step]
-        if not sink.add_at(raw, p, t[a : a + step]):
-            return None
-        if mm is not None:
-            _release(mm, int(p.min()), int(p.max()) + size)
-    return sink
