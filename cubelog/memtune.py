@@ -10,7 +10,7 @@ dearer than it need be:
   each such fault compacts memory on the spot to find a free 2 MB page, which can cost several
   times the page's own zeroing, and many times more when the page cache fills the memory
   (compare ``python benchmarks/bench_report.py`` with and without ``--no-tune``, and
-  ``python benchmarks/bench_replay.py``'s ``replay_10min_untuned_s``).
+  ``python benchmarks/bench_replay.py``'s ``replay_10min_lib_untuned_s``).
 - glibc gives every allocation above 32 MB its own ``mmap``, and returns it to the kernel when
   freed, so the next array of that size is faulted in again, page by page.
 

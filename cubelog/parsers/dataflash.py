@@ -82,6 +82,7 @@ from cubelog.parsers.dataflash_write import _fmtu_record as _fmtu_record
 from cubelog.parsers.dataflash_write import _rec as _rec
 from cubelog.parsers.dataflash_write import schema_topics, write
 from cubelog.parsers.magic import detect_dataflash as detect
+from cubelog.parsers.pagealloc import without_hugepage_advice
 from cubelog.table import Topic
 
 FORMAT = "dataflash"
@@ -144,6 +145,7 @@ class Reader(WindowReader):
 
     EXPECTED = "a DataFlash log"
 
+    @without_hugepage_advice  # the columns' pages found without compaction stalls
     def read(
         self, topics: Collection[str] | None = None, progress: Progress | None = None
     ) -> ParsedLog:

@@ -85,6 +85,7 @@ from cubelog.parsers.mcap_write import CHUNK_SIZE as CHUNK_SIZE
 from cubelog.parsers.mcap_write import LIBRARY as LIBRARY
 from cubelog.parsers.mcap_write import OFFERED_QOS as OFFERED_QOS
 from cubelog.parsers.mcap_write import write
+from cubelog.parsers.pagealloc import without_hugepage_advice
 
 __all__ = ["FORMAT", "MAGIC", "Reader", "detect", "write"]
 
@@ -126,6 +127,7 @@ class Reader(Recovery, ReaderBase):
             self._f.close()
             self._f = None
 
+    @without_hugepage_advice  # the columns' pages found without compaction stalls
     def read(
         self, topics: Collection[str] | None = None, progress: Progress | None = None
     ) -> ParsedLog:

@@ -6,8 +6,9 @@ region compacts memory on the spot to find a free 2 MB page; on a busy machine (
 host hands out memory lazily) that makes the first touch of a large array many times dearer
 than zeroing it, and very variable: a ROS 2 bag of 1 M messages decodes to some 250 MB of
 columns, whose first touch then took 1-4 s instead of 0.1-0.2 s. :func:`no_hugepage_advice`
-turns the advice off while a reader allocates its columns and restores it after, so the library
-changes nothing process-wide (:mod:`cubelog.memtune` is the process-wide setting of a command).
+turns the advice off while a reader allocates its columns and restores it after (every reader's
+``read`` runs inside it: :func:`without_hugepage_advice`), so the library changes nothing
+process-wide (:mod:`cubelog.memtune` is the process-wide setting of a command).
 Only how pages are found changes, never a value.
 """
 
@@ -17,7 +18,9 @@ import os
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from functools import wraps
 from pathlib import Path
+from typing import ParamSpec, TypeVar
 
 __all__ = [
     "STALLING_DEFRAG",
@@ -25,6 +28,7 @@ __all__ = [
     "defrag_mode",
     "hugepage_setter",
     "no_hugepage_advice",
+    "without_hugepage_advice",
 ]
 
 THP_DEFRAG = Path("/sys/kernel/mm/transparent_hugepage/defrag")
@@ -105,3 +109,18 @@ def no_hugepage_advice() -> Iterator[None]:
             _depth -= 1
             if _depth == 0:
                 setter(_saved)
+
+
+_P = ParamSpec("_P")
+_R = TypeVar("_R")
+
+
+def without_hugepage_advice(func: Callable[_P, _R]) -> Callable[_P, _R]:
+    """Decorator: ``func`` runs inside :func:`no_hugepage_advice` (each reader's ``read``)."""
+
+    @wraps(func)
+    def scoped(*args: _P.args, **kwargs: _P.kwargs) -> _R:
+        with no_hugepage_advice():
+            return func(*args, **kwargs)
+
+    return scoped

@@ -42,6 +42,7 @@ from cubelog.parsers import cdr
 from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, ReaderBase
 from cubelog.parsers.cdr_columns import start_sink
 from cubelog.parsers.magic import detect_ros1 as detect
+from cubelog.parsers.pagealloc import without_hugepage_advice
 from cubelog.parsers.ros1_records import (
     _OP_IDX,
     MAGIC,
@@ -271,6 +272,7 @@ class Reader(ReaderBase):
     def close(self) -> None:
         """Nothing to release."""
 
+    @without_hugepage_advice  # the columns' pages found without compaction stalls
     def read(
         self, topics: Collection[str] | None = None, progress: Progress | None = None
     ) -> ParsedLog:

@@ -54,6 +54,7 @@ from cubelog.parsers.base import (
     WindowReader,
     check_times,
 )
+from cubelog.parsers.pagealloc import without_hugepage_advice
 from cubelog.parsers.tlog_dialect import META_PREFIX, _dialect
 from cubelog.parsers.tlog_dialect import _mavlink as _mavlink
 from cubelog.parsers.tlog_index import Scan, column_fields, layout, scan_buffer, scan_windows
@@ -237,6 +238,7 @@ class Reader(WindowReader):
 
     EXPECTED = "a MAVLink tlog"
 
+    @without_hugepage_advice  # the columns' pages found without compaction stalls
     def read(
         self, topics: Collection[str] | None = None, progress: Progress | None = None
     ) -> ParsedLog:

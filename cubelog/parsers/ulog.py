@@ -41,6 +41,7 @@ import numpy as np
 
 from cubelog.errors import LogFormatError
 from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, ReaderBase, check_times
+from cubelog.parsers.pagealloc import without_hugepage_advice
 from cubelog.parsers.ulog_format import MAGIC as MAGIC
 from cubelog.parsers.ulog_format import MAX_RECORD as MAX_RECORD
 from cubelog.parsers.ulog_format import SYNC as SYNC
@@ -163,6 +164,7 @@ class Reader(ReaderBase):
         """Release the file contents."""
         self._data = None
 
+    @without_hugepage_advice  # the columns' pages found without compaction stalls
     def read(
         self, topics: Collection[str] | None = None, progress: Progress | None = None
     ) -> ParsedLog:
