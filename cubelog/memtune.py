@@ -2,30 +2,29 @@
 
 A 10-minute 1 kHz log decodes to some 300 MB of arrays, a 1-hour log to about 2 GB, and a
 replay or a report makes as much again in signals, aligned inputs and temporaries. What that
-costs beyond the arithmetic is the kernel handing out fresh pages, and two defaults make it
-dearer than it need be:
+costs beyond the arithmetic is the kernel handing out fresh pages, and numpy's default makes it
+dearer than it need be: numpy advises the kernel to back every large array with huge pages.
+Where the kernel's transparent-huge-page ``defrag`` setting is ``madvise`` (or ``always``,
+``defer+madvise``), each such fault compacts memory on the spot to find a free 2 MB page, which
+can cost several times the page's own zeroing, and many times more when the page cache fills
+the memory (compare ``python benchmarks/bench_report.py`` with and without ``--no-tune``, and
+``python benchmarks/bench_replay.py``'s ``replay_10min_lib_untuned_s``).
 
-- numpy advises the kernel to back every large array with huge pages. Where the kernel's
-  transparent-huge-page ``defrag`` setting is ``madvise`` (or ``always``, ``defer+madvise``),
-  each such fault compacts memory on the spot to find a free 2 MB page, which can cost several
-  times the page's own zeroing, and many times more when the page cache fills the memory
-  (compare ``python benchmarks/bench_report.py`` with and without ``--no-tune``, and
-  ``python benchmarks/bench_replay.py``'s ``replay_10min_lib_untuned_s``).
-- glibc gives every allocation above 32 MB its own ``mmap``, and returns it to the kernel when
-  freed, so the next array of that size is faulted in again, page by page.
+:func:`tune_memory` turns that advice off (unless ``NUMPY_MADVISE_HUGEPAGE`` is set by the user).
+It changes no number, only how pages are found.
 
-:func:`tune_memory` turns the first off (unless ``NUMPY_MADVISE_HUGEPAGE`` is set by the user)
-and keeps large blocks in the heap for reuse. Neither changes a number: only how pages are found.
+It no longer keeps glibc's large blocks in the heap (``mallopt(M_MMAP_MAX, 0)``, which it did
+for reuse): with the report's second thread that made ``collect`` of the 1-hour log 6.5-8.2 s
+against 1.5-1.6 s without it (the two threads' blocks then all came from the main heap), and
+the 10-minute replay gained nothing from it (0.94-0.96 s either way).
+
 A command's process calls it once at its start; a library user may call it in their own process
 (it is process-wide, so the library never does it on import).
 """
 
 from __future__ import annotations
 
-import ctypes
 import os
-import platform
-import sys
 from dataclasses import dataclass
 
 from cubelog.parsers.pagealloc import (
@@ -37,9 +36,6 @@ from cubelog.parsers.pagealloc import (
 
 __all__ = ["STALLING_DEFRAG", "THP_DEFRAG", "MemoryTuning", "defrag_mode", "tune_memory"]
 
-M_MMAP_MAX = -4
-"""glibc's ``mallopt`` parameter: how many blocks may be given their own ``mmap``."""
-
 
 @dataclass(frozen=True)
 class MemoryTuning:
@@ -47,11 +43,9 @@ class MemoryTuning:
 
     Attributes:
         hugepage_advice_off: numpy no longer advises huge pages for large arrays.
-        heap_reuse: glibc serves large blocks from its heap (kept for reuse when freed).
     """
 
     hugepage_advice_off: bool
-    heap_reuse: bool
 
 
 def tune_memory(defrag: str | None = None) -> MemoryTuning:
@@ -70,15 +64,5 @@ def tune_memory(defrag: str | None = None) -> MemoryTuning:
         if setter is not None:
             setter(False)
             advice_off = True
-    return MemoryTuning(advice_off, _heap_reuse())
+    return MemoryTuning(advice_off)
 
-
-def _heap_reuse() -> bool:
-    """glibc: serve large blocks from the heap, not one ``mmap`` each (False elsewhere)."""
-    if sys.platform != "linux" or platform.libc_ver()[0] != "glibc":
-        return False
-    try:
-        libc = ctypes.CDLL(None)
-        return bool(libc.mallopt(M_MMAP_MAX, 0))
-    except (OSError, AttributeError):
-        return False

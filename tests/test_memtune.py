@@ -22,7 +22,7 @@ from numpy._core import multiarray
 before = multiarray._get_madvise_hugepage()
 done = tune_memory(defrag=sys.argv[1])
 print(json.dumps({"before": before, "after": multiarray._get_madvise_hugepage(),
-                  "advice_off": done.hugepage_advice_off, "heap_reuse": done.heap_reuse}))
+                  "advice_off": done.hugepage_advice_off}))
 """
 
 
@@ -65,14 +65,6 @@ def test_defrag_that_does_not_stall_keeps_the_advice() -> None:
 def test_the_users_own_numpy_setting_wins() -> None:
     got = _probe("madvise", env_hugepage="1")
     assert got["before"] is True and got["after"] is True and got["advice_off"] is False
-
-
-@pytest.mark.skipif(sys.platform != "linux", reason="glibc's allocator")
-def test_glibc_keeps_large_blocks_in_its_heap() -> None:
-    import platform
-
-    got = _probe("never")
-    assert got["heap_reuse"] is (platform.libc_ver()[0] == "glibc")
 
 
 COMMAND = """
