@@ -3,8 +3,8 @@
 For every format a synthetic log of >= N messages (default 1,000,000) in the cubelog schema is
 written, then read by cubelog's bulk decoder and by the library's own per-message path
 (pymavlink ``recv_match``, rosbags ``deserialize``, the ``mcap_ros2`` decoder); see
-``benchmarks/parse_<format>.py``. A second process reads the file with cubelog alone and reports
-its peak RSS against the bytes of the decoded arrays.
+``benchmarks/parse_<format>.py``. Two more processes read the file with cubelog alone and report
+their peak RSS against the bytes of the decoded arrays.
 
 Prints a table, then one JSON line last with ``msgs_per_s_<format>`` (cubelog's rate: the
 whole ``Reader.read()``, which decodes every column of a fixed-layout topic), ``speedup_mcap``,
@@ -13,10 +13,10 @@ per-message path, warmed up on the file first) and ``peak_rss_over_arrays``
 (max over formats of (peak RSS - import base) / decoded array bytes, where the import base is
 the RSS the probe process measures on itself right after importing cubelog and the format's
 reader, before decoding: issue 13's measure), ``rss_ratio_<format>`` (the same per format),
-``peak_rss_over_arrays_after_kernels`` and ``rss_ratio_after_kernels_<format>`` (the same over
-the RSS after a 200-message read of that format too: the first numba kernel call in a process
-costs some 40-60 MB whatever the file, which this base leaves out), and ``base_rss_mb`` (the
-largest import base).
+``peak_rss_over_arrays_after_kernels`` and ``rss_ratio_after_kernels_<format>`` (the same in a
+third process that reads a 200-message log of that format before its base: the first numba
+kernel in a process costs some 35 MB whatever the file, LLVM's JIT and numba's runtime, which
+that base leaves out), and ``base_rss_mb`` (the largest import base).
 
 Usage: ``python benchmarks/bench_parse.py [N]``
 """
@@ -33,28 +33,30 @@ HERE = Path(__file__).resolve().parent
 FORMATS = ("mcap", "ros2", "ros1", "dataflash", "tlog")
 
 RSS_PROBE = r"""
-import json, resource, sys, tempfile
+import json, resource, sys
 from pathlib import Path
 import numpy as np
 from cubelog.parsers import detect_format, format_module, read_log
-from cubelog.parsers.base import LogMeta
-sys.path.insert(0, sys.argv[2])
-from _mavlink_bench import synthetic_topics
 
 def hwm():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 
+def rss():  # the resident set now (a base below any transient peak of the imports)
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return hwm()
+
 target = Path(sys.argv[1])
 fmt = detect_format(target)
 module = format_module(fmt)  # the reader and its libraries imported
-imported = hwm()
-# the reader's compiled kernels loaded: one read of a tiny log of the same format
-ext = {"mcap": ".mcap", "ros1": ".bag", "ros2": "", "dataflash": ".bin", "tlog": ".tlog"}[fmt]
-with tempfile.TemporaryDirectory() as tmp:
-    warm = Path(tmp) / f"warm{ext}"
-    module.write(warm, synthetic_topics(200), LogMeta())
-    read_log(warm)
-base = hwm()  # RSS before decoding the target
+if len(sys.argv) > 2:  # the reader's compiled kernels loaded: a read of a tiny log first
+    read_log(Path(sys.argv[2]))
+base = rss()  # RSS before decoding the target
 log = read_log(target)
 nbytes = 0
 for t in log.topics.values():
@@ -62,9 +64,35 @@ for t in log.topics.values():
     for k in list(t.columns):
         nbytes += np.asarray(t.columns[k]).nbytes
 peak = hwm()
-print(json.dumps({"peak_rss": peak, "import_rss": base, "imported_rss": imported,
-                  "array_bytes": nbytes}))
+print(json.dumps({"peak_rss": peak, "base_rss": base, "array_bytes": nbytes}))
 """
+
+
+def rss_probe(target: Path, warm: Path | None) -> dict[str, float] | None:
+    """Peak RSS of a new process reading ``target``, over its base: right after the imports, or
+    (``warm`` given) after reading that tiny log of the same format too."""
+    args = [str(target)] + ([str(warm)] if warm is not None else [])
+    probe = subprocess.run([sys.executable, "-c", RSS_PROBE, *args], capture_output=True, text=True)
+    if probe.returncode != 0:
+        mode = "warm" if warm is not None else "cold"
+        print(f"{target.name}: {mode} RSS probe failed:\n{probe.stderr[-2000:]}", file=sys.stderr)
+        return None
+    out: dict[str, float] = json.loads(probe.stdout.strip().splitlines()[-1])
+    return out
+
+
+def tiny_log(fmt: str, folder: Path) -> Path:
+    """A 200-message log of the format (written here, not in the measured process)."""
+    sys.path.insert(0, str(HERE))
+    from _mavlink_bench import synthetic_topics
+
+    from cubelog.parsers import format_module
+    from cubelog.parsers.base import LogMeta
+
+    ext = {"mcap": ".mcap", "ros1": ".bag", "ros2": "", "dataflash": ".bin", "tlog": ".tlog"}[fmt]
+    path = folder / f"warm{ext}"
+    format_module(fmt).write(path, synthetic_topics(200), LogMeta())
+    return path
 
 
 def bench_format(fmt: str, n: int, tmp: Path) -> dict[str, object] | None:
@@ -86,15 +114,17 @@ def bench_format(fmt: str, n: int, tmp: Path) -> dict[str, object] | None:
     files = [p for p in wd.iterdir() if not p.name.startswith(".")]
     if files:
         target = max(files, key=lambda p: p.stat().st_size if p.is_file() else 1 << 62)
-        probe = subprocess.run(
-            [sys.executable, "-c", RSS_PROBE, str(target), str(HERE)],
-            capture_output=True,
-            text=True,
-        )
-        if probe.returncode == 0:
-            res.update(json.loads(probe.stdout.strip().splitlines()[-1]))
-        else:
-            print(f"{fmt}: RSS probe failed:\n{probe.stderr[-2000:]}", file=sys.stderr)
+        warm_dir = tmp / f"{fmt}-warm"
+        warm_dir.mkdir()
+        cold, warm = rss_probe(target, None), rss_probe(target, tiny_log(fmt, warm_dir))
+        if cold is not None:
+            res.update(
+                peak_rss=cold["peak_rss"],
+                import_rss=cold["base_rss"],
+                array_bytes=cold["array_bytes"],
+            )
+        if warm is not None:
+            res.update(warm_peak_rss=warm["peak_rss"], warm_rss=warm["base_rss"])
     return res
 
 
@@ -117,24 +147,25 @@ def main() -> None:
     for fmt, r in results.items():
         arrays = float(r.get("array_bytes", 0) or 0)
         peak = float(r.get("peak_rss", 0) or 0)
-        base = float(r.get("import_rss", 0) or 0)
-        imported = float(r.get("imported_rss", 0) or 0)
+        imported = float(r.get("import_rss", 0) or 0)
+        warm_peak = float(r.get("warm_peak_rss", 0) or 0)
+        warm_base = float(r.get("warm_rss", 0) or 0)
         imports.append(imported / 1e6)
-        ratio = max(0.0, peak - base) / arrays if arrays and peak else float("nan")
         cold = max(0.0, peak - imported) / arrays if arrays and peak else float("nan")
+        ratio = max(0.0, warm_peak - warm_base) / arrays if arrays and warm_peak else float("nan")
         ratios[fmt] = ratio
         colds[fmt] = cold
         print(
             f"{fmt:<10}{r['messages']:>10}{float(r['cubelog_msgs_per_s']):>15,.0f}"
             f"{float(r['library_msgs_per_s']):>15,.0f}{float(r['speedup']):>9.1f}"
-            f"{arrays / 1e6:>11.1f}{imported / 1e6:>11.1f}{base / 1e6:>12.1f}"
+            f"{arrays / 1e6:>11.1f}{imported / 1e6:>11.1f}{warm_base / 1e6:>12.1f}"
             f"{peak / 1e6:>13.1f}{cold:>7.2f}{ratio:>15.2f}"
         )
     print(
-        "ratio = (peak RSS - import base) / decoded array bytes, the import base measured in the "
-        "probe process right after importing the reader (issue 13's measure); after kernels = "
-        "the same over the RSS after reading a 200-message log of the format too (its compiled "
-        "kernels loaded)"
+        "ratio = (peak RSS - import base) / decoded array bytes, in a new process that imports "
+        "the reader, measures its RSS and reads the file (issue 13's measure); after kernels = "
+        "the same in another process that reads a 200-message log of the format before its "
+        "base (its compiled kernels loaded)"
     )
     out: dict[str, object] = {
         f"msgs_per_s_{f}": int(float(results[f]["cubelog_msgs_per_s"]))

@@ -20,8 +20,11 @@ Prints a table, then one JSON line last with ``esc_samples_per_s``, ``speedup_vs
   page cache is).
 - sweep: ``cubelog replay LOG --sweep`` of 27 combinations against one replay, on hover-com.
 - demo: ``cubelog replay`` of the 150 s hover-com log in a new process, warm compile cache (best
-  of 3), beside ``cubelog info`` of the same log and ``python -c "import numba"`` (the floor any
-  command that runs a kernel pays), measured alike in the same run.
+  of 3), beside ``cubelog info`` of the same log, ``python -c "import numba"`` (the floor any
+  command that runs a kernel pays) and the same replay with numba's own cache loads
+  (``CUBELOG_NUMBA_FULL_LOAD=1``: its registry refresh before the first kernel, which
+  :func:`cubelog.jit.light_cache_loads` skips; ``replay_demo_full_load_s``), measured alike in
+  the same run.
 - first run: simulate + replay + compare (the ``make demo`` commands) with an empty numba cache
   (``NUMBA_CACHE_DIR`` pointed at a new folder, as a fresh install has), against the same three
   commands run again with that cache warm. ``first_run_extra_s`` is the difference after the
@@ -50,10 +53,10 @@ def _timed(cmd: list[str], env: dict[str, str] | None = None) -> float:
     return time.perf_counter() - t0
 
 
-def _best(cmd: list[str], n: int = 3) -> float:
+def _best(cmd: list[str], n: int = 3, env: dict[str, str] | None = None) -> float:
     """Best of ``n`` warm runs (after one run that warms the caches)."""
-    _timed(cmd)
-    return min(_timed(cmd) for _ in range(n))
+    _timed(cmd, env)
+    return min(_timed(cmd, env) for _ in range(n))
 
 
 SPLIT = r"""
@@ -230,6 +233,8 @@ def main() -> None:
         sweep_s = time.perf_counter() - t0
 
         replay_demo = _best(single_cmd)
+        full_load = {**os.environ, "CUBELOG_NUMBA_FULL_LOAD": "1"}
+        replay_demo_full = _best(single_cmd, env=full_load)
         info_demo = _best([sys.executable, "-m", "cubelog.cli", "info", str(h), "--quiet"])
         numba_floor = _best([sys.executable, "-c", "import numba"])
         _, cold, warm_c = _first_run(Path(tmp), precompile=False)
@@ -257,7 +262,8 @@ def main() -> None:
     )
     print(
         f"hover-com (150 s), new process, warm cache: replay {replay_demo:.2f} s, "
-        f"info {info_demo:.2f} s, python -c 'import numba' {numba_floor:.2f} s"
+        f"info {info_demo:.2f} s, python -c 'import numba' {numba_floor:.2f} s; "
+        f"replay with numba's own cache loads (CUBELOG_NUMBA_FULL_LOAD=1) {replay_demo_full:.2f} s"
     )
     print(
         "first run, empty compile cache (simulate, replay, compare): "
@@ -288,6 +294,7 @@ def main() -> None:
                 "replay_10min_lib_untuned_s": round(untuned["total"], 2),
                 "sweep27_over_single": round(sweep_s / single_s, 2),
                 "replay_demo_s": round(replay_demo, 2),
+                "replay_demo_full_load_s": round(replay_demo_full, 2),
                 "info_demo_s": round(info_demo, 2),
                 "import_numba_s": round(numba_floor, 2),
                 "first_run_extra_s": round(extra, 2),

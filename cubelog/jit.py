@@ -1,19 +1,22 @@
-"""numba for cubelog's kernels: every kernel module takes ``njit`` (and ``prange``) from here,
-so that numba's BLAS probe skips importing ``scipy.linalg``, in a command and in a notebook alike:
-0.2-0.3 s and ~13 MB off the first kernel a process runs.
+"""numba for cubelog's kernels: every kernel module takes ``njit`` (and ``prange``) from here, so
+that two of numba's fixed costs stay out of every process, in a command and in a notebook alike.
 
-The first time numba compiles or loads a cached kernel it imports its array implementations,
-and one of them checks that a BLAS is there with ``import scipy.linalg.cython_blas``. Python
-runs ``scipy/linalg/__init__.py`` first, which imports most of ``scipy.linalg`` and scipy's
-array-API layer (0.3 s warm, more on a busy machine), although the probe needs only the one
-extension module. :func:`preload_cython_blas`, run when this module is imported, loads that
-extension module by itself and registers it under its own name, so the probe finds it;
-``import scipy.linalg`` later runs the package as always and reuses the module (it is the same
-file, loaded once). numba calls BLAS and LAPACK through scipy's capsules; those imports are
-untouched.
+- :func:`light_cache_loads`: a kernel loaded from numba's cache no longer makes numba import
+  and register every lowering implementation it has first (a compile needs them, a cached
+  kernel's machine code does not): ``benchmarks/bench_replay.py`` prints the demo replay with
+  and without it (``replay_demo_s``, ``replay_demo_full_load_s``).
+- :func:`preload_cython_blas`: when numba does refresh (it compiles, or the shortcut is not
+  available), one of its array implementations checks that a BLAS is there with ``import
+  scipy.linalg.cython_blas``. Python runs ``scipy/linalg/__init__.py`` first, which imports
+  most of ``scipy.linalg`` and scipy's array-API layer (0.3 s warm, more on a busy machine),
+  although the probe needs only the one extension module. The preload loads that extension
+  module by itself and registers it under its own name, so the probe finds it; ``import
+  scipy.linalg`` later runs the package as always and reuses the module (it is the same file,
+  loaded once). numba calls BLAS and LAPACK through scipy's capsules; those imports are
+  untouched.
 
-Anything unexpected (no scipy, another layout) leaves everything as it was. A leaf module:
-every layer may import it.
+Anything unexpected (no scipy, another numba, another layout) leaves everything as it was. A
+leaf module: every layer may import it.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 from types import ModuleType
+from typing import Any
 
 MODULE = "scipy.linalg.cython_blas"
 PACKAGE = "scipy.linalg"
@@ -93,8 +97,101 @@ def preload_cython_blas() -> bool:
     return True
 
 
-preload_cython_blas()
+# the numba release whose cache loading :func:`light_cache_loads` has been checked against
+# (every cached cubelog kernel loaded through it: tests/test_jit_light.py); any other release
+# loads as numba does
+LIGHT_LOAD_VERSIONS = ("0.68.1",)
+# the global names of numba's ``Cache.load_overload`` and a digest of those of
+# ``CPUContext.load_additional_registries`` (what the refresh imports and registers) in that
+# release, ``hashlib.sha256(" ".join(co_names).encode()).hexdigest()[:16]``: the shortcut is
+# taken only when the installed numba's code has exactly this shape
+_LOAD_NAMES = ("refresh", "_guard_against_spurious_io_errors", "_load_overload")
+_REGISTRIES_DIGEST = "4d546b80a2ccc2bb"
+# cache loads of this process by path: "light" (the shortcut), "full" (numba's own: a miss, then
+# a compile, or a load that failed the shortcut)
+LOADS = {"light": 0, "full": 0}
+
+
+def _digest(names: tuple[str, ...]) -> str:
+    import hashlib
+
+    return hashlib.sha256(" ".join(names).encode()).hexdigest()[:16]
+
+
+def light_cache_loads() -> bool:
+    """Load cached kernels without numba's registry refresh.
+
+    Before numba loads a kernel from its cache it refreshes the CPU target: it initialises its
+    runtime (NRT) and imports and registers every lowering implementation it has (numba.np,
+    numba.cpython, numba.typed, ...), which a compile needs but a cached kernel's machine code
+    does not (see ``replay_demo_full_load_s`` of ``benchmarks/bench_replay.py``). After this
+    call a cache load initialises the runtime and the one module whose import gives compiled code
+    a symbol (``numba.cpython.hashing``), then loads; a miss, or a load that fails, goes through
+    numba's own path (refresh, load, compile), so nothing is ever compiled without the refresh.
+    A cached kernel of one's own that calls BLAS imports numba's linear algebra, and with it
+    ``scipy.linalg``, as it loads (no cubelog kernel does).
+
+    Taken only for the numba versions in :data:`LIGHT_LOAD_VERSIONS` whose code has the expected
+    shape; otherwise (or with ``CUBELOG_NUMBA_FULL_LOAD=1``) numba is left as it is.
+
+    Returns:
+        Whether the shortcut is installed now.
+    """
+    import os
+
+    if os.environ.get("CUBELOG_NUMBA_FULL_LOAD", "") not in ("", "0"):
+        return False
+    try:
+        import numba
+        from numba.core import caching, cpu
+        from numba.core.runtime import rtsys
+    except Exception:
+        return False
+    if numba.__version__ not in LIGHT_LOAD_VERSIONS:
+        return False
+    cache = getattr(caching, "Cache", None)
+    full = getattr(cache, "load_overload", None)
+    registries = getattr(getattr(cpu, "CPUContext", None), "load_additional_registries", None)
+    code = getattr(full, "__code__", None)
+    head = getattr(registries, "__code__", None)
+    if (
+        cache is None
+        or full is None
+        or getattr(full, "_cubelog_light", False)
+        or code is None
+        or code.co_names != _LOAD_NAMES
+        or head is None
+        or _digest(head.co_names) != _REGISTRIES_DIGEST
+    ):
+        return False
+
+    numbas_own: Any = full
+
+    def load_overload(self: Any, sig: Any, target_context: Any) -> Any:
+        cres = None
+        try:
+            rtsys.initialize(target_context)
+            import numba.cpython.hashing  # noqa: F401  (its import gives LLVM the hash secret)
+
+            with self._guard_against_spurious_io_errors():
+                cres = self._load_overload(sig, target_context)
+        except Exception:
+            cres = None
+        if cres is None:  # a miss or a failed load: numba's own path (with its BLAS probe)
+            LOADS["full"] += 1
+            preload_cython_blas()
+            return numbas_own(self, sig, target_context)
+        LOADS["light"] += 1
+        return cres
+
+    load_overload._cubelog_light = True  # type: ignore[attr-defined]
+    cache.load_overload = load_overload
+    return True
+
+
+if not light_cache_loads():
+    preload_cython_blas()
 
 from numba import njit, prange  # noqa: E402  (after the preload, on purpose)
 
-__all__ = ["njit", "prange", "preload_cython_blas"]
+__all__ = ["light_cache_loads", "njit", "prange", "preload_cython_blas"]

@@ -13,10 +13,10 @@ the memory (compare ``python benchmarks/bench_report.py`` with and without ``--n
 :func:`tune_memory` turns that advice off (unless ``NUMPY_MADVISE_HUGEPAGE`` is set by the user).
 It changes no number, only how pages are found.
 
-It no longer keeps glibc's large blocks in the heap (``mallopt(M_MMAP_MAX, 0)``, which it did
-for reuse): with the report's second thread that made ``collect`` of the 1-hour log 6.5-8.2 s
-against 1.5-1.6 s without it (the two threads' blocks then all came from the main heap), and
-the 10-minute replay gained nothing from it (0.94-0.96 s either way).
+It leaves glibc's allocator as it is: keeping large blocks in the heap for reuse
+(``mallopt(M_MMAP_MAX, 0)``, which an earlier version did) made the report's ``collect``
+slower with its second thread (every thread's blocks came from the main heap) and the replay
+no faster (commit 9a8f249 says by how much, measured with ``benchmarks/bench_report.py``).
 
 A command's process calls it once at its start; a library user may call it in their own process
 (it is process-wide, so the library never does it on import).

@@ -1,14 +1,20 @@
 """cubelog.jit's shortcut for numba's BLAS probe: scipy.linalg is not imported to run a kernel,
-and BLAS, LAPACK and scipy.linalg work as without it."""
+and BLAS, LAPACK and scipy.linalg work as without it.
+
+The preload is what a process uses when numba refreshes its target before a cache load (the
+light cache loads of ``tests/test_jit_light.py`` off, ``CUBELOG_NUMBA_FULL_LOAD=1``): these
+tests run that way."""
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
 import numpy as np
 import pytest
+from test_jit_light import python_json
 
 PROBE = r"""
 import json, sys
@@ -41,11 +47,11 @@ print(json.dumps(out))
 """
 
 
+FULL_LOAD = {**os.environ, "CUBELOG_NUMBA_FULL_LOAD": "1"}
+
+
 def _run(mode: str) -> dict:  # type: ignore[type-arg]
-    proc = subprocess.run(
-        [sys.executable, "-c", PROBE, mode], capture_output=True, text=True, check=True
-    )
-    return json.loads(proc.stdout)  # type: ignore[no-any-return]
+    return python_json(PROBE, mode, env=FULL_LOAD)  # type: ignore[no-any-return]
 
 
 def test_a_kernel_runs_without_importing_scipy_linalg_and_linalg_still_works() -> None:
@@ -65,7 +71,9 @@ def test_preload_does_nothing_once_scipy_linalg_is_imported() -> None:
         "from cubelog.jit import preload_cython_blas\n"
         "print(preload_cython_blas(), len(sys.meta_path) == n)\n"
     )
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, env=FULL_LOAD
+    )
     assert proc.stdout.split() == ["False", "True"]
 
 
@@ -108,7 +116,11 @@ def test_when_the_shortcut_cannot_apply_nothing_changes(case: str) -> None:
     """No scipy, another layout, or an extension that fails to load: the preload leaves the
     import system as it was, and numba's kernels (BLAS, LAPACK) work as without it."""
     proc = subprocess.run(
-        [sys.executable, "-c", FALLBACK, case], capture_output=True, text=True, check=True
+        [sys.executable, "-c", FALLBACK, case],
+        capture_output=True,
+        text=True,
+        check=True,
+        env=FULL_LOAD,
     )
     out = json.loads(proc.stdout)
     assert out["preloaded"] is False and out["hooked"] is False

@@ -96,6 +96,8 @@ def leave(code: int) -> NoReturn:
     handlers (logging, temporary folders, process pools), then the standard streams are
     flushed; then ``os._exit``. Under a tracer or a profiler (coverage, ``python -m cProfile``),
     or off the main thread, this is a plain ``sys.exit``, so that they write their results.
+    A file object left open is not flushed by ``os._exit``: every writer closes its files
+    before the command returns (they all write inside ``with`` blocks).
     """
     import threading
 

@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 
+from cubelog.jit import njit
 from cubelog.parsers.cdr_columns import ColumnSink, start_sink
 from cubelog.parsers.ros2_pages import TopicRows, release_pages
 

@@ -1,0 +1,191 @@
+"""cubelog.jit's light cache loads: a cached kernel loads without numba importing and registering
+its lowering implementations, gives the same results as numba's own load, and anything numba
+has to compile still compiles (with the refresh)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FULL = {**os.environ, "CUBELOG_NUMBA_FULL_LOAD": "1"}
+LIGHT = {k: v for k, v in os.environ.items() if k != "CUBELOG_NUMBA_FULL_LOAD"}
+
+PROBE = r"""
+import json, sys
+import numpy as np
+import cubelog.jit
+from numba.core.caching import Cache
+from cubelog.model.esc import geometry_terms_all
+from cubelog.model.geometry import geo_array
+from cubelog.model.params import Params
+
+out = {"light": getattr(Cache.load_overload, "_cubelog_light", False)}
+rng = np.random.default_rng(3)
+tg, fo = geometry_terms_all(rng.normal(size=(50, 4)), rng.normal(size=(50, 2)) * 0.1,
+                            geo_array(Params().vehicle))
+out["hits"] = sum(geometry_terms_all.stats.cache_hits.values())
+out["registries_loaded"] = "numba.np.arraymath" in sys.modules
+out["scipy_linalg"] = "scipy.linalg" in sys.modules
+out["tg"] = np.asarray(tg).tolist()
+out["fo"] = np.asarray(fo).tolist()
+
+@cubelog.jit.njit
+def solve_dot(a, b):  # compiled here, after the light load: numba refreshes for the compile
+    return np.linalg.solve(a, b), np.dot(a, b)
+
+a = np.array([[4.0, 1.0, 0.5], [1.0, 3.0, 0.2], [0.5, 0.2, 2.0]])
+x, d = solve_dot(a, np.array([1.0, 2.0, 3.0]))
+out["solve"], out["dot"] = x.tolist(), d.tolist()
+print(json.dumps(out))
+"""
+
+
+def python_json(code: str, *args: str, env: dict[str, str]) -> Any:
+    """What ``python -c code args...`` printed as JSON on its last line (it must succeed)."""
+    proc = subprocess.run(
+        [sys.executable, "-c", code, *args], capture_output=True, text=True, env=env
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _probe(env: dict[str, str]) -> dict:  # type: ignore[type-arg]
+    return python_json(PROBE, env=env)  # type: ignore[no-any-return]
+
+
+def test_a_cached_kernel_loads_light_and_gives_numbas_own_results() -> None:
+    full = _probe(FULL)  # numba's own load (it also builds the cache if it is not there)
+    light = _probe(LIGHT)
+    assert full["light"] is False and light["light"] is True
+    assert light["hits"] >= 1  # it did come from the cache
+    assert full["registries_loaded"] is True  # what numba's own load imports first
+    assert light["registries_loaded"] is False and light["scipy_linalg"] is False
+    for key in ("tg", "fo", "solve", "dot"):
+        assert light[key] == full[key], key
+    a = np.array([[4.0, 1.0, 0.5], [1.0, 3.0, 0.2], [0.5, 0.2, 2.0]])
+    assert np.allclose(light["solve"], np.linalg.solve(a, [1.0, 2.0, 3.0]))
+
+
+KERNEL = """
+import numpy as np
+from cubelog.jit import njit
+
+@njit(cache=True)
+def wsum(x, w):
+    s = 0.0
+    for i in range(x.shape[0]):
+        s += x[i] * w[i % w.shape[0]]
+    return s, np.cumsum(x)[-1]
+"""
+
+RUN_KERNEL = r"""
+import json, sys
+sys.path.insert(0, sys.argv[1])
+import numpy as np
+import kern
+s, c = kern.wsum(np.arange(1000.0), np.array([0.5, -1.0, 2.0]))
+from cubelog.jit import LOADS
+print(json.dumps({"s": s, "c": c, "hits": sum(kern.wsum.stats.cache_hits.values()),
+                  "misses": sum(kern.wsum.stats.cache_misses.values()), **LOADS}))
+"""
+
+
+def test_a_miss_compiles_and_caches_and_the_next_process_loads_it_light(tmp_path: Path) -> None:
+    (tmp_path / "kern.py").write_text(KERNEL)
+
+    first, second = (python_json(RUN_KERNEL, str(tmp_path), env=LIGHT) for _ in range(2))
+    x = np.arange(1000.0)
+    want = float(np.sum(x * np.resize([0.5, -1.0, 2.0], 1000)))
+    assert first["misses"] == 1 and first["hits"] == 0
+    assert first["full"] == 1 and first["light"] == 0  # the miss went numba's own way
+    assert second["hits"] == 1 and second["misses"] == 0
+    assert second["light"] == 1 and second["full"] == 0
+    assert first["s"] == second["s"] and first["c"] == second["c"] == float(x.sum())
+    assert abs(first["s"] - want) < 1e-9 * abs(want)
+
+
+REPLAY = r"""
+import json, sys
+import numpy as np
+import cubelog
+from cubelog.jit import LOADS
+log = cubelog.load(sys.argv[1])
+esc = cubelog.replay(log, "esc")
+from cubelog.compare.options import ReplayOptions
+from cubelog.replay.sweep import sweep_rows
+opts = ReplayOptions()
+params, _ = opts.params_for(log)
+grid = {"g1": [1.0, 1.5], "q1": [10.0, 20.0]}  # the sweep kernel runs in prange
+rows = sweep_rows(grid, params, opts.inputs(log, params), None).rows
+print(json.dumps({"summary": esc.summary, "com": esc.trace.com[-1].tolist(), "sweep": rows,
+                  **LOADS}, default=str))
+"""
+
+
+def test_a_replay_and_a_sweep_say_the_same_with_numbas_own_loads(hover_mcap: Path) -> None:
+    full = python_json(REPLAY, str(hover_mcap), env=FULL)  # first: builds what the cache lacks
+    light = python_json(REPLAY, str(hover_mcap), env=LIGHT)
+    assert light["light"] > 0 and light["full"] == 0  # every kernel came the light way
+    assert full["light"] == 0 and len(full["sweep"]) == 4 and full["summary"]["com"]
+    for key in ("summary", "com", "sweep"):
+        assert light[key] == full[key], key
+
+
+ALL_KERNELS = r"""
+import importlib, json, pkgutil, sys
+import cubelog, cubelog.jit
+from numba.core.registry import CPUDispatcher
+loaded, failed = 0, []
+for info in pkgutil.walk_packages(cubelog.__path__, "cubelog."):
+    if ".cli" in info.name or info.name.endswith("__main__"):
+        continue
+    module = importlib.import_module(info.name)
+    for name, obj in vars(module).items():
+        if not isinstance(obj, CPUDispatcher) or obj.__module__ != module.__name__:
+            continue
+        index = obj._cache._cache_file._load_index() if hasattr(obj._cache, "_cache_file") else {}
+        for key in index:
+            try:
+                obj.compile(key[0])
+                loaded += 1
+            except Exception as exc:
+                failed.append(f"{module.__name__}.{name}{key[0]}: {exc!r}"[:200])
+print(json.dumps({"loaded": loaded, "failed": failed, **cubelog.jit.LOADS}))
+"""
+
+
+def test_every_cached_cubelog_kernel_loads_the_light_way() -> None:
+    """Every signature in the compile cache (precompile's and the suite's) loads through the
+    shortcut in a new process: none falls back to numba's own load, none fails or aborts."""
+    out = python_json(ALL_KERNELS, env=LIGHT)
+    assert out["loaded"] >= 20 and not out["failed"]
+    assert out["light"] == out["loaded"] and out["full"] == 0
+
+
+LEFT_ALONE = r"""
+import json, sys
+import numba
+case = sys.argv[1]
+from numba.core import caching
+if case == "version":
+    numba.__version__ = "0.1.0"
+elif case == "shape":  # a numba whose load_overload does something else
+    def load_overload(self, sig, target_context):
+        return self._load_overload(sig, target_context)
+    caching.Cache.load_overload = load_overload
+before = caching.Cache.load_overload
+import cubelog.jit
+same = caching.Cache.load_overload is before
+print(json.dumps([same, "scipy.linalg.cython_blas" in sys.modules]))
+"""
+
+
+def test_another_numba_is_left_as_it_is_and_gets_the_blas_preload() -> None:
+    for case in ("version", "shape"):
+        assert python_json(LEFT_ALONE, case, env=LIGHT) == [True, True], case
