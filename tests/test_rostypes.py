@@ -113,22 +113,18 @@ def test_incomplete_definitions_go_on_the_stock_types(defs: dict[str, tuple[str,
     assert "geometry_msgs/msg/Point" in store.fielddefs
 
 
-def test_the_files_definition_wins_also_when_another_is_incomplete() -> None:
-    """One precedence whatever else the file holds: a stock type the file defines otherwise
-    decodes with the file's definition also when another embedded type lacks a dependency (the
-    store is then built on the stock types)."""
-    f32 = "float32 x\nfloat32 y\nfloat32 z\n"
+def test_stub_definitions_in_an_incomplete_set_keep_the_stock_types() -> None:
+    """The talker bag's case: each definition stored as its first line only, so the set is
+    incomplete (ParameterEvent without Parameter): the stock types decode, not the stubs."""
     defs = {
-        "geometry_msgs/msg/Vector3": ("ros2msg", f32),
-        "pkg/msg/Bar": ("ros2msg", "geometry_msgs/Quaternion q\n"),  # Quaternion not embedded
+        "rcl_interfaces/msg/Log": ("ros2msg", "uint8 level"),
+        "rcl_interfaces/msg/ParameterEvent": ("ros2msg", "Parameter[] new_parameters"),
+        "std_msgs/msg/String": ("ros2msg", "string data"),
     }
     assert rostypes._embedded_store(defs) is None
-    store, failed = typestore_with_failures(defs)
-    assert not failed and "sensor_msgs/msg/Imu" in store.fielddefs
-    raw = b"\x00\x01\x00\x00" + np.array([1.5, -2.0, 3.25], "<f4").tobytes()
-    msg = store.deserialize_cdr(raw, "geometry_msgs/msg/Vector3")
-    assert (msg.x, msg.y, msg.z) == (1.5, -2.0, 3.25)
-    assert "pkg/msg/Bar" in store.fielddefs
+    store, _ = typestore_with_failures(defs)
+    fields = [name for name, _ in store.fielddefs["rcl_interfaces/msg/Log"][1]]
+    assert fields[:3] == ["stamp", "level", "name"]
 
 
 def test_a_type_the_file_disagrees_on_keeps_the_stock_definition() -> None:

@@ -4,8 +4,8 @@ MCAP schemas, rosbag2 ``message_definitions`` and ROS 1 connection headers carry
 text of each type (``ros2msg``/``ros1msg``: the type, then its dependencies after
 ``====...`` / ``MSG: pkg/Type`` separators; ``ros2idl``: IDL modules). This module parses them into
 a typestore. When the embedded definitions define every type they use, and agree with each
-other, the store holds them alone (the file's own definitions, no stock store to build: 0.05-0.1 s
-less per command); otherwise they go on top of the stock ROS 2 Humble (or ROS 1 Noetic) types.
+other, the store holds them alone (the file's own definitions, and no stock store to import and
+build); otherwise they go on top of the stock ROS 2 Humble (or ROS 1 Noetic) types.
 """
 
 from __future__ import annotations
@@ -99,50 +99,19 @@ def _embedded_store(defs: Mapping[str, tuple[str, str]]) -> Any | None:
     return store
 
 
-def _files_definitions_first(stock: Any, defs: Mapping[str, tuple[str, str]]) -> Any:
-    """The stock store, with the file's own definition of each stock type that the file defines
-    otherwise (the bytes were written with the file's, as :func:`_embedded_store` has it too).
-
-    A type the file's definitions disagree on keeps its stock definition; so does everything
-    when the merged store does not register.
-    """
-    from rosbags.typesys import Stores, get_typestore
-
-    seen: dict[str, list[Any]] = {}
-    for msgtype, (encoding, text) in defs.items():
-        try:
-            types = parse_definition(msgtype, encoding, text)
-        except ValueError:
-            continue
-        for name, value in types.items():
-            seen.setdefault(name, []).append(value)
-    own = {
-        name: values[0]
-        for name, values in seen.items()
-        if name in stock.fielddefs
-        and stock.fielddefs[name] != values[0]
-        and all(v == values[0] for v in values)
-    }
-    if not own:
-        return stock
-    merged = get_typestore(Stores.EMPTY)
-    try:
-        merged.register({**stock.fielddefs, **own})
-    except Exception:  # rosbags raises its own TypesysError and plain errors
-        return stock
-    return merged
-
-
 def typestore_with_failures(
     defs: Mapping[str, tuple[str, str]], *, ros1: bool = False
 ) -> tuple[Any, dict[str, str]]:
     """A typestore with every embedded definition that parses (and the stock types, unless
     the embedded definitions are complete on their own: then the store holds only them).
 
-    Otherwise they go on the stock store: a stock type the file defines otherwise takes the
-    file's definition (as in the complete case; one the file's definitions disagree on, or whose
-    embedded copy does not parse, keeps the stock one). Other definitions that do not parse or
-    do not register are skipped and reported.
+    Otherwise, types already in the stock store are kept as they are (the embedded copy is
+    ignored when it conflicts or does not parse). Other definitions that do not parse or do not
+    register are skipped and reported. The two cases differ on purpose: a set of definitions
+    that defines every type it uses is what ROS tools embed, while an incomplete set is where
+    stub copies are found (the ROS 2 talker bag in the test data stores only the first line of
+    each definition: ``rcl_interfaces/msg/Log`` as ``uint8 level``), and the stock definition
+    decodes those messages where the stub does not.
 
     Args:
         defs: Message type to (encoding, definition text).
@@ -157,9 +126,7 @@ def typestore_with_failures(
         own = _embedded_store(defs)
         if own is not None:
             return own, {}
-    store = _files_definitions_first(
-        get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE), defs
-    )
+    store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
     failed: dict[str, str] = {}
     for msgtype, (encoding, text) in defs.items():
         try:
