@@ -20,18 +20,22 @@ import json, sys
 from cubelog.memtune import tune_memory
 from numpy._core import multiarray
 before = multiarray._get_madvise_hugepage()
-done = tune_memory(defrag=sys.argv[1])
+done = tune_memory(defrag=sys.argv[1], free=None if sys.argv[2] == "none" else int(sys.argv[2]))
 print(json.dumps({"before": before, "after": multiarray._get_madvise_hugepage(),
                   "advice_off": done.hugepage_advice_off}))
 """
 
 
-def _probe(defrag: str, env_hugepage: str | None = None) -> dict[str, bool]:
+def _probe(defrag: str, env_hugepage: str | None = None, free: str = "0") -> dict[str, bool]:
     env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
     if env_hugepage is not None:
         env["NUMPY_MADVISE_HUGEPAGE"] = env_hugepage
     out = subprocess.run(
-        [sys.executable, "-c", PROBE, defrag], capture_output=True, text=True, env=env, check=True
+        [sys.executable, "-c", PROBE, defrag, free],
+        capture_output=True,
+        text=True,
+        env=env,
+        check=True,
     )
     return dict(json.loads(out.stdout.strip().splitlines()[-1]))
 
@@ -70,7 +74,11 @@ def test_the_users_own_numpy_setting_wins() -> None:
 COMMAND = """
 import atexit, sys
 from numpy._core import multiarray
-atexit.register(lambda: print("advice", multiarray._get_madvise_hugepage()))
+from cubelog.parsers.pagealloc import advice_stalls, defrag_mode, free_hugepage_bytes
+def say():  # the advice after the command, and whether the rule drops it at this moment
+    print("advice", multiarray._get_madvise_hugepage())
+    print("stalls", advice_stalls(defrag_mode(), free_hugepage_bytes()))
+atexit.register(say)
 sys.argv = ["cubelog", "--version"]
 from cubelog.cli.app import main
 main()
@@ -79,11 +87,43 @@ main()
 
 def test_every_command_starts_with_the_tuning() -> None:
     """The ``cubelog`` entry point tunes its process before any command runs."""
-    from cubelog.memtune import STALLING_DEFRAG
-
     env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
     out = subprocess.run(
         [sys.executable, "-c", COMMAND], capture_output=True, text=True, env=env, check=True
     )
-    stalls = defrag_mode() in STALLING_DEFRAG
-    assert out.stdout.strip().splitlines()[-1] == f"advice {not stalls}"
+    lines = out.stdout.strip().splitlines()[-2:]
+    stalls = lines[1] == "stalls True"
+    assert lines[0] == f"advice {not stalls}"
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="huge-page advice is Linux's")
+def test_the_advice_is_kept_while_huge_page_blocks_are_free() -> None:
+    plenty = _probe("madvise", free=str(16 << 30))
+    assert plenty["after"] is True and plenty["advice_off"] is False
+    for free in ("0", str(1 << 30), "none"):  # few free, or not known
+        got = _probe("madvise", free=free)
+        assert got["after"] is False and got["advice_off"] is True, free
+
+
+def test_free_hugepage_bytes_sums_the_blocks_of_a_huge_page_and_more(tmp_path: Path) -> None:
+    from cubelog.parsers.pagealloc import free_hugepage_bytes
+
+    info = tmp_path / "buddyinfo"
+    info.write_text(
+        "Node 0, zone      DMA      0      0      0      0      0      0      0      0      1"
+        "      1      3\n"
+        "Node 0, zone   Normal   6355  14822  16088  10085   5338   2452   1101    422      3"
+        "      2   1415\n"
+    )
+    size = tmp_path / "hpage_pmd_size"
+    size.write_text("2097152\n")
+    page = os.sysconf("SC_PAGE_SIZE")
+    order = (2097152 // page).bit_length() - 1
+    rows = [[0] * 8 + [1, 1, 3], [6355, 14822, 16088, 10085, 5338, 2452, 1101, 422, 3, 2, 1415]]
+    want = sum(c * (page << o) for r in rows for o, c in enumerate(r) if o >= order)
+    assert free_hugepage_bytes(info, size) == want
+    if page == 4096:
+        assert want == (1 + 2) * (2 << 20) + (3 + 1415) * (4 << 20)  # orders 9 and 10
+    info.write_text("garbage\n")
+    assert free_hugepage_bytes(info, size) is None
+    assert free_hugepage_bytes(tmp_path / "missing", size) is None

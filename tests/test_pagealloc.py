@@ -21,6 +21,8 @@ from pathlib import Path
 from numpy._core import multiarray
 from cubelog.parsers import pagealloc, ros2
 pagealloc._mode[:] = [sys.argv[1]]  # the kernel's THP defrag mode, as if read from sysfs
+free = None if sys.argv[4] == "none" else int(sys.argv[4])  # free bytes in huge-page blocks
+pagealloc.free_hugepage_bytes = lambda *a, **k: free
 multiarray._set_madvise_hugepage(sys.argv[2] == "on")
 seen = []
 orig = ros2.Reader._read
@@ -45,12 +47,14 @@ def _bag() -> Path:
     return bags[0]
 
 
-def _probe(mode: str, start: str, env_hugepage: str | None = None) -> dict[str, object]:
+def _probe(
+    mode: str, start: str, env_hugepage: str | None = None, free: str = "0"
+) -> dict[str, object]:
     env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
     if env_hugepage is not None:
         env["NUMPY_MADVISE_HUGEPAGE"] = env_hugepage
     out = subprocess.run(
-        [sys.executable, "-c", PROBE, mode, start, str(_bag())],
+        [sys.executable, "-c", PROBE, mode, start, str(_bag()), free],
         capture_output=True,
         text=True,
         env=env,
@@ -65,6 +69,14 @@ def test_read_drops_the_advice_and_restores_it() -> None:
     assert got["during"] == [False, False]
     assert got["after"] is True
     assert isinstance(got["messages"], int) and got["messages"] > 0
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="huge-page advice is Linux's")
+def test_read_keeps_the_advice_while_huge_blocks_are_free_and_drops_it_when_unknown() -> None:
+    plenty = _probe("madvise", "on", free=str(16 << 30))
+    assert plenty["during"] == [True, True] and plenty["after"] is True
+    unknown = _probe("madvise", "on", free="none")
+    assert unknown["during"] == [False, False] and unknown["after"] is True
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="huge-page advice is Linux's")

@@ -9,6 +9,11 @@ columns, whose first touch then took 1-4 s instead of 0.1-0.2 s. :func:`no_hugep
 turns the advice off while a reader allocates its columns and restores it after (every reader's
 ``read`` runs inside it: :func:`without_hugepage_advice`), so the library changes nothing
 process-wide (:mod:`cubelog.memtune` is the process-wide setting of a command).
+While the kernel has plenty of free memory in huge-page blocks (:data:`FREE_HUGE_MIN`), the
+advice is kept: a fault then takes a free block without compacting, and a huge page is cheaper
+to fault in than 512 small ones (``benchmarks/bench_report.py`` with and without
+``NUMPY_MADVISE_HUGEPAGE=1`` compares the two on an idle machine).
+
 Only how pages are found changes, never a value.
 """
 
@@ -23,9 +28,14 @@ from pathlib import Path
 from typing import ParamSpec, TypeVar
 
 __all__ = [
+    "BUDDYINFO",
+    "FREE_HUGE_MIN",
+    "HPAGE_PMD_SIZE",
     "STALLING_DEFRAG",
     "THP_DEFRAG",
+    "advice_stalls",
     "defrag_mode",
+    "free_hugepage_bytes",
     "hugepage_setter",
     "no_hugepage_advice",
     "without_hugepage_advice",
@@ -63,6 +73,70 @@ def defrag_mode(path: Path = THP_DEFRAG) -> str | None:
     return text[start + 1 : end]
 
 
+BUDDYINFO = Path("/proc/buddyinfo")
+"""Where Linux lists its free memory blocks, by zone and size (order)."""
+
+HPAGE_PMD_SIZE = Path("/sys/kernel/mm/transparent_hugepage/hpage_pmd_size")
+"""The size of a transparent huge page."""
+
+FREE_HUGE_MIN = 4 << 30
+"""Free memory in huge-page blocks (bytes) from which numpy's advice is kept: a fault then
+takes a free block, with no compaction to stall on. A report of a one-hour log peaks near 4 GB
+(``benchmarks/bench_report.py``'s ``peak_rss_gb``)."""
+
+
+def free_hugepage_bytes(path: Path = BUDDYINFO, hpage: Path = HPAGE_PMD_SIZE) -> int | None:
+    """Free memory in blocks of at least a huge page, the blocks a huge-page fault takes
+    without compacting (summed over ``/proc/buddyinfo``'s zones), or None where it is not
+    known (not Linux, an unreadable or unexpected file).
+
+    Args:
+        path: The buddyinfo file (a parameter for tests).
+        hpage: The file with the huge page's size (2 MB when it cannot be read).
+
+    Returns:
+        Bytes, or None.
+    """
+    page = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
+    try:
+        size = int(hpage.read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        size = 2 << 20
+    order = max(0, (size // page).bit_length() - 1)
+    try:
+        lines = path.read_text().splitlines()
+    except OSError:
+        return None
+    total = 0
+    for line in lines:
+        fields = line.split()
+        if len(fields) < 5 or fields[2] != "zone":
+            return None
+        try:
+            counts = [int(c) for c in fields[4:]]
+        except ValueError:
+            return None
+        total += sum(c * (page << o) for o, c in enumerate(counts) if o >= order)
+    return total if lines else None
+
+
+def advice_stalls(defrag: str | None, free: int | None) -> bool:
+    """Whether numpy's huge-page advice would make faults compact memory: the kernel's
+    ``defrag`` mode compacts on such a fault, the user has not chosen
+    (``NUMPY_MADVISE_HUGEPAGE``), and fewer than :data:`FREE_HUGE_MIN` bytes are free in
+    huge-page blocks (unknown counts as few).
+
+    Args:
+        defrag: The kernel's THP ``defrag`` mode (:func:`defrag_mode`).
+        free: Free bytes in huge-page blocks (:func:`free_hugepage_bytes`).
+    """
+    return (
+        defrag in STALLING_DEFRAG
+        and "NUMPY_MADVISE_HUGEPAGE" not in os.environ
+        and (free is None or free < FREE_HUGE_MIN)
+    )
+
+
 def hugepage_setter() -> Callable[[bool], bool] | None:
     """numpy's switch of the huge-page advice, if this numpy has one.
 
@@ -81,7 +155,7 @@ def hugepage_setter() -> Callable[[bool], bool] | None:
 def _stalls() -> bool:
     if not _mode:
         _mode.append(defrag_mode())
-    return _mode[0] in STALLING_DEFRAG and "NUMPY_MADVISE_HUGEPAGE" not in os.environ
+    return advice_stalls(_mode[0], free_hugepage_bytes() if _mode[0] in STALLING_DEFRAG else None)
 
 
 @contextmanager
