@@ -35,13 +35,14 @@ out["scipy_linalg"] = "scipy.linalg" in sys.modules
 out["tg"] = np.asarray(tg).tolist()
 out["fo"] = np.asarray(fo).tolist()
 
-@cubelog.jit.njit
-def solve_dot(a, b):  # compiled here, after the light load: numba refreshes for the compile
-    return np.linalg.solve(a, b), np.dot(a, b)
+if sys.argv[1] == "compile":
+    @cubelog.jit.njit
+    def solve_dot(a, b):  # compiled here, after the light load: numba refreshes for the compile
+        return np.linalg.solve(a, b), np.dot(a, b)
 
-a = np.array([[4.0, 1.0, 0.5], [1.0, 3.0, 0.2], [0.5, 0.2, 2.0]])
-x, d = solve_dot(a, np.array([1.0, 2.0, 3.0]))
-out["solve"], out["dot"] = x.tolist(), d.tolist()
+    a = np.array([[4.0, 1.0, 0.5], [1.0, 3.0, 0.2], [0.5, 0.2, 2.0]])
+    x, d = solve_dot(a, np.array([1.0, 2.0, 3.0]))
+    out["solve"], out["dot"] = x.tolist(), d.tolist()
 print(json.dumps(out))
 """
 
@@ -55,21 +56,22 @@ def python_json(code: str, *args: str, env: dict[str, str]) -> Any:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def _probe(env: dict[str, str]) -> dict:  # type: ignore[type-arg]
-    return python_json(PROBE, env=env)  # type: ignore[no-any-return]
+def _probe(env: dict[str, str], compile: bool = False) -> dict:  # type: ignore[type-arg]
+    return python_json(PROBE, "compile" if compile else "load", env=env)  # type: ignore[no-any-return]
 
 
 def test_a_cached_kernel_loads_light_and_gives_numbas_own_results() -> None:
     full = _probe(FULL)  # numba's own load (it also builds the cache if it is not there)
-    light = _probe(LIGHT)
+    light = _probe(LIGHT, compile=True)  # and a compile after the light load
     assert full["light"] is False and light["light"] is True
     assert light["hits"] >= 1  # it did come from the cache
     assert full["registries_loaded"] is True  # what numba's own load imports first
     assert light["registries_loaded"] is False and light["scipy_linalg"] is False
-    for key in ("tg", "fo", "solve", "dot"):
+    for key in ("tg", "fo"):
         assert light[key] == full[key], key
     a = np.array([[4.0, 1.0, 0.5], [1.0, 3.0, 0.2], [0.5, 0.2, 2.0]])
-    assert np.allclose(light["solve"], np.linalg.solve(a, [1.0, 2.0, 3.0]))
+    assert np.allclose(light["solve"], np.linalg.solve(a, [1.0, 2.0, 3.0]), rtol=1e-13)
+    assert np.allclose(light["dot"], a @ [1.0, 2.0, 3.0], rtol=1e-13)
 
 
 KERNEL = """

@@ -74,11 +74,10 @@ def test_the_users_own_numpy_setting_wins() -> None:
 COMMAND = """
 import atexit, sys
 from numpy._core import multiarray
-from cubelog.parsers.pagealloc import advice_stalls, defrag_mode, free_hugepage_bytes
-def say():  # the advice after the command, and whether the rule drops it at this moment
-    print("advice", multiarray._get_madvise_hugepage())
-    print("stalls", advice_stalls(defrag_mode(), free_hugepage_bytes()))
-atexit.register(say)
+import cubelog.memtune as memtune
+memtune.defrag_mode = lambda *a: "madvise"  # a kernel whose huge-page faults compact...
+memtune.free_hugepage_bytes = lambda *a: 0  # ...and no free huge-page block
+atexit.register(lambda: print("advice", multiarray._get_madvise_hugepage()))
 sys.argv = ["cubelog", "--version"]
 from cubelog.cli.app import main
 main()
@@ -86,14 +85,13 @@ main()
 
 
 def test_every_command_starts_with_the_tuning() -> None:
-    """The ``cubelog`` entry point tunes its process before any command runs."""
+    """The ``cubelog`` entry point tunes its process before any command runs (here where the
+    tuning drops numpy's advice, which is on by default)."""
     env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
     out = subprocess.run(
         [sys.executable, "-c", COMMAND], capture_output=True, text=True, env=env, check=True
     )
-    lines = out.stdout.strip().splitlines()[-2:]
-    stalls = lines[1] == "stalls True"
-    assert lines[0] == f"advice {not stalls}"
+    assert out.stdout.strip().splitlines()[-1] == "advice False"
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="huge-page advice is Linux's")
@@ -108,22 +106,24 @@ def test_the_advice_is_kept_while_huge_page_blocks_are_free() -> None:
 def test_free_hugepage_bytes_sums_the_blocks_of_a_huge_page_and_more(tmp_path: Path) -> None:
     from cubelog.parsers.pagealloc import free_hugepage_bytes
 
-    info = tmp_path / "buddyinfo"
-    info.write_text(
+    node0 = (
         "Node 0, zone      DMA      0      0      0      0      0      0      0      0      1"
         "      1      3\n"
         "Node 0, zone   Normal   6355  14822  16088  10085   5338   2452   1101    422      3"
         "      2   1415\n"
     )
-    size = tmp_path / "hpage_pmd_size"
+    node1 = "Node 1, zone   Normal" + "      0" * 9 + "      1      1\n"
+    info, size = tmp_path / "buddyinfo", tmp_path / "hpage_pmd_size"
     size.write_text("2097152\n")
-    page = os.sysconf("SC_PAGE_SIZE")
-    order = (2097152 // page).bit_length() - 1
-    rows = [[0] * 8 + [1, 1, 3], [6355, 14822, 16088, 10085, 5338, 2452, 1101, 422, 3, 2, 1415]]
-    want = sum(c * (page << o) for r in rows for o, c in enumerate(r) if o >= order)
-    assert free_hugepage_bytes(info, size) == want
-    if page == 4096:
-        assert want == (1 + 2) * (2 << 20) + (3 + 1415) * (4 << 20)  # orders 9 and 10
+    info.write_text(node0)
+    got0 = free_hugepage_bytes(info, size)
+    info.write_text(node0 + node1)
+    got01 = free_hugepage_bytes(info, size)
+    if os.sysconf("SC_PAGE_SIZE") == 4096:  # 2 MB and 4 MB blocks: orders 9 and 10
+        assert got0 == (1 + 2) * (2 << 20) + (3 + 1415) * (4 << 20)
+        assert got01 == (2 << 20) + (4 << 20)  # a fault is served from its own node: the least
+    else:
+        assert got0 is not None and got01 is not None and got01 <= got0
     info.write_text("garbage\n")
     assert free_hugepage_bytes(info, size) is None
     assert free_hugepage_bytes(tmp_path / "missing", size) is None

@@ -11,8 +11,9 @@ turns the advice off while a reader allocates its columns and restores it after 
 process-wide (:mod:`cubelog.memtune` is the process-wide setting of a command).
 While the kernel has plenty of free memory in huge-page blocks (:data:`FREE_HUGE_MIN`), the
 advice is kept: a fault then takes a free block without compacting, and a huge page is cheaper
-to fault in than 512 small ones (``benchmarks/bench_report.py`` with and without
-``NUMPY_MADVISE_HUGEPAGE=1`` compares the two on an idle machine).
+to fault in than 512 small ones (``benchmarks/bench_report.py`` run as it is and with
+``NUMPY_MADVISE_HUGEPAGE=0``, the advice off everywhere, compares the two while memory is
+free).
 
 Only how pages are found changes, never a value.
 """
@@ -82,13 +83,16 @@ HPAGE_PMD_SIZE = Path("/sys/kernel/mm/transparent_hugepage/hpage_pmd_size")
 FREE_HUGE_MIN = 4 << 30
 """Free memory in huge-page blocks (bytes) from which numpy's advice is kept: a fault then
 takes a free block, with no compaction to stall on. A report of a one-hour log peaks near 4 GB
-(``benchmarks/bench_report.py``'s ``peak_rss_gb``)."""
+(``benchmarks/bench_report.py``'s ``peak_rss_gb``); the decision is made when a command starts
+(and when a read starts), so a job that needs more than what was free can still compact."""
 
 
 def free_hugepage_bytes(path: Path = BUDDYINFO, hpage: Path = HPAGE_PMD_SIZE) -> int | None:
     """Free memory in blocks of at least a huge page, the blocks a huge-page fault takes
-    without compacting (summed over ``/proc/buddyinfo``'s zones), or None where it is not
-    known (not Linux, an unreadable or unexpected file).
+    without compacting (summed over a NUMA node's zones in ``/proc/buddyinfo``; the least of
+    the nodes), or None where it is not known (not Linux, an unreadable or unexpected file).
+    In a virtual machine this is the guest's view: whether the host has backed those blocks
+    yet is not known to it.
 
     Args:
         path: The buddyinfo file (a parameter for tests).
@@ -107,7 +111,7 @@ def free_hugepage_bytes(path: Path = BUDDYINFO, hpage: Path = HPAGE_PMD_SIZE) ->
         lines = path.read_text().splitlines()
     except OSError:
         return None
-    total = 0
+    nodes: dict[str, int] = {}
     for line in lines:
         fields = line.split()
         if len(fields) < 5 or fields[2] != "zone":
@@ -116,8 +120,12 @@ def free_hugepage_bytes(path: Path = BUDDYINFO, hpage: Path = HPAGE_PMD_SIZE) ->
             counts = [int(c) for c in fields[4:]]
         except ValueError:
             return None
-        total += sum(c * (page << o) for o, c in enumerate(counts) if o >= order)
-    return total if lines else None
+        node = fields[1].rstrip(",")
+        nodes[node] = nodes.get(node, 0) + sum(
+            c * (page << o) for o, c in enumerate(counts) if o >= order
+        )
+    # a huge-page fault is served from its own NUMA node: the least any node has
+    return min(nodes.values()) if nodes else None
 
 
 def advice_stalls(defrag: str | None, free: int | None) -> bool:
