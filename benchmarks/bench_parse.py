@@ -83,8 +83,7 @@ def rss_probe(target: Path, warm: Path | None) -> dict[str, float] | None:
 
 def tiny_log(fmt: str, folder: Path) -> Path:
     """A 200-message log of the format (written here, not in the measured process)."""
-    sys.path.insert(0, str(HERE))
-    from _mavlink_bench import synthetic_topics
+    from _mavlink_bench import synthetic_topics  # beside this script, on its sys.path
 
     from cubelog.parsers import format_module
     from cubelog.parsers.base import LogMeta

@@ -52,7 +52,10 @@ class MemoryTuning:
     hugepage_advice_off: bool
 
 
-def tune_memory(defrag: str | None = None, free: int | None = -1) -> MemoryTuning:
+_READ = -1  # tune_memory's ``free``: read it from the kernel
+
+
+def tune_memory(defrag: str | None = None, free: int | None = _READ) -> MemoryTuning:
     """Make fresh pages cheap for this process (see the module's docstring).
 
     Args:
@@ -64,7 +67,7 @@ def tune_memory(defrag: str | None = None, free: int | None = -1) -> MemoryTunin
         What was changed.
     """
     mode = defrag_mode() if defrag is None else defrag
-    if free == -1:
+    if free == _READ:
         free = free_hugepage_bytes() if mode in STALLING_DEFRAG else None
     advice_off = False
     if advice_stalls(mode, free):

@@ -1,7 +1,12 @@
-"""Shared by the format tests: mutated inputs for fuzzing, and random cubelog-schema topics."""
+"""Shared by the tests: mutated inputs for fuzzing, random cubelog-schema topics, and probes
+run in an interpreter of their own (for process-wide settings)."""
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -136,3 +141,21 @@ ROUNDTRIP_SIGNALS = (
     "com_true",
 )
 """The canonical signals a cubelog log carries, compared after a conversion or a round trip."""
+
+
+def python_json(code: str, *args: str, env: dict[str, str]) -> Any:
+    """What ``python -c code args...`` printed as JSON on its last line (it must succeed)."""
+    proc = subprocess.run(
+        [sys.executable, "-c", code, *args], capture_output=True, text=True, env=env
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def hugepage_env(choice: str | None) -> dict[str, str]:
+    """This environment with the user's ``NUMPY_MADVISE_HUGEPAGE`` set to ``choice`` (None:
+    not set)."""
+    env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
+    if choice is not None:
+        env["NUMPY_MADVISE_HUGEPAGE"] = choice
+    return env

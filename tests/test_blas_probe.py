@@ -14,7 +14,7 @@ import sys
 
 import numpy as np
 import pytest
-from test_jit_light import python_json
+from helpers import python_json
 
 PROBE = r"""
 import json, sys

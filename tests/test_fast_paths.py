@@ -121,6 +121,16 @@ IMU_DEF = (
 )
 
 
+def _vec_msg(i: int, t: int, topic: str, switch_at: int | None) -> dict[str, object]:
+    """Message ``i`` of ``/fixed`` or ``/changes`` (another frame id from ``switch_at`` on)."""
+    frame = "base" if topic == "/fixed" or switch_at is None or i < switch_at else "b2"
+    return {
+        "header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": frame},
+        "v": [float(i), -float(i), 0.5 * i],
+        "n": i,
+    }
+
+
 def _library_mcap(path: Path, n: int, switch_at: int | None) -> None:
     """An MCAP written by mcap_ros2's writer: ``/fixed`` keeps one shape, ``/changes`` gets
     another frame id (another constant string) from message ``switch_at`` on."""
@@ -132,15 +142,7 @@ def _library_mcap(path: Path, n: int, switch_at: int | None) -> None:
         for i in range(n):
             t = 1_700_000_000_000_000_000 + i * 1_000_000
             for topic in ("/fixed", "/changes"):
-                frame = "base" if topic == "/fixed" or switch_at is None or i < switch_at else "b2"
-                msg = {
-                    "header": {
-                        "stamp": {"sec": t // 10**9, "nanosec": t % 10**9},
-                        "frame_id": frame,
-                    },
-                    "v": [float(i), -float(i), 0.5 * i],
-                    "n": i,
-                }
+                msg = _vec_msg(i, t, topic, switch_at)
                 w.write_message(topic, schema, msg, log_time=t, publish_time=t, sequence=i)
         w.finish()
 
@@ -408,9 +410,7 @@ def test_sink_checks_exactly_the_constant_bytes() -> None:
 # ------------------------------------------------- MCAP: a chunk's channels in two halves
 
 
-def _big_library_mcap(
-    path: Path, n: int, switch_at: int | None, compression: str = "zstd"
-) -> None:
+def _big_library_mcap(path: Path, n: int, switch_at: int | None, compression: str = "zstd") -> None:
     """An MCAP by mcap_ros2's writer with chunks of thousands of messages (so that their
     decoding is split in two threads): ``/fixed`` and ``/changes`` as in
     :func:`_library_mcap`, plus ``/ints`` (another layout)."""
@@ -425,15 +425,7 @@ def _big_library_mcap(
         for i in range(n):
             t = 1_700_000_000_000_000_000 + i * 1_000_000
             for topic in ("/fixed", "/changes"):
-                frame = "base" if topic == "/fixed" or switch_at is None or i < switch_at else "b2"
-                msg = {
-                    "header": {
-                        "stamp": {"sec": t // 10**9, "nanosec": t % 10**9},
-                        "frame_id": frame,
-                    },
-                    "v": [float(i), -float(i), 0.5 * i],
-                    "n": i,
-                }
+                msg = _vec_msg(i, t, topic, switch_at)
                 w.write_message(topic, schema, msg, log_time=t, publish_time=t, sequence=i)
             w.write_message(
                 "/ints", ints, {"a": -i, "b": i % 256, "c": i / 4}, log_time=t, publish_time=t
@@ -536,6 +528,8 @@ def test_damaged_chunk_half_two_threads_equal_one_pass(
     _assert_same(threaded, single)
     assert threaded.damage.warnings  # the damage is told
     assert len(threaded.topics["/ints"]) >= n // 2  # what the other chunks hold is kept
+
+
 def _mixed_bag(path: Path, n: int) -> None:
     """A rosbag2 bag (rosbags' writer) of three interleaved topics: ``/imu`` (fixed layout, its
     receive times out of row order in places), ``/imu_b`` (fixed size, its frame id changes to

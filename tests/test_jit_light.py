@@ -4,14 +4,11 @@ has to compile still compiles (with the refresh)."""
 
 from __future__ import annotations
 
-import json
 import os
-import subprocess
-import sys
 from pathlib import Path
-from typing import Any
 
 import numpy as np
+from helpers import python_json
 
 FULL = {**os.environ, "CUBELOG_NUMBA_FULL_LOAD": "1"}
 LIGHT = {k: v for k, v in os.environ.items() if k != "CUBELOG_NUMBA_FULL_LOAD"}
@@ -45,15 +42,6 @@ if sys.argv[1] == "compile":
     out["solve"], out["dot"] = x.tolist(), d.tolist()
 print(json.dumps(out))
 """
-
-
-def python_json(code: str, *args: str, env: dict[str, str]) -> Any:
-    """What ``python -c code args...`` printed as JSON on its last line (it must succeed)."""
-    proc = subprocess.run(
-        [sys.executable, "-c", code, *args], capture_output=True, text=True, env=env
-    )
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
 def _probe(env: dict[str, str], compile: bool = False) -> dict:  # type: ignore[type-arg]

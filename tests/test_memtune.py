@@ -5,13 +5,13 @@ own interpreter: the settings are process-wide)."""
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from helpers import hugepage_env, python_json
 
 from cubelog.memtune import defrag_mode
 
@@ -27,17 +27,7 @@ print(json.dumps({"before": before, "after": multiarray._get_madvise_hugepage(),
 
 
 def _probe(defrag: str, env_hugepage: str | None = None, free: str = "0") -> dict[str, bool]:
-    env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
-    if env_hugepage is not None:
-        env["NUMPY_MADVISE_HUGEPAGE"] = env_hugepage
-    out = subprocess.run(
-        [sys.executable, "-c", PROBE, defrag, free],
-        capture_output=True,
-        text=True,
-        env=env,
-        check=True,
-    )
-    return dict(json.loads(out.stdout.strip().splitlines()[-1]))
+    return dict(python_json(PROBE, defrag, free, env=hugepage_env(env_hugepage)))
 
 
 def test_defrag_mode_reads_the_bracketed_word(tmp_path: Path) -> None:
@@ -87,9 +77,12 @@ main()
 def test_every_command_starts_with_the_tuning() -> None:
     """The ``cubelog`` entry point tunes its process before any command runs (here where the
     tuning drops numpy's advice, which is on by default)."""
-    env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
     out = subprocess.run(
-        [sys.executable, "-c", COMMAND], capture_output=True, text=True, env=env, check=True
+        [sys.executable, "-c", COMMAND],
+        capture_output=True,
+        text=True,
+        env=hugepage_env(None),
+        check=True,
     )
     assert out.stdout.strip().splitlines()[-1] == "advice False"
 

@@ -5,13 +5,11 @@ interpreter (the setting is process-wide)."""
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from helpers import hugepage_env, python_json
 
 ROS2_BAG = Path(__file__).resolve().parents[1] / "../shared/data/real/ros2"
 
@@ -50,17 +48,7 @@ def _bag() -> Path:
 def _probe(
     mode: str, start: str, env_hugepage: str | None = None, free: str = "0"
 ) -> dict[str, object]:
-    env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
-    if env_hugepage is not None:
-        env["NUMPY_MADVISE_HUGEPAGE"] = env_hugepage
-    out = subprocess.run(
-        [sys.executable, "-c", PROBE, mode, start, str(_bag()), free],
-        capture_output=True,
-        text=True,
-        env=env,
-        check=True,
-    )
-    return dict(json.loads(out.stdout.strip().splitlines()[-1]))
+    return dict(python_json(PROBE, mode, start, str(_bag()), free, env=hugepage_env(env_hugepage)))
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="huge-page advice is Linux's")
