@@ -16,14 +16,19 @@ reader, before decoding: issue 13's measure), ``rss_ratio_<format>`` (the same p
 ``peak_rss_over_arrays_after_kernels`` and ``rss_ratio_after_kernels_<format>`` (the same in a
 third process that reads a 200-message log of that format before its base: the first numba
 kernel in a process costs some 35 MB whatever the file, LLVM's JIT and numba's runtime, which
-that base leaves out), and ``base_rss_mb`` (the largest import base).
+that base leaves out), ``rss_ratio_full_load_<format>`` (the cold measure again with
+``CUBELOG_NUMBA_FULL_LOAD=1``: numba's own cache loading, which refreshes its registries and
+compiles its runtime in every process, the baseline of :mod:`cubelog.jit`'s loads), and
+``base_rss_mb`` (the largest import base).
 
-Usage: ``python benchmarks/bench_parse.py [N]``
+Usage: ``python benchmarks/bench_parse.py [N] [FORMAT ...]`` (FORMAT from mcap, ros2, ros1,
+dataflash, tlog; all by default)
 """
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -68,13 +73,17 @@ print(json.dumps({"peak_rss": peak, "base_rss": base, "array_bytes": nbytes}))
 """
 
 
-def rss_probe(target: Path, warm: Path | None) -> dict[str, float] | None:
+def rss_probe(target: Path, warm: Path | None, full_load: bool = False) -> dict[str, float] | None:
     """Peak RSS of a new process reading ``target``, over its base: right after the imports, or
-    (``warm`` given) after reading that tiny log of the same format too."""
+    (``warm`` given) after reading that tiny log of the same format too; ``full_load``: with
+    numba's own cache loading (``CUBELOG_NUMBA_FULL_LOAD=1``)."""
     args = [str(target)] + ([str(warm)] if warm is not None else [])
-    probe = subprocess.run([sys.executable, "-c", RSS_PROBE, *args], capture_output=True, text=True)
+    env = {**os.environ, "CUBELOG_NUMBA_FULL_LOAD": "1" if full_load else "0"}
+    probe = subprocess.run(
+        [sys.executable, "-c", RSS_PROBE, *args], capture_output=True, text=True, env=env
+    )
     if probe.returncode != 0:
-        mode = "warm" if warm is not None else "cold"
+        mode = ("warm" if warm is not None else "cold") + (" full-load" if full_load else "")
         print(f"{target.name}: {mode} RSS probe failed:\n{probe.stderr[-2000:]}", file=sys.stderr)
         return None
     out: dict[str, float] = json.loads(probe.stdout.strip().splitlines()[-1])
@@ -116,6 +125,9 @@ def bench_format(fmt: str, n: int, tmp: Path) -> dict[str, object] | None:
         warm_dir = tmp / f"{fmt}-warm"
         warm_dir.mkdir()
         cold, warm = rss_probe(target, None), rss_probe(target, tiny_log(fmt, warm_dir))
+        full = rss_probe(target, None, full_load=True)
+        if full is not None:
+            res.update(full_peak_rss=full["peak_rss"], full_import_rss=full["base_rss"])
         if cold is not None:
             res.update(
                 peak_rss=cold["peak_rss"],
@@ -129,19 +141,21 @@ def bench_format(fmt: str, n: int, tmp: Path) -> dict[str, object] | None:
 
 def main() -> None:
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 1_000_000
+    chosen = [f for f in FORMATS if f in sys.argv[2:]] or list(FORMATS)
     results: dict[str, dict[str, object]] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for fmt in FORMATS:
+        for fmt in chosen:
             r = bench_format(fmt, n, Path(tmp))
             if r is not None:
                 results[fmt] = r
     print(
         f"{'format':<10}{'messages':>10}{'cubelog msg/s':>15}{'library msg/s':>15}"
         f"{'speedup':>9}{'arrays MB':>11}{'import MB':>11}{'kernels MB':>12}"
-        f"{'peak RSS MB':>13}{'ratio':>7}{'after kernels':>15}"
+        f"{'peak RSS MB':>13}{'ratio':>7}{'after kernels':>15}{'numba loads':>13}"
     )
     ratios: dict[str, float] = {}
     colds: dict[str, float] = {}
+    fulls: dict[str, float] = {}
     imports = []
     for fmt, r in results.items():
         arrays = float(r.get("array_bytes", 0) or 0)
@@ -152,19 +166,24 @@ def main() -> None:
         imports.append(imported / 1e6)
         cold = max(0.0, peak - imported) / arrays if arrays and peak else float("nan")
         ratio = max(0.0, warm_peak - warm_base) / arrays if arrays and warm_peak else float("nan")
+        full_peak = float(r.get("full_peak_rss", 0) or 0)
+        full_base = float(r.get("full_import_rss", 0) or 0)
+        full = max(0.0, full_peak - full_base) / arrays if arrays and full_peak else float("nan")
         ratios[fmt] = ratio
         colds[fmt] = cold
+        fulls[fmt] = full
         print(
             f"{fmt:<10}{r['messages']:>10}{float(r['cubelog_msgs_per_s']):>15,.0f}"
             f"{float(r['library_msgs_per_s']):>15,.0f}{float(r['speedup']):>9.1f}"
             f"{arrays / 1e6:>11.1f}{imported / 1e6:>11.1f}{warm_base / 1e6:>12.1f}"
-            f"{peak / 1e6:>13.1f}{cold:>7.2f}{ratio:>15.2f}"
+            f"{peak / 1e6:>13.1f}{cold:>7.2f}{ratio:>15.2f}{full:>13.2f}"
         )
     print(
         "ratio = (peak RSS - import base) / decoded array bytes, in a new process that imports "
         "the reader, measures its RSS and reads the file (issue 13's measure); after kernels = "
         "the same in another process that reads a 200-message log of the format before its "
-        "base (its compiled kernels loaded)"
+        "base (its compiled kernels loaded); numba loads = the ratio with numba's own cache "
+        "loading (CUBELOG_NUMBA_FULL_LOAD=1: registries refreshed, runtime compiled)"
     )
     out: dict[str, object] = {
         f"msgs_per_s_{f}": int(float(results[f]["cubelog_msgs_per_s"]))
@@ -177,6 +196,7 @@ def main() -> None:
     out.update({f"rss_ratio_{f}": round(v, 3) for f, v in colds.items()})
     out["peak_rss_over_arrays"] = round(max(colds.values()), 3) if colds else None
     out.update({f"rss_ratio_after_kernels_{f}": round(v, 3) for f, v in ratios.items()})
+    out.update({f"rss_ratio_full_load_{f}": round(v, 3) for f, v in fulls.items()})
     out["peak_rss_over_arrays_after_kernels"] = round(max(ratios.values()), 3) if ratios else None
     out["base_rss_mb"] = round(max(imports), 1) if imports else None
     print(json.dumps(out))

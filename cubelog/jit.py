@@ -5,6 +5,10 @@ that two of numba's fixed costs stay out of every process, in a command and in a
   and register every lowering implementation it has first (a compile needs them, a cached
   kernel's machine code does not): ``benchmarks/bench_replay.py`` prints the demo replay with
   and without it (``replay_demo_s``, ``replay_demo_full_load_s``).
+- :func:`init_runtime` (part of the light loads): numba's runtime library is compiled once and
+  its machine code read from the cache after, instead of LLVM compiling it in every process
+  (``benchmarks/bench_parse.py`` prints the cold read's memory with and without the light
+  loads: ``rss_ratio_<format>``, ``rss_ratio_full_load_<format>``).
 - :func:`preload_cython_blas`: when numba does refresh (it compiles, or the shortcut is not
   available), one of its array implementations checks that a BLAS is there with ``import
   scipy.linalg.cython_blas``. Python runs ``scipy/linalg/__init__.py`` first, which imports
@@ -112,10 +116,157 @@ _REGISTRIES_DIGEST = "4d546b80a2ccc2bb"
 LOADS = {"light": 0, "full": 0}
 
 
+# the global names of numba's ``rtsys.initialize`` in that release (what setting up the runtime
+# does): :func:`init_runtime` takes its library from the cache only when the code is exactly this
+_INIT_NAMES = (
+    "_init",
+    "config",
+    "NRT_STATS",
+    "_nrt",
+    "memsys_enable_stats",
+    "c_helpers",
+    "startswith",
+    "ll",
+    "add_symbol",
+    "nrtdynmod",
+    "compile_nrt_functions",
+    "_library",
+)
+# how the runtime's library was set up in this process: "cached" (its machine code read from
+# the cache), "compiled" (compiled here, and stored when the cache folder is writable)
+RUNTIME = {"cached": 0, "compiled": 0}
+_NRT_MAGIC = b"cubelog-nrt\x00"
+
+
 def _digest(names: tuple[str, ...]) -> str:
     import hashlib
 
     return hashlib.sha256(" ".join(names).encode()).hexdigest()[:16]
+
+
+def _cache_folder() -> Path | None:
+    """Where numba caches a kernel of this module (the same rules: ``NUMBA_CACHE_DIR``, the
+    source's ``__pycache__`` when writable, else a user cache folder); None when nowhere."""
+    from numba.core import caching
+
+    locators: list[Any] = caching.CacheImpl._locator_classes
+    for cls in locators:
+        loc = cls.from_function(init_runtime, __file__)
+        if loc is not None:
+            return Path(loc.get_cache_path())
+    return None
+
+
+def _runtime_blob(obj: bytes, bitcode: bytes) -> bytes:
+    import hashlib
+    import struct
+
+    body = struct.pack("<QQ", len(obj), len(bitcode)) + obj + bitcode
+    return _NRT_MAGIC + hashlib.sha256(body).digest() + body
+
+
+def _runtime_parts(blob: bytes) -> tuple[bytes, bytes] | None:
+    """The object code and bitcode of a stored runtime; None unless intact."""
+    import hashlib
+    import struct
+
+    head = len(_NRT_MAGIC) + 32
+    if len(blob) < head + 16 or not blob.startswith(_NRT_MAGIC):
+        return None
+    body = blob[head:]
+    if hashlib.sha256(body).digest() != blob[len(_NRT_MAGIC) : head]:
+        return None
+    n_obj, n_bc = struct.unpack_from("<QQ", body)
+    if 16 + n_obj + n_bc != len(body):
+        return None
+    return body[16 : 16 + n_obj], body[16 + n_obj :]
+
+
+def init_runtime(ctx: Any) -> None:
+    """Set up numba's runtime (NRT) as ``rtsys.initialize`` does, its library's machine code
+    read from the cache when it is there.
+
+    numba compiles the runtime's few LLVM functions in every process, which runs LLVM's
+    optimiser and code generator for the first time: some 30 MB of LLVM's code paged in, most
+    of what a cold read adds to the process beside its arrays (``benchmarks/bench_parse.py``
+    prints ``rss_ratio_<format>`` beside ``rss_ratio_full_load_<format>``, numba's own loads).
+    Here the compiled library is stored
+    once, keyed by the numba and llvmlite versions, the CPU (numba's ``magic_tuple``) and the
+    text of the runtime's IR, and later loaded as numba loads a cached kernel. Anything
+    unexpected (another shape of ``rtsys.initialize``, a damaged file) goes through numba's own
+    ``rtsys.initialize``.
+
+    Args:
+        ctx: numba's CPU target context.
+    """
+    from numba.core.compiler_lock import global_compiler_lock
+    from numba.core.runtime import nrt, rtsys
+
+    if rtsys._init:
+        return
+    with global_compiler_lock:
+        if rtsys._init:
+            return
+        init = getattr(type(rtsys).initialize, "__wrapped__", None)
+        code = getattr(init, "__code__", None)
+        if code is None or code.co_names != _INIT_NAMES:
+            rtsys.initialize(ctx)
+            return
+        try:
+            library = _runtime_library(ctx, nrt)
+        except Exception:  # numba's own set-up, as if the cache were not there
+            library = None
+        if library is None:
+            rtsys.initialize(ctx)
+            return
+        rtsys._library = library
+        rtsys._init = True
+
+
+def _runtime_library(ctx: Any, nrt: ModuleType) -> Any:
+    """The runtime's library (the body of ``rtsys.initialize``, with the cache)."""
+    import hashlib
+    import os
+
+    import llvmlite
+    import numba
+    from llvmlite import binding as ll
+
+    if nrt.config.NRT_STATS:
+        nrt._nrt.memsys_enable_stats()
+    for py_name, address in nrt._nrt.c_helpers.items():
+        ll.add_symbol(py_name if py_name.startswith("_") else "NRT_" + py_name, address)
+    ir_mod, library = nrt.nrtdynmod.create_nrt_module(ctx)
+    codegen = ctx.codegen()
+    key = hashlib.sha256(
+        "\n".join(
+            (numba.__version__, llvmlite.__version__, repr(codegen.magic_tuple()), str(ir_mod))
+        ).encode()
+    ).hexdigest()[:20]
+    folder = _cache_folder()
+    path = None if folder is None else folder / f"cubelog-nrt-{key}.nbc"
+    parts = None
+    if path is not None:
+        try:
+            parts = _runtime_parts(path.read_bytes())
+        except OSError:
+            parts = None
+    if parts is not None:
+        RUNTIME["cached"] += 1
+        return codegen.unserialize_library((library.name, "object", parts))
+    library.enable_object_caching()
+    library.add_ir_module(ir_mod)
+    library.finalize()
+    RUNTIME["compiled"] += 1
+    if path is not None:
+        _, _, (obj, bitcode) = library.serialize_using_object_code()
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        try:
+            tmp.write_bytes(_runtime_blob(obj, bitcode))
+            os.replace(tmp, path)
+        except OSError:
+            tmp.unlink(missing_ok=True)
+    return library
 
 
 def light_cache_loads() -> bool:
@@ -144,7 +295,6 @@ def light_cache_loads() -> bool:
     try:
         import numba
         from numba.core import caching, cpu
-        from numba.core.runtime import rtsys
     except Exception:
         return False
     if numba.__version__ not in LIGHT_LOAD_VERSIONS:
@@ -170,7 +320,7 @@ def light_cache_loads() -> bool:
     def load_overload(self: Any, sig: Any, target_context: Any) -> Any:
         cres = None
         try:
-            rtsys.initialize(target_context)
+            init_runtime(target_context)
             import numba.cpython.hashing  # noqa: F401  (its import gives LLVM the hash secret)
 
             with self._guard_against_spurious_io_errors():
@@ -194,4 +344,4 @@ if not light_cache_loads():
 
 from numba import njit, prange  # noqa: E402  (after the preload, on purpose)
 
-__all__ = ["light_cache_loads", "njit", "prange", "preload_cython_blas"]
+__all__ = ["init_runtime", "light_cache_loads", "njit", "prange", "preload_cython_blas"]

@@ -179,3 +179,64 @@ print(json.dumps([same, "scipy.linalg.cython_blas" in sys.modules]))
 def test_another_numba_is_left_as_it_is_and_gets_the_blas_preload() -> None:
     for case in ("version", "shape"):
         assert python_json(LEFT_ALONE, case, env=LIGHT) == [True, True], case
+
+
+RUNTIME = r"""
+import json, sys
+from pathlib import Path
+sys.path.insert(0, sys.argv[1])
+import numpy as np
+import cubelog.jit as jit
+jit._cache_folder = lambda: Path(sys.argv[1]) / "runtime"  # the runtime's cache: this test's
+if sys.argv[2] == "other-numba":  # an rtsys.initialize of another shape
+    jit._INIT_NAMES = ()
+import kern
+s, c = kern.wsum(np.arange(1000.0), np.array([0.5, -1.0, 2.0]))  # np.cumsum allocates (NRT)
+
+@jit.njit
+def ramp(n):  # compiled after the runtime was set up (numba refreshes, links the runtime)
+    out = np.zeros(n)
+    for i in range(n):
+        out[i] = 2.0 * i
+    return out[1:]
+
+from numba.core.runtime import rtsys
+print(json.dumps({"s": s, "c": c, "ramp": float(ramp(100).sum()), "init": rtsys._init,
+                  **jit.RUNTIME, **{f"load_{k}": v for k, v in jit.LOADS.items()}}))
+"""
+
+
+def test_the_runtime_is_compiled_once_then_read_from_the_cache(tmp_path: Path) -> None:
+    """numba's runtime library: compiled and stored by the first cache lookup (a miss here), read
+    from the cache by the next process; a damaged file or another numba compiles it as numba
+    does. Kernels that allocate, and a compile after a cached runtime, work the same each time."""
+    from cubelog.jit import _runtime_parts
+
+    (tmp_path / "kern.py").write_text(KERNEL)
+    (tmp_path / "runtime").mkdir()
+
+    def run(case: str = "") -> dict:  # type: ignore[type-arg]
+        return python_json(RUNTIME, str(tmp_path), case, env=LIGHT)  # type: ignore[no-any-return]
+
+    miss = run()  # the runtime is compiled and stored, then the kernel misses and compiles
+    assert miss["load_full"] == 1 and miss["compiled"] == 1 and miss["cached"] == 0
+    files = list((tmp_path / "runtime").glob("cubelog-nrt-*.nbc"))
+    assert len(files) == 1 and _runtime_parts(files[0].read_bytes()) is not None
+    cached = run()  # the kernel loads light, the runtime from its file
+    assert cached["load_light"] == 1 and cached["cached"] == 1 and cached["compiled"] == 0
+
+    blob = bytearray(files[0].read_bytes())
+    blob[len(blob) // 2] ^= 0xFF
+    files[0].write_bytes(bytes(blob))
+    assert _runtime_parts(bytes(blob)) is None
+    damaged = run()
+    assert damaged["compiled"] == 1 and damaged["cached"] == 0
+    assert _runtime_parts(files[0].read_bytes()) is not None  # written again, intact
+    other = run("other-numba")
+    assert other["cached"] == other["compiled"] == 0 and other["load_light"] == 1
+
+    want_c = float(np.arange(1000.0).sum())
+    for out in (miss, cached, damaged, other):
+        assert out["init"] is True
+        assert out["s"] == miss["s"] and out["c"] == want_c
+        assert out["ramp"] == float(2.0 * np.arange(1, 100).sum())
