@@ -230,3 +230,32 @@ def test_force_without_dither_gives_no_dither(hover_mcap: Path) -> None:
     inside = (t > 10.1) & (t < 49.9)
     assert np.max(np.abs(d - ref)[inside]) < 0.02  # phase right to about 1 degree
     assert np.max(np.abs(d - ref)) < 0.1  # the edges: a few tens of ms off
+
+
+def test_servo_model_lags_rate_limits_and_stops_like_the_plant() -> None:
+    """The servo model replay uses on commanded angles: the plant's lag, rate limit and hard
+    stops, step by step (a plain Python reference), on uneven time steps."""
+    from cubelog.model.params import Params
+    from cubelog.replay.inputs import servo_model
+
+    v = Params().vehicle
+    rng = np.random.default_rng(5)
+    n = 3000
+    t_ns = np.cumsum(rng.integers(500_000, 1_500_000, n)).astype(np.int64)
+    cmd = np.zeros((n, 2))
+    cmd[200:, 0] = 2.0 * v.servo_limit  # a step past the stop
+    cmd[:, 1] = 0.05 * np.sin(np.arange(n) * 0.01) + 0.01 * rng.normal(size=n)
+    out = servo_model(t_ns, cmd, v)
+
+    want = np.empty_like(cmd)
+    th = cmd[0].copy()
+    dts = np.diff(t_ns, prepend=t_ns[0]) * 1e-9
+    for k in range(n):
+        for j in range(2):
+            rate = min(max((cmd[k, j] - th[j]) / v.servo_tau, -v.servo_rate), v.servo_rate)
+            th[j] = min(max(th[j] + rate * dts[k], -v.servo_limit), v.servo_limit)
+        want[k] = th
+    assert np.array_equal(out, want)
+    steps = np.abs(np.diff(out[:, 0])) / dts[1:]
+    assert v.servo_rate * (1 - 1e-9) <= steps.max() <= v.servo_rate * (1 + 1e-12)  # it binds
+    assert out[:, 0].max() == v.servo_limit and out[-1, 0] == v.servo_limit

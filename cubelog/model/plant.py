@@ -82,6 +82,38 @@ def plant_constants(
 
 
 @njit(cache=True, error_model="numpy")
+def servo_step(th: float, cmd: float, h: float, tau: float, rate: float, lim: float) -> float:
+    """One servo angle after ``h`` seconds towards ``cmd``: first-order lag ``tau``, rate
+    limit ``rate``, hard stops at +-``lim``."""
+    thd = (cmd - th) / tau
+    if thd > rate:
+        thd = rate
+    elif thd < -rate:
+        thd = -rate
+    th += thd * h
+    if th > lim:
+        th = lim
+    elif th < -lim:
+        th = -lim
+    return th
+
+
+@njit(cache=True, error_model="numpy")
+def servo_response(
+    cmd: FloatArray, dts: FloatArray, tau: float, rate: float, lim: float
+) -> FloatArray:
+    """Servo angles (n, k) of commands ``cmd`` (n, k), the step before sample ``i`` lasting
+    ``dts[i]`` s, from the first command (:func:`servo_step`, as in :func:`plant_step`)."""
+    out = np.empty_like(cmd)
+    for j in range(cmd.shape[1]):
+        th = cmd[0, j]
+        for i in range(cmd.shape[0]):
+            th = servo_step(th, cmd[i, j], dts[i], tau, rate, lim)
+            out[i, j] = th
+    return out
+
+
+@njit(cache=True, error_model="numpy")
 def plant_step(
     x: FloatArray,
     c1_cmd: FloatArray,
@@ -102,22 +134,10 @@ def plant_step(
     k = v[V_ROTOR_K]
     for i in range(4):
         x[X_THRUST + i] += (c1_cmd[i] - x[X_THRUST + i]) * k
-    tau_s = v[V_SERVO_TAU]
-    rate = v[V_SERVO_RATE]
-    lim = v[V_SERVO_LIMIT]
     for i in range(2):
-        th = x[X_SERVO + i]
-        thd = (c2_cmd[i] - th) / tau_s
-        if thd > rate:
-            thd = rate
-        elif thd < -rate:
-            thd = -rate
-        th += thd * h
-        if th > lim:
-            th = lim
-        elif th < -lim:
-            th = -lim
-        x[X_SERVO + i] = th
+        x[X_SERVO + i] = servo_step(
+            x[X_SERVO + i], c2_cmd[i], h, v[V_SERVO_TAU], v[V_SERVO_RATE], v[V_SERVO_LIMIT]
+        )
     # No array is allocated below: the helpers return tuples (see cubelog.model.rotation).
     t0 = x[X_THRUST] * v[V_GAIN]
     t1 = x[X_THRUST + 1] * v[V_GAIN + 1]

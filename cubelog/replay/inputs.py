@@ -26,6 +26,7 @@ import numpy.typing as npt
 from cubelog.errors import MappingError, ReplayError
 from cubelog.log.flightlog import FlightLog, hold
 from cubelog.model.params import EscParams, Params, VehicleParams
+from cubelog.model.plant import servo_response
 from cubelog.vehicle.description import Vehicle
 
 FloatArray = npt.NDArray[np.float64]
@@ -92,15 +93,13 @@ class ReplayInputs:
 
 
 def servo_model(t_ns: npt.NDArray[np.int64], cmd: FloatArray, vehicle: VehicleParams) -> FloatArray:
-    """Servo angles from commands through the plant's servo model (lag, rate limit, hard stop)."""
-    out = np.empty_like(cmd)
-    th = cmd[0].copy()
+    """Servo angles from commands through the plant's servo model (lag, rate limit, hard stop:
+    :func:`cubelog.model.plant.servo_response`)."""
     dts = np.diff(t_ns, prepend=t_ns[0]).astype(np.float64) * 1e-9
-    for k in range(len(cmd)):  # short loop over samples of 2 values; numba would not pay off here
-        rate = np.clip((cmd[k] - th) / vehicle.servo_tau, -vehicle.servo_rate, vehicle.servo_rate)
-        th = np.clip(th + rate * dts[k], -vehicle.servo_limit, vehicle.servo_limit)
-        out[k] = th
-    return out
+    c = np.ascontiguousarray(cmd, dtype=np.float64)
+    return servo_response(  # type: ignore[no-any-return]
+        c, dts, float(vehicle.servo_tau), float(vehicle.servo_rate), float(vehicle.servo_limit)
+    )
 
 
 PHASE_MODE = "zero"
