@@ -2,14 +2,14 @@
 
 For every format a synthetic log of >= N messages (default 1,000,000) in the cubelog schema is
 written, then read by cubelog's bulk decoder and by the library's own per-message path
-(pymavlink ``recv_match``, rosbags ``deserialize``, the ``mcap_ros2`` decoder); see
-``benchmarks/parse_<format>.py``. Two more processes read the file with cubelog alone and report
-their peak RSS against the bytes of the decoded arrays.
+(pymavlink ``recv_match``, rosbags ``deserialize``, the ``mcap_ros2`` decoder, pyulog's
+``ULog``); see ``benchmarks/parse_<format>.py``. Two more processes read the file with cubelog
+alone and report their peak RSS against the bytes of the decoded arrays.
 
 Prints a table, then one JSON line last with ``msgs_per_s_<format>`` (cubelog's rate: the
 whole ``Reader.read()``, which decodes every column of a fixed-layout topic), ``speedup_mcap``,
-``speedup_ros2``, ``speedup_ros1``, ``speedup_dataflash``, ``speedup_tlog`` (over the library's
-per-message path, warmed up on the file first) and ``peak_rss_over_arrays``
+``speedup_ros2``, ``speedup_ros1``, ``speedup_dataflash``, ``speedup_tlog``, ``speedup_ulog``
+(over the library's per-message path, warmed up on the file first) and ``peak_rss_over_arrays``
 (max over formats of (peak RSS - import base) / decoded array bytes, where the import base is
 the RSS the probe process measures on itself right after importing cubelog and the format's
 reader, before decoding: issue 13's measure), ``rss_ratio_<format>`` (the same per format),
@@ -22,7 +22,7 @@ compiles its runtime in every process, the baseline of :mod:`cubelog.jit`'s load
 ``base_rss_mb`` (the largest import base).
 
 Usage: ``python benchmarks/bench_parse.py [N] [FORMAT ...]`` (FORMAT from mcap, ros2, ros1,
-dataflash, tlog; all by default)
+dataflash, tlog, ulog; all by default)
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ import tempfile
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-FORMATS = ("mcap", "ros2", "ros1", "dataflash", "tlog")
+FORMATS = ("mcap", "ros2", "ros1", "dataflash", "tlog", "ulog")
 
 RSS_PROBE = r"""
 import json, resource, sys
@@ -97,8 +97,9 @@ def tiny_log(fmt: str, folder: Path) -> Path:
     from cubelog.parsers import format_module
     from cubelog.parsers.base import LogMeta
 
-    ext = {"mcap": ".mcap", "ros1": ".bag", "ros2": "", "dataflash": ".bin", "tlog": ".tlog"}[fmt]
-    path = folder / f"warm{ext}"
+    ext = {"mcap": ".mcap", "ros1": ".bag", "ros2": "", "dataflash": ".bin", "tlog": ".tlog"}
+    ext["ulog"] = ".ulg"
+    path = folder / f"warm{ext[fmt]}"
     format_module(fmt).write(path, synthetic_topics(200), LogMeta())
     return path
 

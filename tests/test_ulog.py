@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import re
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -260,3 +261,73 @@ MUTATED = mutations([SMALL, REAL_HEAD], 300, ("flip", "cut", "splice", "zero"))
 @given(data=MUTATED)
 def test_fuzz_only_logformaterror(tmp_path_factory: pytest.TempPathFactory, data: bytes) -> None:
     read_survives(ulog.Reader, tmp_path_factory.getbasetemp() / "fuzz.ulg", data)
+
+
+def _same_read(path: Path) -> None:
+    """The bulk reader and pyulog's own record loop give the same log, or the same error."""
+    out = []
+    for bulk in (True, False):
+        try:
+            out.append(ulog.Reader(path, bulk=bulk).read())
+        except LogFormatError as exc:
+            out.append(str(exc))
+    fast, slow = out
+    if isinstance(fast, str) or isinstance(slow, str):
+        assert fast == slow
+        return
+    assert fast.topics.keys() == slow.topics.keys()
+    for name, a in fast.topics.items():
+        b = slow.topics[name]
+        assert np.array_equal(a.time_ns, b.time_ns), name
+        assert a.columns.keys() == b.columns.keys(), name
+        for col in a.columns:
+            x, y = np.asarray(a.columns[col]), np.asarray(b.columns[col])
+            assert x.dtype == y.dtype and np.array_equal(x, y, equal_nan=x.dtype.kind == "f")
+    assert fast.meta == slow.meta  # info, parameters (changed ones with their times), text
+    assert sorted(fast.damage.warnings) == sorted(slow.damage.warnings)
+    assert fast.damage.truncated == slow.damage.truncated
+    assert fast.damage.bad_frames == slow.damage.bad_frames
+    assert fast.undecoded == slow.undecoded
+
+
+@pytest.mark.parametrize("name", ["sample.ulg", "sample_log_small.ulg", "test_ulog.ulg"])
+def test_bulk_data_records_equal_pyulogs_own_read(name: str) -> None:
+    from cubelog.parsers import ulog_bulk
+
+    path = REAL / "ulog" / name
+    assert ulog_bulk.plan(path.read_bytes()) is not None  # these take the bulk path
+    _same_read(path)
+
+
+@settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(data=mutations([(REAL / "ulog/sample_log_small.ulg").read_bytes()], 3000))
+def test_bulk_equals_pyulog_on_damaged_logs(tmp_path: Path, data: bytes) -> None:
+    path = tmp_path / "d.ulg"
+    path.write_bytes(data)
+    _same_read(path)
+
+
+def test_logs_pyulog_reads_another_way_go_through_pyulog_whole(tmp_path: Path) -> None:
+    """A removed subscription (R), appended data (flag bits), or a subscription given twice:
+    no bulk plan, and the read is pyulog's."""
+    from cubelog.parsers import ulog_bulk
+
+    data = (REAL / "ulog/sample_log_small.ulg").read_bytes()
+    plan = ulog_bulk.plan(data)
+    assert plan is not None
+    a_rec = int(plan.offs[plan.types == ord("A")][0])
+    a_size = int(plan.sizes[plan.types == ord("A")][0])
+    record = data[a_rec : a_rec + 3 + a_size]
+    removed = data + struct.pack("<HB", 2, ord("R")) + record[4:6]
+    twice = data + record
+    cases = {"removed": removed, "twice": twice}
+    if plan.types[0] == ord("B"):  # appended data announced in the flag bits
+        at = int(plan.offs[0]) + 3 + 16
+        cases["appended"] = data[:at] + struct.pack("<Q", len(data)) + data[at + 8 :]
+    for case, blob in cases.items():
+        assert ulog_bulk.plan(blob) is None, case
+        path = tmp_path / f"{case}.ulg"
+        path.write_bytes(blob)
+        _same_read(path)

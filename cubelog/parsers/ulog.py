@@ -1,4 +1,4 @@
-"""PX4 ULog (``.ulg``): reader through pyulog, and a vectorised writer.
+"""PX4 ULog (``.ulg``): reader through pyulog (its data records in bulk), and a vectorised writer.
 
 Reading
     One :class:`~cubelog.table.Topic` per (message name, multi id), named ``name[multi_id]``
@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import struct
 from collections.abc import Collection
 from pathlib import Path
 from typing import Any
@@ -40,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from cubelog.errors import LogFormatError
+from cubelog.parsers import ulog_bulk
 from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, ReaderBase, check_times
 from cubelog.parsers.pagealloc import without_hugepage_advice
 from cubelog.parsers.ulog_format import MAGIC as MAGIC
@@ -119,31 +119,37 @@ def _finalize_partial(ulog: Any) -> None:
     ulog._data_list.sort(key=lambda ds: (ds.name, ds.multi_id))
 
 
-def _walk_records(data: bytes) -> tuple[bool, int]:
-    """Follow the record framing from the end of the header.
+def _pyulog(data: bytes) -> tuple[Any, str, str | None]:
+    """pyulog's parse of ``data``: (its ``ULog``, what it printed, why it stopped early or
+    None)."""
+    from pyulog import ULog
 
-    Returns:
-        (whether the last record runs past the end of the file, offset where the walk stopped).
-    """
-    pos = 16
-    n = len(data)
-    unpack = struct.Struct("<H").unpack_from
-    while pos + 3 <= n:
-        (size,) = unpack(data, pos)
-        pos += 3 + size
-    return pos != n, min(pos, n)
+    out = io.StringIO()
+    ulog = ULog(None)
+    failed: str | None = None
+    with contextlib.redirect_stdout(out):
+        try:
+            ulog._load_file(_GuardedFile(data), None)
+        except RecursionError:
+            failed = "nested message formats refer to themselves"
+        except Exception as exc:  # pyulog raises many kinds on damaged input
+            failed = f"{type(exc).__name__}: {exc}"
+    return ulog, out.getvalue(), failed
 
 
 class Reader(ReaderBase):
-    """Reads a ULog file with pyulog.
+    """Reads a ULog file with pyulog, its data records in bulk (:mod:`cubelog.parsers.ulog_bulk`).
 
     Args:
         path: The ``.ulg`` file.
+        bulk: Gather the data records in bulk when pyulog would read them plainly (the result
+            is pyulog's either way); False: pyulog reads every record.
     """
 
-    def __init__(self, path: Path | str) -> None:
+    def __init__(self, path: Path | str, *, bulk: bool = True) -> None:
         super().__init__(path)
         self._data: bytes | None = None
+        self._bulk = bulk
 
     def open(self) -> None:
         """Read the file into memory and check its magic.
@@ -181,8 +187,6 @@ class Reader(ReaderBase):
         Raises:
             LogFormatError: When not even the header and definitions can be parsed.
         """
-        from pyulog import ULog
-
         if self._data is None:
             self.open()
         data = self._data
@@ -191,29 +195,26 @@ class Reader(ReaderBase):
         if progress:
             progress(0, total)
         damage = Damage()
-        out = io.StringIO()
-        ulog = ULog(None)
-        failed: str | None = None
-        with contextlib.redirect_stdout(out):
-            try:
-                ulog._load_file(_GuardedFile(data), None)
-            except RecursionError:
-                failed = "nested message formats refer to themselves"
-            except Exception as exc:  # pyulog raises many kinds on damaged input
-                failed = f"{type(exc).__name__}: {exc}"
+        plan = ulog_bulk.plan(data) if self._bulk else None
+        ulog, printed, failed = _pyulog(plan.stripped if plan is not None else data)
+        if plan is not None:
+            lines = ulog_bulk.fill(ulog, plan) if failed is None else None
+            if lines is None:  # the stripped file did not parse as planned: pyulog, whole
+                ulog, printed, failed = _pyulog(data)
+            else:
+                printed += "".join(f"{line}\n" for line in lines)
         if failed is not None:
             _finalize_partial(ulog)
             if not ulog._message_formats and not ulog._data_list:
                 raise LogFormatError(self.path, f"cannot parse ULog: {failed}", 16)
             damage.warn(f"parsing stopped early ({failed}); kept what was read before")
             damage.truncated = True
-        for line in dict.fromkeys(x.strip() for x in out.getvalue().splitlines() if x.strip()):
+        for line in dict.fromkeys(x.strip() for x in printed.splitlines() if x.strip()):
             damage.warn(f"pyulog: {line}")
         if ulog.file_corruption:
             damage.bad_frames += 1
             damage.warn("pyulog found corrupt data and skipped part of the file")
-        truncated, _ = _walk_records(data)
-        if truncated:
+        if ulog_bulk.cut_short(data):
             damage.truncated = True
             damage.warn("the file ends inside a record (truncated)")
         dropouts = ulog.dropouts
