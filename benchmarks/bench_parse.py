@@ -18,8 +18,11 @@ third process that reads a 200-message log of that format before its base: the f
 kernel in a process costs some 35 MB whatever the file, LLVM's JIT and numba's runtime, which
 that base leaves out), ``rss_ratio_full_load_<format>`` (the cold measure again with
 ``CUBELOG_NUMBA_FULL_LOAD=1``: numba's own cache loading, which refreshes its registries and
-compiles its runtime in every process, the baseline of :mod:`cubelog.jit`'s loads), and
-``base_rss_mb`` (the largest import base).
+compiles its runtime in every process, the baseline of :mod:`cubelog.jit`'s loads),
+``rss_ratio_runtime_compiled_<format>`` (the cold measure with the light loads but numba's
+runtime compiled in the process, ``CUBELOG_NUMBA_RUNTIME_CACHE=0``: the share of the runtime
+cache alone), and ``base_rss_mb`` (the largest import base). The table's ``runtime`` column
+says whether the measured cold process read numba's runtime from the cache.
 
 Usage: ``python benchmarks/bench_parse.py [N] [FORMAT ...]`` (FORMAT from mcap, ros2, ros1,
 dataflash, tlog, ulog; all by default)
@@ -69,21 +72,28 @@ for t in log.topics.values():
     for k in list(t.columns):
         nbytes += np.asarray(t.columns[k]).nbytes
 peak = hwm()
-print(json.dumps({"peak_rss": peak, "base_rss": base, "array_bytes": nbytes}))
+from cubelog.jit import RUNTIME  # how numba's runtime was set up: read from the cache, compiled
+print(json.dumps({"peak_rss": peak, "base_rss": base, "array_bytes": nbytes,
+                  "runtime": "cached" if RUNTIME["cached"] else "compiled"}))
 """
 
 
-def rss_probe(target: Path, warm: Path | None, full_load: bool = False) -> dict[str, float] | None:
+def rss_probe(
+    target: Path, warm: Path | None, full_load: bool = False, runtime_cache: bool = True
+) -> dict[str, float] | None:
     """Peak RSS of a new process reading ``target``, over its base: right after the imports, or
     (``warm`` given) after reading that tiny log of the same format too; ``full_load``: with
-    numba's own cache loading (``CUBELOG_NUMBA_FULL_LOAD=1``)."""
+    numba's own cache loading (``CUBELOG_NUMBA_FULL_LOAD=1``); not ``runtime_cache``: the light
+    loads, but numba's runtime compiled as numba does (``CUBELOG_NUMBA_RUNTIME_CACHE=0``)."""
     args = [str(target)] + ([str(warm)] if warm is not None else [])
     env = {**os.environ, "CUBELOG_NUMBA_FULL_LOAD": "1" if full_load else "0"}
+    env["CUBELOG_NUMBA_RUNTIME_CACHE"] = "1" if runtime_cache else "0"
     probe = subprocess.run(
         [sys.executable, "-c", RSS_PROBE, *args], capture_output=True, text=True, env=env
     )
     if probe.returncode != 0:
         mode = ("warm" if warm is not None else "cold") + (" full-load" if full_load else "")
+        mode += "" if runtime_cache else " runtime-compiled"
         print(f"{target.name}: {mode} RSS probe failed:\n{probe.stderr[-2000:]}", file=sys.stderr)
         return None
     out: dict[str, float] = json.loads(probe.stdout.strip().splitlines()[-1])
@@ -129,8 +139,12 @@ def bench_format(fmt: str, n: int, tmp: Path) -> dict[str, object] | None:
         full = rss_probe(target, None, full_load=True)
         if full is not None:
             res.update(full_peak_rss=full["peak_rss"], full_import_rss=full["base_rss"])
+        rt = rss_probe(target, None, runtime_cache=False)
+        if rt is not None:
+            res.update(rt_peak_rss=rt["peak_rss"], rt_import_rss=rt["base_rss"])
         if cold is not None:
             res.update(
+                runtime=cold["runtime"],
                 peak_rss=cold["peak_rss"],
                 import_rss=cold["base_rss"],
                 array_bytes=cold["array_bytes"],
@@ -153,10 +167,12 @@ def main() -> None:
         f"{'format':<10}{'messages':>10}{'cubelog msg/s':>15}{'library msg/s':>15}"
         f"{'speedup':>9}{'arrays MB':>11}{'import MB':>11}{'kernels MB':>12}"
         f"{'peak RSS MB':>13}{'ratio':>7}{'after kernels':>15}{'numba loads':>13}"
+        f"{'runtime compiled':>18}{'runtime':>10}"
     )
     ratios: dict[str, float] = {}
     colds: dict[str, float] = {}
     fulls: dict[str, float] = {}
+    rts: dict[str, float] = {}
     imports = []
     for fmt, r in results.items():
         arrays = float(r.get("array_bytes", 0) or 0)
@@ -170,21 +186,28 @@ def main() -> None:
         full_peak = float(r.get("full_peak_rss", 0) or 0)
         full_base = float(r.get("full_import_rss", 0) or 0)
         full = max(0.0, full_peak - full_base) / arrays if arrays and full_peak else float("nan")
+        rt_peak = float(r.get("rt_peak_rss", 0) or 0)
+        rt_base = float(r.get("rt_import_rss", 0) or 0)
+        rt = max(0.0, rt_peak - rt_base) / arrays if arrays and rt_peak else float("nan")
         ratios[fmt] = ratio
         colds[fmt] = cold
         fulls[fmt] = full
+        rts[fmt] = rt
         print(
             f"{fmt:<10}{r['messages']:>10}{float(r['cubelog_msgs_per_s']):>15,.0f}"
             f"{float(r['library_msgs_per_s']):>15,.0f}{float(r['speedup']):>9.1f}"
             f"{arrays / 1e6:>11.1f}{imported / 1e6:>11.1f}{warm_base / 1e6:>12.1f}"
-            f"{peak / 1e6:>13.1f}{cold:>7.2f}{ratio:>15.2f}{full:>13.2f}"
+            f"{peak / 1e6:>13.1f}{cold:>7.2f}{ratio:>15.2f}{full:>13.2f}{rt:>18.2f}"
+            f"{r.get('runtime', '?')!s:>10}"
         )
     print(
         "ratio = (peak RSS - import base) / decoded array bytes, in a new process that imports "
         "the reader, measures its RSS and reads the file (issue 13's measure); after kernels = "
         "the same in another process that reads a 200-message log of the format before its "
         "base (its compiled kernels loaded); numba loads = the ratio with numba's own cache "
-        "loading (CUBELOG_NUMBA_FULL_LOAD=1: registries refreshed, runtime compiled)"
+        "loading (CUBELOG_NUMBA_FULL_LOAD=1: registries refreshed, runtime compiled); runtime "
+        "compiled = the light loads with numba's runtime compiled in the process "
+        "(CUBELOG_NUMBA_RUNTIME_CACHE=0); runtime = how the measured cold process set it up"
     )
     out: dict[str, object] = {
         f"msgs_per_s_{f}": int(float(results[f]["cubelog_msgs_per_s"]))
@@ -198,6 +221,7 @@ def main() -> None:
     out["peak_rss_over_arrays"] = round(max(colds.values()), 3) if colds else None
     out.update({f"rss_ratio_after_kernels_{f}": round(v, 3) for f, v in ratios.items()})
     out.update({f"rss_ratio_full_load_{f}": round(v, 3) for f, v in fulls.items()})
+    out.update({f"rss_ratio_runtime_compiled_{f}": round(v, 3) for f, v in rts.items()})
     out["peak_rss_over_arrays_after_kernels"] = round(max(ratios.values()), 3) if ratios else None
     out["base_rss_mb"] = round(max(imports), 1) if imports else None
     print(json.dumps(out))

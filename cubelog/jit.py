@@ -194,11 +194,13 @@ def init_runtime(ctx: Any) -> None:
     once, keyed by the numba and llvmlite versions, the CPU (numba's ``magic_tuple``) and the
     text of the runtime's IR, and later loaded as numba loads a cached kernel. Anything
     unexpected (another shape of ``rtsys.initialize``, a damaged file) goes through numba's own
-    ``rtsys.initialize``.
+    ``rtsys.initialize``; so does ``CUBELOG_NUMBA_RUNTIME_CACHE=0`` (the light loads stay).
 
     Args:
         ctx: numba's CPU target context.
     """
+    import os
+
     from numba.core.compiler_lock import global_compiler_lock
     from numba.core.runtime import nrt, rtsys
 
@@ -209,7 +211,8 @@ def init_runtime(ctx: Any) -> None:
             return
         init = getattr(type(rtsys).initialize, "__wrapped__", None)
         code = getattr(init, "__code__", None)
-        if code is None or code.co_names != _INIT_NAMES:
+        off = os.environ.get("CUBELOG_NUMBA_RUNTIME_CACHE", "") == "0"
+        if off or code is None or code.co_names != _INIT_NAMES:
             rtsys.initialize(ctx)
             return
         try:
@@ -258,13 +261,13 @@ def _runtime_library(ctx: Any, nrt: ModuleType) -> Any:
     library.add_ir_module(ir_mod)
     library.finalize()
     RUNTIME["compiled"] += 1
-    if path is not None:
-        _, _, (obj, bitcode) = library.serialize_using_object_code()
+    if path is not None:  # the library is in numba's engine now: storing it may only fail quietly
         tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
         try:
+            _, _, (obj, bitcode) = library.serialize_using_object_code()
             tmp.write_bytes(_runtime_blob(obj, bitcode))
             os.replace(tmp, path)
-        except OSError:
+        except Exception:
             tmp.unlink(missing_ok=True)
     return library
 

@@ -293,22 +293,37 @@ def test_ardupilot_dialect_reads_with_pymavlink(dialect_logs: dict[str, Path]) -
     assert conn.params["MOT_THST_EXPO"] == pytest.approx(0.65)
 
 
+@pytest.fixture(scope="module")
+def mcap_estimates(dialect_logs: dict[str, Path]) -> dict[tuple[str, str], np.ndarray]:
+    """The MCAP's final KF and ident estimates, with the servo model and on its measured servo
+    angles (the reference of every dialect)."""
+    from cubelog.replay.run import replay
+
+    ref = load_for_replay(dialect_logs["mcap"])
+    out = {}
+    for est in ("kf", "ident"):
+        out[(est, "model")] = replay(ref, est, servo="model").trace.com[-1]
+        out[(est, "measured")] = replay(ref, est).trace.com[-1]
+    return out
+
+
 @pytest.mark.parametrize("kind", ["ulg", "bin"])
-def test_dialect_replays_like_the_mcap(kind: str, dialect_logs: dict[str, Path]) -> None:
+def test_dialect_replays_like_the_mcap(
+    kind: str, dialect_logs: dict[str, Path], mcap_estimates: dict[tuple[str, str], np.ndarray]
+) -> None:
     """KF and ident on the autopilot log, with no mapping and no vehicle file, within 0.2 mm of
     the MCAP replay with the same servo input (the commanded angle through the servo model:
     autopilots log no measured servo angle), and of the MCAP's default replay (measured angles)."""
     from cubelog.replay.run import replay
 
-    ref = load_for_replay(dialect_logs["mcap"])
     log = load_for_replay(dialect_logs[kind])
     for est in ("kf", "ident"):
-        a = replay(ref, est, servo="model").trace.com[-1]
+        a = mcap_estimates[(est, "model")]
         b = replay(log, est, servo="model").trace.com[-1]
         assert np.all(np.isfinite(b))
         assert np.max(np.abs(a - b)) < 0.2e-3, (est, a, b)
         # also against the MCAP's default replay, on the measured servo angles
-        c = replay(ref, est).trace.com[-1]
+        c = mcap_estimates[(est, "measured")]
         assert np.max(np.abs(c - b)) < 0.2e-3, (est, c, b)
 
 

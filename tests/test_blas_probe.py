@@ -99,24 +99,39 @@ after = {"preloaded": "scipy.linalg.cython_blas" in sys.modules, "hooked": len(s
 importlib.util.find_spec = find  # as it was, for numba's own imports
 importlib.machinery.EXTENSION_SUFFIXES[:] = suffixes
 importlib.machinery.ExtensionFileLoader.exec_module = exec_module
-from cubelog.jit import njit
-
-@njit
-def solve(a, b):
-    return np.linalg.solve(a, b)
+sys.path.insert(0, sys.argv[2])
+import lapack_kernel  # compiled by the first case, loaded from numba's cache by the others
 
 a = np.array([[4.0, 1.0], [1.0, 3.0]])
-after["solve"] = solve(a, np.array([1.0, 2.0])).tolist()
+after["solve"] = lapack_kernel.solve(a, np.array([1.0, 2.0])).tolist()
 print(json.dumps(after))
 """
 
+LAPACK_KERNEL = """
+import numpy as np
+from cubelog.jit import njit
+
+@njit(cache=True)
+def solve(a, b):
+    return np.linalg.solve(a, b)
+"""
+
+
+@pytest.fixture(scope="module")
+def lapack_kernel(tmp_path_factory: pytest.TempPathFactory) -> str:
+    """A folder with a cached LAPACK kernel module (one compile for the cases below)."""
+    folder = tmp_path_factory.mktemp("lapack")
+    (folder / "lapack_kernel.py").write_text(LAPACK_KERNEL)
+    return str(folder)
+
 
 @pytest.mark.parametrize("case", ["no-scipy", "other-layout", "load-fails"])
-def test_when_the_shortcut_cannot_apply_nothing_changes(case: str) -> None:
+def test_when_the_shortcut_cannot_apply_nothing_changes(case: str, lapack_kernel: str) -> None:
     """No scipy, another layout, or an extension that fails to load: the preload leaves the
-    import system as it was, and numba's kernels (BLAS, LAPACK) work as without it."""
+    import system as it was, and numba's kernels (BLAS, LAPACK) work as without it: the first
+    case compiles the kernel (numba's BLAS probe and LAPACK typing), the others load it."""
     proc = subprocess.run(
-        [sys.executable, "-c", FALLBACK, case],
+        [sys.executable, "-c", FALLBACK, case, lapack_kernel],
         capture_output=True,
         text=True,
         check=True,

@@ -295,8 +295,9 @@ def test_bulk_data_records_equal_pyulogs_own_read(name: str) -> None:
     from cubelog.parsers import ulog_bulk
 
     path = REAL / "ulog" / name
-    assert ulog_bulk.plan(path.read_bytes()) is not None  # these take the bulk path
+    before = dict(ulog_bulk.READS)
     _same_read(path)
+    assert ulog_bulk.READS["bulk"] == before["bulk"] + 1  # the bulk path was taken (and kept)
 
 
 @settings(
@@ -331,3 +332,27 @@ def test_logs_pyulog_reads_another_way_go_through_pyulog_whole(tmp_path: Path) -
         path = tmp_path / f"{case}.ulg"
         path.write_bytes(blob)
         _same_read(path)
+
+
+def test_records_pyulog_stops_or_skips_at_read_as_pyulog_does(tmp_path: Path) -> None:
+    """A record too short for its fields stops pyulog's loop (a 2-byte subscription, an empty
+    logged string); a format record among the data makes it skip its own way: the bulk reader
+    gives pyulog's result (it hands the file to pyulog whole)."""
+    from cubelog.parsers import ulog_bulk
+
+    data = (REAL / "ulog/sample_log_small.ulg").read_bytes()
+    plan = ulog_bulk.plan(data)
+    assert plan is not None
+    is_data = np.flatnonzero(plan.types == ord("D"))
+    middle = int(plan.offs[is_data[len(is_data) // 2]])
+    cases = {
+        "short-subscription": struct.pack("<HB", 2, ord("A")) + b"\x00\x07",
+        "empty-string": struct.pack("<HB", 0, ord("L")),
+        "format-among-data": struct.pack("<HB", 0, ord("F")),
+    }
+    for case, record in cases.items():
+        path = tmp_path / f"{case}.ulg"
+        path.write_bytes(data[:middle] + record + data[middle:])
+        _same_read(path)
+        fast = ulog.Reader(path).read()
+        assert sum(len(t.time_ns) for t in fast.topics.values()) > 0, case

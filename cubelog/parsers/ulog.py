@@ -94,6 +94,7 @@ class _GuardedFile(io.BytesIO):
         super().__init__(data)
         self._last_header = -1
         self._stalls = 0
+        self.ended = False  # a record header read came back short: pyulog met the end
 
     def read(self, size: int | None = -1, /) -> bytes:
         if size == 3:
@@ -103,6 +104,9 @@ class _GuardedFile(io.BytesIO):
                 if self._stalls > 64:
                     raise _Runaway(f"no progress at byte {pos}")
             self._last_header = max(self._last_header, pos)
+            head = super().read(3)
+            self.ended = self.ended or len(head) < 3
+            return head
         return super().read(size)
 
 
@@ -119,22 +123,24 @@ def _finalize_partial(ulog: Any) -> None:
     ulog._data_list.sort(key=lambda ds: (ds.name, ds.multi_id))
 
 
-def _pyulog(data: bytes) -> tuple[Any, str, str | None]:
+def _pyulog(data: bytes) -> tuple[Any, str, str | None, bool]:
     """pyulog's parse of ``data``: (its ``ULog``, what it printed, why it stopped early or
-    None)."""
+    None, whether it read up to the end: pyulog also stops quietly at a record too short for
+    its fields)."""
     from pyulog import ULog
 
     out = io.StringIO()
     ulog = ULog(None)
     failed: str | None = None
+    guarded = _GuardedFile(data)
     with contextlib.redirect_stdout(out):
         try:
-            ulog._load_file(_GuardedFile(data), None)
+            ulog._load_file(guarded, None)
         except RecursionError:
             failed = "nested message formats refer to themselves"
         except Exception as exc:  # pyulog raises many kinds on damaged input
             failed = f"{type(exc).__name__}: {exc}"
-    return ulog, out.getvalue(), failed
+    return ulog, out.getvalue(), failed, guarded.ended
 
 
 class Reader(ReaderBase):
@@ -196,13 +202,18 @@ class Reader(ReaderBase):
             progress(0, total)
         damage = Damage()
         plan = ulog_bulk.plan(data) if self._bulk else None
-        ulog, printed, failed = _pyulog(plan.stripped if plan is not None else data)
+        ulog, printed, failed, ended = _pyulog(plan.stripped if plan is not None else data)
         if plan is not None:
-            lines = ulog_bulk.fill(ulog, plan) if failed is None else None
+            lines = ulog_bulk.fill(ulog, plan) if failed is None and ended else None
+            del plan
             if lines is None:  # the stripped file did not parse as planned: pyulog, whole
-                ulog, printed, failed = _pyulog(data)
+                ulog_bulk.READS["whole"] += 1
+                ulog, printed, failed, _ = _pyulog(data)
             else:
+                ulog_bulk.READS["bulk"] += 1
                 printed += "".join(f"{line}\n" for line in lines)
+        else:
+            ulog_bulk.READS["whole"] += 1
         if failed is not None:
             _finalize_partial(ulog)
             if not ulog._message_formats and not ulog._data_list:

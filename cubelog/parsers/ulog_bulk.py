@@ -34,6 +34,10 @@ from cubelog.parsers import _mavframe as mf
 # O dropout); R (remove subscription) and anything else go through pyulog whole
 KNOWN = b"BFIMPQADLCSO"
 _SECTION_END = b"ALC"  # pyulog's definitions section ends at the first of these
+_DEFINITIONS_ONLY = b"BF"  # pyulog reads these only before the section end
+# reads of this process by path: "bulk" (data records gathered here), "whole" (pyulog read
+# every record: no plan, or the stripped file did not parse as planned)
+READS = {"bulk": 0, "whole": 0}
 
 
 @njit(cache=True)
@@ -123,6 +127,8 @@ def plan(data: bytes) -> Plan | None:
     is_data = types == ord("D")
     if ends.size == 0 or is_data[: ends[0]].any() or (sizes[is_data] < 2).any():
         return None
+    if np.isin(types[ends[0] :], np.frombuffer(_DEFINITIONS_ONLY, np.uint8)).any():
+        return None  # pyulog's data loop skips these its own way (or searches a sync)
     adds = offs[types == ord("A")]
     ids = [int.from_bytes(data[o + 4 : o + 6], "little") for o in adds.tolist()]
     if len(set(ids)) != len(ids):
@@ -156,8 +162,8 @@ def fill(ulog: Any, p: Plan) -> list[str] | None:
     types, offs = p.types, p.offs
     is_data = types == ord("D")
     d_off = offs[is_data]
-    mid = p.buf[d_off + 3].astype(np.int64) | (p.buf[d_off + 4].astype(np.int64) << 8)
-    size = p.sizes[is_data].astype(np.int64) - 2
+    mid = p.buf[d_off + 3].astype(np.int32) | (p.buf[d_off + 4].astype(np.int32) << 8)
+    size = p.sizes[is_data] - 2
     stamp = np.zeros(d_off.size, np.uint64)
     valid = np.zeros(d_off.size, bool)
     printed: list[str] = []
@@ -170,8 +176,10 @@ def fill(ulog: Any, p: Plan) -> list[str] | None:
             sub = ULog._MessageAddLogged(payload, header, ulog._message_formats)
         except (IndexError, KeyError, ValueError, OverflowError):
             continue  # pyulog marked the file corrupt when it met this record
-        if sub.timestamp_idx < 0:
-            return None
+        except struct.error:
+            return None  # pyulog stopped there (the stripped parse did not reach the end)
+        if sub.timestamp_idx < 0 or sub.field_data[sub.timestamp_idx].type_str != "uint64_t":
+            return None  # pyulog reads 8 bytes at the timestamp: its own loop decides
         subs[sub.msg_id] = (o, sub)
     order = np.argsort(mid, kind="stable")
     bounds = np.searchsorted(mid[order], np.arange(65537))

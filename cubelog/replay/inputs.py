@@ -97,9 +97,14 @@ def servo_model(t_ns: npt.NDArray[np.int64], cmd: FloatArray, vehicle: VehiclePa
     :func:`cubelog.model.plant.servo_response`)."""
     dts = np.diff(t_ns, prepend=t_ns[0]).astype(np.float64) * 1e-9
     c = np.ascontiguousarray(cmd, dtype=np.float64)
-    return servo_response(  # type: ignore[no-any-return]
-        c, dts, float(vehicle.servo_tau), float(vehicle.servo_rate), float(vehicle.servo_limit)
+    out = servo_response(
+        c.reshape(len(c), -1),
+        dts,
+        float(vehicle.servo_tau),
+        float(vehicle.servo_rate),
+        float(vehicle.servo_limit),
     )
+    return out.reshape(c.shape)  # type: ignore[no-any-return]
 
 
 PHASE_MODE = "zero"
