@@ -7,8 +7,8 @@ that two of numba's fixed costs stay out of every process, in a command and in a
   and without it (``replay_demo_s``, ``replay_demo_full_load_s``).
 - :func:`init_runtime` (part of the light loads): numba's runtime library is compiled once and
   its machine code read from the cache after, instead of LLVM compiling it in every process
-  (``benchmarks/bench_parse.py`` prints the cold read's memory with and without the light
-  loads: ``rss_ratio_<format>``, ``rss_ratio_full_load_<format>``).
+  (``benchmarks/bench_parse.py`` prints the cold read's memory with it and without it:
+  ``rss_ratio_<format>``, ``rss_ratio_runtime_compiled_<format>``).
 - :func:`preload_cython_blas`: when numba does refresh (it compiles, or the shortcut is not
   available), one of its array implementations checks that a BLAS is there with ``import
   scipy.linalg.cython_blas``. Python runs ``scipy/linalg/__init__.py`` first, which imports
@@ -187,12 +187,11 @@ def init_runtime(ctx: Any) -> None:
     read from the cache when it is there.
 
     numba compiles the runtime's few LLVM functions in every process, which runs LLVM's
-    optimiser and code generator for the first time: some 30 MB of LLVM's code paged in, most
-    of what a cold read adds to the process beside its arrays (``benchmarks/bench_parse.py``
-    prints ``rss_ratio_<format>`` beside ``rss_ratio_full_load_<format>``, numba's own loads).
-    Here the compiled library is stored
-    once, keyed by the numba and llvmlite versions, the CPU (numba's ``magic_tuple``) and the
-    text of the runtime's IR, and later loaded as numba loads a cached kernel. Anything
+    optimiser and code generator for the first time: most of what a cold read adds to the
+    process beside its arrays (``benchmarks/bench_parse.py`` prints ``rss_ratio_<format>``
+    beside ``rss_ratio_runtime_compiled_<format>``). Here the compiled library is stored once,
+    keyed by the numba and llvmlite versions, the CPU (numba's ``magic_tuple``) and the text of
+    the runtime's IR, and later loaded as numba loads a cached kernel. Anything
     unexpected (another shape of ``rtsys.initialize``, a damaged file) goes through numba's own
     ``rtsys.initialize``; so does ``CUBELOG_NUMBA_RUNTIME_CACHE=0`` (the light loads stay).
 

@@ -30,11 +30,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from cubelog.parsers.pagealloc import (
+    READ_FREE,
     STALLING_DEFRAG,
     THP_DEFRAG,
     advice_stalls,
     defrag_mode,
-    free_hugepage_bytes,
     hugepage_setter,
 )
 
@@ -52,10 +52,7 @@ class MemoryTuning:
     hugepage_advice_off: bool
 
 
-_READ = -1  # tune_memory's ``free``: read it from the kernel
-
-
-def tune_memory(defrag: str | None = None, free: int | None = _READ) -> MemoryTuning:
+def tune_memory(defrag: str | None = None, free: int | None = READ_FREE) -> MemoryTuning:
     """Make fresh pages cheap for this process (see the module's docstring).
 
     Args:
@@ -67,8 +64,6 @@ def tune_memory(defrag: str | None = None, free: int | None = _READ) -> MemoryTu
         What was changed.
     """
     mode = defrag_mode() if defrag is None else defrag
-    if free == _READ:
-        free = free_hugepage_bytes() if mode in STALLING_DEFRAG else None
     advice_off = False
     if advice_stalls(mode, free):
         setter = hugepage_setter()

@@ -65,8 +65,9 @@ COMMAND = """
 import atexit, sys
 from numpy._core import multiarray
 import cubelog.memtune as memtune
+import cubelog.parsers.pagealloc as pagealloc
 memtune.defrag_mode = lambda *a: "madvise"  # a kernel whose huge-page faults compact...
-memtune.free_hugepage_bytes = lambda *a: 0  # ...and no free huge-page block
+pagealloc.free_hugepage_bytes = lambda *a: 0  # ...and no free huge-page block
 atexit.register(lambda: print("advice", multiarray._get_madvise_hugepage()))
 sys.argv = ["cubelog", "--version"]
 from cubelog.cli.app import main

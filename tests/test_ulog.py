@@ -15,7 +15,7 @@ from pyulog import ULog
 
 from cubelog import schema
 from cubelog.errors import LogFormatError
-from cubelog.parsers import detect_format, read_log, ulog
+from cubelog.parsers import detect_format, read_log, ulog, ulog_bulk
 from cubelog.parsers.base import LogMeta
 from cubelog.table import Topic
 
@@ -263,6 +263,10 @@ def test_fuzz_only_logformaterror(tmp_path_factory: pytest.TempPathFactory, data
     read_survives(ulog.Reader, tmp_path_factory.getbasetemp() / "fuzz.ulg", data)
 
 
+def _plan(data: bytes) -> ulog_bulk.Plan | None:
+    return ulog_bulk.plan(data, ulog_bulk.records(data))
+
+
 def _same_read(path: Path) -> None:
     """The bulk reader and pyulog's own record loop give the same log, or the same error."""
     out = []
@@ -292,8 +296,6 @@ def _same_read(path: Path) -> None:
 
 @pytest.mark.parametrize("name", ["sample.ulg", "sample_log_small.ulg", "test_ulog.ulg"])
 def test_bulk_data_records_equal_pyulogs_own_read(name: str) -> None:
-    from cubelog.parsers import ulog_bulk
-
     path = REAL / "ulog" / name
     before = dict(ulog_bulk.READS)
     _same_read(path)
@@ -313,22 +315,21 @@ def test_bulk_equals_pyulog_on_damaged_logs(tmp_path: Path, data: bytes) -> None
 def test_logs_pyulog_reads_another_way_go_through_pyulog_whole(tmp_path: Path) -> None:
     """A removed subscription (R), appended data (flag bits), or a subscription given twice:
     no bulk plan, and the read is pyulog's."""
-    from cubelog.parsers import ulog_bulk
 
     data = (REAL / "ulog/sample_log_small.ulg").read_bytes()
-    plan = ulog_bulk.plan(data)
+    plan = _plan(data)
     assert plan is not None
-    a_rec = int(plan.offs[plan.types == ord("A")][0])
-    a_size = int(plan.sizes[plan.types == ord("A")][0])
+    a_rec = int(plan.rec.offs[plan.rec.types == ord("A")][0])
+    a_size = int(plan.rec.sizes[plan.rec.types == ord("A")][0])
     record = data[a_rec : a_rec + 3 + a_size]
     removed = data + struct.pack("<HB", 2, ord("R")) + record[4:6]
     twice = data + record
     cases = {"removed": removed, "twice": twice}
-    if plan.types[0] == ord("B"):  # appended data announced in the flag bits
-        at = int(plan.offs[0]) + 3 + 16
+    if plan.rec.types[0] == ord("B"):  # appended data announced in the flag bits
+        at = int(plan.rec.offs[0]) + 3 + 16
         cases["appended"] = data[:at] + struct.pack("<Q", len(data)) + data[at + 8 :]
     for case, blob in cases.items():
-        assert ulog_bulk.plan(blob) is None, case
+        assert _plan(blob) is None, case
         path = tmp_path / f"{case}.ulg"
         path.write_bytes(blob)
         _same_read(path)
@@ -338,13 +339,12 @@ def test_records_pyulog_stops_or_skips_at_read_as_pyulog_does(tmp_path: Path) ->
     """A record too short for its fields stops pyulog's loop (a 2-byte subscription, an empty
     logged string); a format record among the data makes it skip its own way: the bulk reader
     gives pyulog's result (it hands the file to pyulog whole)."""
-    from cubelog.parsers import ulog_bulk
 
     data = (REAL / "ulog/sample_log_small.ulg").read_bytes()
-    plan = ulog_bulk.plan(data)
+    plan = _plan(data)
     assert plan is not None
-    is_data = np.flatnonzero(plan.types == ord("D"))
-    middle = int(plan.offs[is_data[len(is_data) // 2]])
+    is_data = np.flatnonzero(plan.rec.types == ord("D"))
+    middle = int(plan.rec.offs[is_data[len(is_data) // 2]])
     cases = {
         "short-subscription": struct.pack("<HB", 2, ord("A")) + b"\x00\x07",
         "empty-string": struct.pack("<HB", 0, ord("L")),

@@ -32,6 +32,7 @@ __all__ = [
     "BUDDYINFO",
     "FREE_HUGE_MIN",
     "HPAGE_PMD_SIZE",
+    "READ_FREE",
     "STALLING_DEFRAG",
     "THP_DEFRAG",
     "advice_stalls",
@@ -128,7 +129,11 @@ def free_hugepage_bytes(path: Path = BUDDYINFO, hpage: Path = HPAGE_PMD_SIZE) ->
     return min(nodes.values()) if nodes else None
 
 
-def advice_stalls(defrag: str | None, free: int | None) -> bool:
+READ_FREE = -1
+""":func:`advice_stalls`' ``free``: read it from the kernel, only when it decides."""
+
+
+def advice_stalls(defrag: str | None, free: int | None = READ_FREE) -> bool:
     """Whether numpy's huge-page advice would make faults compact memory: the kernel's
     ``defrag`` mode compacts on such a fault, the user has not chosen
     (``NUMPY_MADVISE_HUGEPAGE``), and fewer than :data:`FREE_HUGE_MIN` bytes are free in
@@ -136,13 +141,14 @@ def advice_stalls(defrag: str | None, free: int | None) -> bool:
 
     Args:
         defrag: The kernel's THP ``defrag`` mode (:func:`defrag_mode`).
-        free: Free bytes in huge-page blocks (:func:`free_hugepage_bytes`).
+        free: Free bytes in huge-page blocks, None for unknown (default: read with
+            :func:`free_hugepage_bytes` when the other two conditions hold).
     """
-    return (
-        defrag in STALLING_DEFRAG
-        and "NUMPY_MADVISE_HUGEPAGE" not in os.environ
-        and (free is None or free < FREE_HUGE_MIN)
-    )
+    if defrag not in STALLING_DEFRAG or "NUMPY_MADVISE_HUGEPAGE" in os.environ:
+        return False
+    if free == READ_FREE:
+        free = free_hugepage_bytes()
+    return free is None or free < FREE_HUGE_MIN
 
 
 def hugepage_setter() -> Callable[[bool], bool] | None:
@@ -163,7 +169,7 @@ def hugepage_setter() -> Callable[[bool], bool] | None:
 def _stalls() -> bool:
     if not _mode:
         _mode.append(defrag_mode())
-    return advice_stalls(_mode[0], free_hugepage_bytes() if _mode[0] in STALLING_DEFRAG else None)
+    return advice_stalls(_mode[0])
 
 
 @contextmanager

@@ -201,19 +201,18 @@ class Reader(ReaderBase):
         if progress:
             progress(0, total)
         damage = Damage()
-        plan = ulog_bulk.plan(data) if self._bulk else None
+        rec = ulog_bulk.records(data)
+        cut = rec.cut_short
+        plan = ulog_bulk.plan(data, rec) if self._bulk else None
         ulog, printed, failed, ended = _pyulog(plan.stripped if plan is not None else data)
-        if plan is not None:
-            lines = ulog_bulk.fill(ulog, plan) if failed is None and ended else None
-            del plan
-            if lines is None:  # the stripped file did not parse as planned: pyulog, whole
-                ulog_bulk.READS["whole"] += 1
-                ulog, printed, failed, _ = _pyulog(data)
-            else:
-                ulog_bulk.READS["bulk"] += 1
-                printed += "".join(f"{line}\n" for line in lines)
-        else:
-            ulog_bulk.READS["whole"] += 1
+        lines = None
+        if plan is not None and failed is None and ended:
+            lines = ulog_bulk.fill(ulog, plan)
+        if plan is not None and lines is None:  # not parsed as planned: pyulog, whole
+            ulog, printed, failed, _ = _pyulog(data)
+        del plan, rec  # the record index is not needed for the topics
+        ulog_bulk.READS["whole" if lines is None else "bulk"] += 1
+        printed += "".join(f"{line}\n" for line in lines or ())
         if failed is not None:
             _finalize_partial(ulog)
             if not ulog._message_formats and not ulog._data_list:
@@ -225,7 +224,7 @@ class Reader(ReaderBase):
         if ulog.file_corruption:
             damage.bad_frames += 1
             damage.warn("pyulog found corrupt data and skipped part of the file")
-        if ulog_bulk.cut_short(data):
+        if cut:
             damage.truncated = True
             damage.warn("the file ends inside a record (truncated)")
         dropouts = ulog.dropouts

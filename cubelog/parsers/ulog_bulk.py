@@ -2,7 +2,8 @@
 
 pyulog reads a ULog record by record in Python, although nearly all of a log is data records
 (``D``) of a few fixed layouts. :func:`plan` walks the record framing
-in one compiled pass (:func:`walk_records`) and, when the log is one pyulog reads plainly, gives
+in one compiled pass (:func:`records`, which also tells the reader whether the last record is
+cut) and, when the log is one pyulog reads plainly, gives
 back the file without its data records: pyulog parses that (formats, subscriptions, info,
 parameters, logged strings, dropouts) as it parses the whole file. :func:`fill` then gathers each
 subscription's data records at once into pyulog's own record layout and builds pyulog's
@@ -71,12 +72,32 @@ def walk_records(
     return k, pos
 
 
-def cut_short(data: bytes) -> bool:
-    """Whether the record framing, followed from the end of the header, runs past the end of
-    the file (the last record is cut)."""
+@dataclass
+class Records:
+    """Every whole record of a ULog after its header: offset of its header, payload size and
+    type, and where the walk stopped (the end of the last whole record)."""
+
+    buf: npt.NDArray[np.uint8]
+    offs: npt.NDArray[np.int64]
+    sizes: npt.NDArray[np.int32]
+    types: npt.NDArray[np.uint8]
+    end: int
+
+    @property
+    def cut_short(self) -> bool:
+        """Whether the last record runs past the end of the file."""
+        return self.end != self.buf.shape[0]
+
+
+def records(data: bytes) -> Records:
+    """Walk the record framing of a ULog (:func:`walk_records`: a count, then the fill)."""
     buf = np.frombuffer(data, dtype=np.uint8)
-    _, end = walk_records(buf, 16, np.zeros(0, np.int64), np.zeros(0, np.int32), _NO_TYPES)
-    return bool(end != len(data))
+    n, _ = walk_records(buf, 16, np.zeros(0, np.int64), np.zeros(0, np.int32), _NO_TYPES)
+    offs = np.empty(n, np.int64)
+    sizes = np.empty(n, np.int32)
+    types = np.empty(n, np.uint8)
+    _, end = walk_records(buf, 16, offs, sizes, types)
+    return Records(buf, offs, sizes, types, int(end))
 
 
 _NO_TYPES = np.zeros(0, np.uint8)
@@ -84,32 +105,26 @@ _NO_TYPES = np.zeros(0, np.uint8)
 
 @dataclass
 class Plan:
-    """The records of a ULog pyulog reads plainly, and the file without its data records."""
+    """The records of a ULog pyulog reads plainly, where its definitions section ends, and the
+    file without its data records."""
 
-    buf: npt.NDArray[np.uint8]
-    offs: npt.NDArray[np.int64]
-    sizes: npt.NDArray[np.int32]
-    types: npt.NDArray[np.uint8]
+    rec: Records
+    section: int  # index of the first record of pyulog's data section
     stripped: bytes  # the header and every record but the data records, in file order
 
 
-def plan(data: bytes) -> Plan | None:
+def plan(data: bytes, rec: Records) -> Plan | None:
     """The bulk plan of a ULog, or None when pyulog should read the whole file.
 
     Args:
         data: The whole file (its 16-byte header checked by the caller).
+        rec: Its records (:func:`records`).
 
     Returns:
         The plan, or None (see the module docstring for when).
     """
-    buf = np.frombuffer(data, dtype=np.uint8)
-    empty = np.zeros(0, np.int64)
-    n, _ = walk_records(buf, 16, empty, np.zeros(0, np.int32), np.zeros(0, np.uint8))
-    offs = np.empty(n, np.int64)
-    sizes = np.empty(n, np.int32)
-    types = np.empty(n, np.uint8)
-    walk_records(buf, 16, offs, sizes, types)
-    if n == 0:
+    offs, sizes, types = rec.offs, rec.sizes, rec.types
+    if types.size == 0:
         return None
     kinds = np.bincount(types, minlength=256)
     known = np.zeros(256, bool)
@@ -127,7 +142,8 @@ def plan(data: bytes) -> Plan | None:
     is_data = types == ord("D")
     if ends.size == 0 or is_data[: ends[0]].any() or (sizes[is_data] < 2).any():
         return None
-    if np.isin(types[ends[0] :], np.frombuffer(_DEFINITIONS_ONLY, np.uint8)).any():
+    section = int(ends[0])
+    if np.isin(types[section:], np.frombuffer(_DEFINITIONS_ONLY, np.uint8)).any():
         return None  # pyulog's data loop skips these its own way (or searches a sync)
     adds = offs[types == ord("A")]
     ids = [int.from_bytes(data[o + 4 : o + 6], "little") for o in adds.tolist()]
@@ -138,7 +154,7 @@ def plan(data: bytes) -> Plan | None:
     parts.extend(
         data[o : o + 3 + s] for o, s in zip(offs[keep].tolist(), sizes[keep].tolist(), strict=True)
     )
-    return Plan(buf, offs, sizes, types, b"".join(parts))
+    return Plan(rec, section, b"".join(parts))
 
 
 def fill(ulog: Any, p: Plan) -> list[str] | None:
@@ -159,19 +175,19 @@ def fill(ulog: Any, p: Plan) -> list[str] | None:
     """
     from pyulog import ULog
 
-    types, offs = p.types, p.offs
+    buf, types, offs, sizes = p.rec.buf, p.rec.types, p.rec.offs, p.rec.sizes
     is_data = types == ord("D")
     d_off = offs[is_data]
-    mid = p.buf[d_off + 3].astype(np.int32) | (p.buf[d_off + 4].astype(np.int32) << 8)
-    size = p.sizes[is_data] - 2
+    mid = buf[d_off + 3].astype(np.int32) | (buf[d_off + 4].astype(np.int32) << 8)
+    size = sizes[is_data] - 2
     stamp = np.zeros(d_off.size, np.uint64)
     valid = np.zeros(d_off.size, bool)
     printed: list[str] = []
     header = ULog._MessageHeader()
     subs: dict[int, tuple[int, Any]] = {}  # msg id -> (offset of its A record, subscription)
     is_add = types == ord("A")
-    for o, s in zip(offs[is_add].tolist(), p.sizes[is_add].tolist(), strict=True):
-        payload = bytes(p.buf[o + 3 : o + 3 + s])
+    for o, s in zip(offs[is_add].tolist(), sizes[is_add].tolist(), strict=True):
+        payload = bytes(buf[o + 3 : o + 3 + s])
         try:
             sub = ULog._MessageAddLogged(payload, header, ulog._message_formats)
         except (IndexError, KeyError, ValueError, OverflowError):
@@ -203,7 +219,7 @@ def fill(ulog: Any, p: Plan) -> list[str] | None:
             ulog._file_corrupt = True
         idx = idx[ok]
         rows = np.empty((idx.size, width), np.uint8)
-        mf.gather_rows(p.buf, d_off[idx] + 5, np.full(idx.size, width, np.int64), rows)
+        mf.gather_rows(buf, d_off[idx] + 5, np.full(idx.size, width, np.int64), rows)
         t_off = sub.timestamp_offset
         stamp[idx] = rows[:, t_off : t_off + 8].copy().view("<u8").reshape(-1)
         valid[idx] = True
@@ -222,9 +238,8 @@ def _stamp_events(
 ) -> bool:
     """Changed parameters and dropouts get pyulog's timestamp: the latest data timestamp before
     them (from the header's start). False when pyulog's lists do not match the records."""
-    types, offs = p.types, p.offs
-    section = int(np.flatnonzero(np.isin(types, np.frombuffer(_SECTION_END, np.uint8)))[0])
-    late = np.arange(types.size) >= section
+    types, offs = p.rec.types, p.rec.offs
+    late = np.arange(types.size) >= p.section
     param_off = offs[(types == ord("P")) & late]
     drop_off = offs[types == ord("O")]
     if len(ulog._changed_parameters) != param_off.size or len(ulog._dropouts) != drop_off.size:
