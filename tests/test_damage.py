@@ -393,3 +393,23 @@ def test_older_arducopter_names(tmp_path: Path) -> None:
     assert vel is not None and vel.source.startswith("EKF1 [VN, VE, VD]")
     np.testing.assert_allclose(pos.values[:, 0], np.arange(50.0))
     np.testing.assert_allclose(pos.values[:, 2], -3.0)
+
+
+@pytest.mark.parametrize("at", [1 << 16, (1 << 16) + 1, 3 * (1 << 16) - 1, 199_999])
+@pytest.mark.parametrize("kind", ["repeat", "descent", "zero"])
+def test_time_checks_of_a_long_topic_see_every_stamp(at: int, kind: str) -> None:
+    """A repeat, a stamp below its predecessor or a 0 at or around the edges of the checks'
+    chunks is counted as a whole-array reference counts it, and check_times reports it."""
+    from cubelog.parsers.base import Damage, _time_counts, check_times
+
+    t = np.arange(1, 200_001, dtype=np.int64) * 1000
+    t[at] = {"repeat": t[at - 1], "descent": t[at - 1] - 1, "zero": 0}[kind]
+    d = np.diff(t)
+    want = (int(np.count_nonzero(t == 0)), bool(np.any(d < 0)), int(np.count_nonzero(d == 0)))
+    assert _time_counts(t) == want
+    assert want != (0, False, 0)
+    damage = Damage()
+    out = check_times(Topic("x", "T", t.copy(), {"v": np.arange(t.size, dtype=float)}), damage)
+    assert damage.zero_timestamps == ({"x": 1} if kind == "zero" else {})
+    assert np.all(np.diff(out.time_ns) >= 0)
+    assert damage.duplicate_timestamps == ({"x": 1} if kind == "repeat" else {})

@@ -16,7 +16,7 @@ from pyulog import ULog
 from cubelog import schema
 from cubelog.errors import LogFormatError
 from cubelog.parsers import detect_format, read_log, ulog, ulog_bulk
-from cubelog.parsers.base import LogMeta
+from cubelog.parsers.base import FileWindows, LogMeta
 from cubelog.table import Topic
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
@@ -263,16 +263,31 @@ def test_fuzz_only_logformaterror(tmp_path_factory: pytest.TempPathFactory, data
     read_survives(ulog.Reader, tmp_path_factory.getbasetemp() / "fuzz.ulg", data)
 
 
-def _plan(data: bytes) -> ulog_bulk.Plan | None:
-    return ulog_bulk.plan(data, ulog_bulk.records(data))
+def _records(data: bytes) -> list[tuple[int, int, int]]:
+    """(offset, payload size, type) of every whole record after the header: the framing
+    walked in Python, apart from the reader's kernel."""
+    out, pos = [], 16
+    while pos + 3 <= len(data):
+        size, kind = struct.unpack_from("<HB", data, pos)
+        if pos + 3 + size > len(data):
+            break
+        out.append((pos, size, kind))
+        pos += 3 + size
+    return out
 
 
-def _same_read(path: Path) -> None:
-    """The bulk reader and pyulog's own record loop give the same log, or the same error."""
+def _plain(path: Path) -> bool:
+    with FileWindows(path, ulog_bulk.WINDOW) as fw:
+        return ulog_bulk.survey(fw).plain()
+
+
+def _same_read(path: Path, topics: list[str] | None = None) -> None:
+    """The bulk reader and pyulog's own record loop give the same log, or the same error; the
+    bulk reader's columns are contiguous and aligned."""
     out = []
     for bulk in (True, False):
         try:
-            out.append(ulog.Reader(path, bulk=bulk).read())
+            out.append(ulog.Reader(path, bulk=bulk).read(topics))
         except LogFormatError as exc:
             out.append(str(exc))
     fast, slow = out
@@ -287,8 +302,9 @@ def _same_read(path: Path) -> None:
         for col in a.columns:
             x, y = np.asarray(a.columns[col]), np.asarray(b.columns[col])
             assert x.dtype == y.dtype and np.array_equal(x, y, equal_nan=x.dtype.kind == "f")
+            assert x.flags.c_contiguous and x.ctypes.data % x.dtype.itemsize == 0, (name, col)
     assert fast.meta == slow.meta  # info, parameters (changed ones with their times), text
-    assert sorted(fast.damage.warnings) == sorted(slow.damage.warnings)
+    assert fast.damage.warnings == slow.damage.warnings  # pyulog's words in its order
     assert fast.damage.truncated == slow.damage.truncated
     assert fast.damage.bad_frames == slow.damage.bad_frames
     assert fast.undecoded == slow.undecoded
@@ -300,6 +316,26 @@ def test_bulk_data_records_equal_pyulogs_own_read(name: str) -> None:
     before = dict(ulog_bulk.READS)
     _same_read(path)
     assert ulog_bulk.READS["bulk"] == before["bulk"] + 1  # the bulk path was taken (and kept)
+
+
+@pytest.mark.parametrize("name", ["sample.ulg", "test_ulog.ulg"])
+def test_bulk_read_across_small_windows_and_of_a_topic_subset(
+    monkeypatch: pytest.MonkeyPatch, name: str
+) -> None:
+    """Windows a little longer than the longest record: records cut by window edges on both
+    walks, the kept records' buffers grown. A subset of the topics: only those gathered."""
+    path = REAL / "ulog" / name
+    monkeypatch.setattr(ulog_bulk, "WINDOW", ulog_bulk.TAIL + 4099)
+    monkeypatch.setattr(ulog_bulk, "KEPT", (4, 100))
+    with FileWindows(path, ulog_bulk.WINDOW) as fw:
+        windows = -(-fw.total // (ulog_bulk.WINDOW - ulog_bulk.TAIL))
+        sv = ulog_bulk.survey(fw)
+    assert windows > 5 and sv.types.size > 64 and len(sv.stripped) > 6400 and sv.plain()
+    names = sorted(read_log(path).topics)
+    before = dict(ulog_bulk.READS)
+    _same_read(path)
+    _same_read(path, [names[0], names[-1].split("[")[0]])
+    assert ulog_bulk.READS["bulk"] == before["bulk"] + 2
 
 
 @settings(
@@ -316,22 +352,22 @@ def test_logs_pyulog_reads_another_way_go_through_pyulog_whole(tmp_path: Path) -
     """A removed subscription (R), appended data (flag bits), or a subscription given twice:
     no bulk plan, and the read is pyulog's."""
 
-    data = (REAL / "ulog/sample_log_small.ulg").read_bytes()
-    plan = _plan(data)
-    assert plan is not None
-    a_rec = int(plan.rec.offs[plan.rec.types == ord("A")][0])
-    a_size = int(plan.rec.sizes[plan.rec.types == ord("A")][0])
+    src = REAL / "ulog/sample_log_small.ulg"
+    data = src.read_bytes()
+    assert _plain(src)
+    recs = _records(data)
+    a_rec, a_size, _ = next(r for r in recs if r[2] == ord("A"))
     record = data[a_rec : a_rec + 3 + a_size]
     removed = data + struct.pack("<HB", 2, ord("R")) + record[4:6]
     twice = data + record
     cases = {"removed": removed, "twice": twice}
-    if plan.rec.types[0] == ord("B"):  # appended data announced in the flag bits
-        at = int(plan.rec.offs[0]) + 3 + 16
+    if recs[0][2] == ord("B"):  # appended data announced in the flag bits
+        at = recs[0][0] + 3 + 16
         cases["appended"] = data[:at] + struct.pack("<Q", len(data)) + data[at + 8 :]
     for case, blob in cases.items():
-        assert _plan(blob) is None, case
         path = tmp_path / f"{case}.ulg"
         path.write_bytes(blob)
+        assert not _plain(path), case
         _same_read(path)
 
 
@@ -341,10 +377,8 @@ def test_records_pyulog_stops_or_skips_at_read_as_pyulog_does(tmp_path: Path) ->
     gives pyulog's result (it hands the file to pyulog whole)."""
 
     data = (REAL / "ulog/sample_log_small.ulg").read_bytes()
-    plan = _plan(data)
-    assert plan is not None
-    is_data = np.flatnonzero(plan.rec.types == ord("D"))
-    middle = int(plan.rec.offs[is_data[len(is_data) // 2]])
+    is_data = [r[0] for r in _records(data) if r[2] == ord("D")]
+    middle = is_data[len(is_data) // 2]
     cases = {
         "short-subscription": struct.pack("<HB", 2, ord("A")) + b"\x00\x07",
         "empty-string": struct.pack("<HB", 0, ord("L")),

@@ -274,16 +274,12 @@ def check_times(topic: Topic, damage: Damage, allow_duplicates: bool = False) ->
     t = topic.time_ns
     if len(t) == 0:
         return topic
-    zeros = int(np.count_nonzero(t == 0))
+    zeros, unsorted, dups = _time_counts(t)
     if zeros:
         damage.zero_timestamps[topic.name] = zeros
         damage.warn(f"{topic.name}: {zeros} message(s) stamped 0")
-    if len(t) > 1:
-        d = np.diff(t)
-        unsorted = bool(np.any(d < 0))
-        bad = None
-        if unsorted:  # outliers make a topic unsorted; stamps of 0 are set aside first
-            bad = time_outliers(t) if zeros else time_outliers(t, d, True)
+    if unsorted:  # outliers make a topic unsorted; stamps of 0 are set aside first
+        bad = time_outliers(t) if zeros else time_outliers(t, np.diff(t), True)
         if bad is not None:
             n_bad = int(np.count_nonzero(bad))
             damage.time_outliers[topic.name] = n_bad
@@ -292,20 +288,33 @@ def check_times(topic: Topic, damage: Damage, allow_duplicates: bool = False) ->
                 "(damaged stamp); dropped"
             )
             topic = _take(topic, ~bad)
-            t = topic.time_ns
-            d = np.diff(t)
-            unsorted = bool(np.any(d < 0))
+            _, unsorted, dups = _time_counts(topic.time_ns)
         if unsorted:
-            order = np.argsort(t, kind="stable")
+            order = np.argsort(topic.time_ns, kind="stable")
             damage.unsorted_topics.append(topic.name)
             damage.warn(f"{topic.name}: timestamps not in order; sorted")
             topic = _take(topic, order)
-            d = np.diff(topic.time_ns)
-        dups = 0 if allow_duplicates else int(np.count_nonzero(d == 0))
-        if dups:
-            damage.duplicate_timestamps[topic.name] = dups
-            damage.warn(f"{topic.name}: {dups} duplicate timestamp(s)")
+            _, _, dups = _time_counts(topic.time_ns)
+    if dups and not allow_duplicates:
+        damage.duplicate_timestamps[topic.name] = dups
+        damage.warn(f"{topic.name}: {dups} duplicate timestamp(s)")
     return topic
+
+
+_TIME_CHUNK = 1 << 16  # stamps compared at a time: the checks' temporaries stay small
+
+
+def _time_counts(t: npt.NDArray[np.int64]) -> tuple[int, bool, int]:
+    """(stamps that are 0, whether a stamp is below its predecessor, stamps equal to their
+    predecessor), chunk by chunk."""
+    zeros = dups = 0
+    unsorted = False
+    for a in range(0, len(t), _TIME_CHUNK):
+        zeros += int(np.count_nonzero(t[a : a + _TIME_CHUNK] == 0))
+        d = np.diff(t[a : a + _TIME_CHUNK + 1])
+        unsorted = unsorted or bool(np.any(d < 0))
+        dups += int(np.count_nonzero(d == 0))
+    return zeros, unsorted, dups
 
 
 class ReaderBase:

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import os
 from collections.abc import Collection
 from pathlib import Path
 from typing import Any
@@ -40,7 +41,15 @@ import numpy as np
 
 from cubelog.errors import LogFormatError
 from cubelog.parsers import ulog_bulk
-from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, ReaderBase, check_times
+from cubelog.parsers.base import (
+    Damage,
+    FileWindows,
+    LogMeta,
+    ParsedLog,
+    Progress,
+    ReaderBase,
+    check_times,
+)
 from cubelog.parsers.pagealloc import without_hugepage_advice
 from cubelog.parsers.ulog_format import MAGIC as MAGIC
 from cubelog.parsers.ulog_format import MAX_RECORD as MAX_RECORD
@@ -154,27 +163,29 @@ class Reader(ReaderBase):
 
     def __init__(self, path: Path | str, *, bulk: bool = True) -> None:
         super().__init__(path)
-        self._data: bytes | None = None
+        self._size: int | None = None
         self._bulk = bulk
 
     def open(self) -> None:
-        """Read the file into memory and check its magic.
+        """Check that the file can be read and starts with the ULog magic.
 
         Raises:
             LogFormatError: When the file cannot be read or is not a ULog.
         """
         try:
-            self._data = self.path.read_bytes()
+            with self.path.open("rb") as f:
+                head = f.read(16)
+                self._size = os.fstat(f.fileno()).st_size
         except OSError as exc:
             raise LogFormatError(self.path, f"cannot read: {exc.strerror or exc}") from None
-        if len(self._data) < 16:
+        if len(head) < 16:
             raise LogFormatError(self.path, "file too short for a ULog header (16 bytes)", 0)
-        if not detect(self.path, self._data[:16]):
+        if not detect(self.path, head):
             raise LogFormatError(self.path, "not a ULog file (bad magic)", 0)
 
     def close(self) -> None:
-        """Release the file contents."""
-        self._data = None
+        """Forget the file's size."""
+        self._size = None
 
     @without_hugepage_advice  # the columns' pages found without compaction stalls
     def read(
@@ -193,24 +204,25 @@ class Reader(ReaderBase):
         Raises:
             LogFormatError: When not even the header and definitions can be parsed.
         """
-        if self._data is None:
+        if self._size is None:
             self.open()
-        data = self._data
-        assert data is not None
-        total = len(data)
         if progress:
-            progress(0, total)
+            progress(0, self._size or 0)
         damage = Damage()
-        rec = ulog_bulk.records(data)
-        cut = rec.cut_short
-        plan = ulog_bulk.plan(data, rec) if self._bulk else None
-        ulog, printed, failed, ended = _pyulog(plan.stripped if plan is not None else data)
-        lines = None
-        if plan is not None and failed is None and ended:
-            lines = ulog_bulk.fill(ulog, plan)
-        if plan is not None and lines is None:  # not parsed as planned: pyulog, whole
-            ulog, printed, failed, _ = _pyulog(data)
-        del plan, rec  # the record index is not needed for the topics
+        with FileWindows(self.path, ulog_bulk.WINDOW) as fw:
+            total = fw.total
+            half = _halves(progress, total)
+            sv = ulog_bulk.survey(fw, half[0])
+            plain = self._bulk and sv.plain()
+            ulog, printed, failed, ended = _pyulog(sv.stripped if plain else self._whole())
+            lines = None
+            if plain and failed is None and ended:
+                wanted = None if topics is None else set(topics)
+                lines = ulog_bulk.fill(ulog, sv, fw, wanted, half[1])
+        if plain and lines is None:  # not parsed as planned: pyulog, whole
+            ulog, printed, failed, _ = _pyulog(self._whole())
+        cut = sv.cut_short
+        del sv
         ulog_bulk.READS["whole" if lines is None else "bulk"] += 1
         printed += "".join(f"{line}\n" for line in lines or ())
         if failed is not None:
@@ -248,10 +260,13 @@ class Reader(ReaderBase):
                 undecoded[name] = (ds.name, len(ts))
                 continue
             big = ts > np.uint64((2**63 - 1) // 1000)
+            # in place where the field is a column of its own (the bulk read's): no copy
+            ts = ts if ts.flags.c_contiguous and ts.flags.writeable else ts.copy()
             if big.any():
                 damage.warn(f"{name}: {int(big.sum())} timestamp(s) out of range; set to 0")
-                ts = np.where(big, np.uint64(0), ts)
-            time_ns = ts.astype(np.int64) * 1000
+                ts[big] = 0
+            time_ns = ts.view(np.int64)
+            time_ns *= 1000
             cols = {k: np.ascontiguousarray(v) for k, v in ds.data.items() if k != "timestamp"}
             topic = Topic(name, ds.name, time_ns, cols)
             result[name] = check_times(topic, damage)
@@ -266,6 +281,13 @@ class Reader(ReaderBase):
         if progress:
             progress(total, total)
         return ParsedLog(str(self.path), FORMAT, result, meta, damage, undecoded)
+
+    def _whole(self) -> bytes:
+        """The whole file, for pyulog's own read."""
+        try:
+            return self.path.read_bytes()
+        except OSError as exc:
+            raise LogFormatError(self.path, f"cannot read: {exc.strerror or exc}") from None
 
     @staticmethod
     def _meta(ulog: Any) -> LogMeta:
@@ -310,6 +332,14 @@ class Reader(ReaderBase):
         text.sort(key=lambda x: x[0])
         meta.text = text
         return meta
+
+
+def _halves(progress: Progress | None, total: int) -> tuple[Progress | None, Progress | None]:
+    """``progress`` split over the reader's two walks of the file."""
+    if progress is None:
+        return None, None
+    p = progress
+    return (lambda d, _t: p(d // 2, total)), (lambda d, _t: p(total // 2 + d // 2, total))
 
 
 def _first_time(ds: Any) -> tuple[int, str, int]:
