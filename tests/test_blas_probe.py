@@ -11,6 +11,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -31,9 +32,8 @@ from cubelog.model.params import Params
 tg, fo = geometry_terms_all(np.ones((3, 4)), np.zeros((3, 2)), geo_array(Params().vehicle))
 out = {"pre": pre, "scipy_linalg_after_kernel": "scipy.linalg" in sys.modules}
 
-@numba.njit
-def solve_dot(a, b):  # BLAS (dot) and LAPACK (solve) through scipy's capsules
-    return np.linalg.solve(a, b), np.dot(a, b)
+sys.path.insert(0, sys.argv[2])
+from blas_kernel import solve_dot  # compiled by the "pre" run, loaded from the cache by "plain"
 
 a = np.array([[4.0, 1.0, 0.5], [1.0, 3.0, 0.2], [0.5, 0.2, 2.0]])
 x, d = solve_dot(a, np.array([1.0, 2.0, 3.0]))
@@ -50,12 +50,29 @@ print(json.dumps(out))
 FULL_LOAD = {**os.environ, "CUBELOG_NUMBA_FULL_LOAD": "1"}
 
 
-def _run(mode: str) -> dict:  # type: ignore[type-arg]
-    return python_json(PROBE, mode, env=FULL_LOAD)  # type: ignore[no-any-return]
+BLAS_KERNEL = """
+import numba
+import numpy as np
+
+@numba.njit(cache=True)
+def solve_dot(a, b):  # BLAS (dot) and LAPACK (solve) through scipy's capsules
+    return np.linalg.solve(a, b), np.dot(a, b)
+"""
 
 
-def test_a_kernel_runs_without_importing_scipy_linalg_and_linalg_still_works() -> None:
-    plain, pre = _run("plain"), _run("pre")
+def _run(mode: str, folder: str) -> dict:  # type: ignore[type-arg]
+    return python_json(PROBE, mode, folder, env=FULL_LOAD)  # type: ignore[no-any-return]
+
+
+def test_a_kernel_runs_without_importing_scipy_linalg_and_linalg_still_works(
+    tmp_path: Path,
+) -> None:
+    """With the preload, a BLAS and LAPACK kernel compiles (numba's BLAS probe, LAPACK typing)
+    and gives what numba's own path gives (which loads the same kernel from the cache)."""
+    (tmp_path / "blas_kernel.py").write_text(BLAS_KERNEL)
+    pre = _run("pre", str(tmp_path))
+    assert list((tmp_path / "__pycache__").glob("blas_kernel.solve_dot-*.nbi"))  # compiled
+    plain = _run("plain", str(tmp_path))
     assert pre["pre"] is True and plain["pre"] is False
     assert plain["scipy_linalg_after_kernel"] is True  # what numba's probe costs without it
     assert pre["scipy_linalg_after_kernel"] is False

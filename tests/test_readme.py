@@ -100,19 +100,31 @@ def short_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
+# where the documented calls also run on the log (elsewhere the names are checked to be the
+# very functions those calls use: the import order cannot change what they do)
+CALLED_AFTER = ("", "import cubelog.replay.run, cubelog.compare.compare")
+
+
 @pytest.mark.parametrize("first", IMPORTS_FIRST)
 def test_api_works_whatever_was_imported_first(first: str, short_log: Path) -> None:
+    calls = [
+        f"log = cubelog.load({str(short_log)!r})",
+        "esc = cubelog.replay(log, 'esc')",
+        "cmp = cubelog.compare(log, ['esc', 'kf'])",
+        "assert esc.summary['estimator'] == 'esc', esc.summary",
+        "assert list(cmp.metrics) == ['esc', 'kf'], cmp.metrics",
+    ]
     code = "\n".join(
         [
             first,
             "import cubelog",
-            f"log = cubelog.load({str(short_log)!r})",
+            "import cubelog.api as api",
             # the subpackages imported after the first load must not shadow the functions
             "import cubelog.replay, cubelog.compare",
-            "esc = cubelog.replay(log, 'esc')",
-            "cmp = cubelog.compare(log, ['esc', 'kf'])",
-            "assert esc.summary['estimator'] == 'esc', esc.summary",
-            "assert list(cmp.metrics) == ['esc', 'kf'], cmp.metrics",
+            "assert cubelog.replay.__wrapped__ is api.replay, cubelog.replay",
+            "assert cubelog.compare.__wrapped__ is api.compare, cubelog.compare",
+            "assert cubelog.load is api.load",
+            *(calls if first in CALLED_AFTER else []),
             "from cubelog.replay import replay as lib_replay",
             "assert lib_replay.__module__ == 'cubelog.replay.run'",
             "assert cubelog.replay.__module__ == 'cubelog.api'",

@@ -334,8 +334,21 @@ def test_bulk_read_across_small_windows_and_of_a_topic_subset(
     names = sorted(read_log(path).topics)
     before = dict(ulog_bulk.READS)
     _same_read(path)
-    _same_read(path, [names[0], names[-1].split("[")[0]])
+    laid: list[list[str]] = []
+    layout = ulog_bulk._layout
+
+    def recorded(subs: list[object], caps: list[int], whole: list[bool]) -> ulog_bulk._Layout:
+        lay = layout(subs, caps, whole)  # type: ignore[arg-type]
+        laid.extend(lay.names)
+        return lay
+
+    monkeypatch.setattr(ulog_bulk, "_layout", recorded)
+    wanted = [names[0], names[-1].split("[")[0]]
+    _same_read(path, wanted)
     assert ulog_bulk.READS["bulk"] == before["bulk"] + 2
+    gathered = [f for f in laid if f != ["timestamp"]]  # the others: their timestamps alone
+    picked = [n for n in names if n == wanted[0] or n.split("[")[0] == wanted[1]]
+    assert len(gathered) == len(picked) < len(names) <= len(laid)
 
 
 @settings(
@@ -390,3 +403,94 @@ def test_records_pyulog_stops_or_skips_at_read_as_pyulog_does(tmp_path: Path) ->
         _same_read(path)
         fast = ulog.Reader(path).read()
         assert sum(len(t.time_ns) for t in fast.topics.values()) > 0, case
+
+
+def _insert(data: bytes, at: list[int], records: list[bytes]) -> bytes:
+    """``data`` with each record put at its offset (offsets ascending)."""
+    out, last = [], 0
+    for pos, rec in zip(at, records, strict=True):
+        out += [data[last:pos], rec]
+        last = pos
+    return b"".join([*out, data[last:]])
+
+
+def test_pyulogs_corruption_words_whatever_came_first(tmp_path: Path) -> None:
+    """pyulog says "File corruption detected while reading file data!" at an unreadable
+    record only when no data record marked the file corrupt before: the bulk read words its
+    warnings as pyulog's own read does, in either order."""
+    data = (REAL / "ulog/sample_log_small.ulg").read_bytes()
+    recs = _records(data)
+    ds = [r for r in recs if r[2] == ord("D")]
+    a, b = ds[len(ds) // 3][0], ds[2 * len(ds) // 3][0]
+    missing = struct.pack("<HBH", 10, ord("D"), 0xFFFE) + bytes(8)  # an id never subscribed
+    pos, size, _ = ds[10]
+    short = struct.pack("<HB", size - 1, ord("D")) + data[pos + 3 : pos + 2 + size]
+    bad_info = struct.pack("<HB", 4, ord("I")) + bytes([3]) + b"abc"  # a key without a type
+    cases = {
+        "missing-then-bad-info": [missing, bad_info],
+        "bad-info-then-missing": [bad_info, missing],
+        "short-then-bad-info": [short, bad_info],
+    }
+    for case, records in cases.items():
+        path = tmp_path / f"{case}.ulg"
+        path.write_bytes(_insert(data, [a, b], records))
+        _same_read(path)
+        assert any("corrupt" in w for w in ulog.Reader(path).read().damage.warnings), case
+
+
+def test_two_subscriptions_of_one_topic_keep_pyulogs_pick(tmp_path: Path) -> None:
+    """A second subscription of the same name and multi id (another message id, the same
+    first timestamp, other values): the topic is the one pyulog's own read keeps."""
+    data = (REAL / "ulog/sample_log_small.ulg").read_bytes()
+    recs = _records(data)
+
+    def rows_of(a_rec: int) -> list[tuple[int, int, int]]:
+        mid = data[a_rec + 4 : a_rec + 6]
+        return [r for r in recs if r[2] == ord("D") and data[r[0] + 3 : r[0] + 5] == mid]
+
+    pos, size, _ = next(r for r in recs if r[2] == ord("A") and len(rows_of(r[0])) > 5)
+    mid = struct.unpack_from("<H", data, pos + 4)[0]
+    rows = rows_of(pos)
+    sub = bytearray(data[pos : pos + 3 + size])
+    struct.pack_into("<H", sub, 4, 900)
+    at, copies = [pos + 3 + size], [bytes(sub)]
+    for q, z, _ in rows:
+        rec = bytearray(data[q : q + 3 + z])
+        struct.pack_into("<H", rec, 3, 900)
+        rec[-1] ^= 0xFF
+        at.append(q + 3 + z)
+        copies.append(bytes(rec))
+    path = tmp_path / "twice.ulg"
+    path.write_bytes(_insert(data, at, copies))
+    assert mid != 900 and _plain(path)
+    _same_read(path)
+
+
+def test_a_log_growing_between_the_walks_reads_as_surveyed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A logger appends while the reader works: the read is the file as it was when read
+    began, with no corruption reported."""
+    data = (REAL / "ulog/sample.ulg").read_bytes()
+    end = _records(data)[-1]
+    data = data[: end[0] + 3 + end[1]]
+    more = b"".join(data[p : p + 3 + s] for p, s, k in _records(data)[-400:] if k == ord("D"))
+    path, ref = tmp_path / "growing.ulg", tmp_path / "as-surveyed.ulg"
+    path.write_bytes(data)
+    ref.write_bytes(data)
+    survey = ulog_bulk.survey
+
+    def survey_then_grow(fw: FileWindows, progress: object = None) -> ulog_bulk.Survey:
+        sv = survey(fw)
+        with path.open("ab") as f:
+            f.write(more)
+        return sv
+
+    monkeypatch.setattr(ulog_bulk, "survey", survey_then_grow)
+    got = ulog.Reader(path).read()
+    monkeypatch.setattr(ulog_bulk, "survey", survey)
+    want = ulog.Reader(ref).read()
+    assert got.damage.warnings == want.damage.warnings and got.damage.bad_frames == 0
+    assert got.topics.keys() == want.topics.keys()
+    for name, t in got.topics.items():
+        assert np.array_equal(t.time_ns, want.topics[name].time_ns), name

@@ -438,8 +438,8 @@ class FileWindows:
         self._buf = np.empty(min(size, max(self.total, 1)), dtype=np.uint8)
 
     def read(self, offset: int) -> npt.NDArray[np.uint8]:
-        """The bytes from ``offset`` on, as many as fit in a window (a view of the buffer,
-        valid until the next call).
+        """The bytes from ``offset`` on, as many as fit in a window and no further than the
+        file's length when it was opened (a view of the buffer, valid until the next call).
 
         Raises:
             LogFormatError: When the file cannot be read.
@@ -448,7 +448,7 @@ class FileWindows:
 
         try:
             self._f.seek(offset)
-            m = self._f.readinto(self._buf.data)
+            m = self._f.readinto(self._buf[: max(0, min(self._buf.size, self.total - offset))].data)
         except (OSError, ValueError) as exc:
             raise LogFormatError(self.path, f"cannot read: {exc}", offset) from None
         return self._buf[: m or 0]

@@ -218,7 +218,7 @@ class Reader(ReaderBase):
             lines = None
             if plain and failed is None and ended:
                 wanted = None if topics is None else set(topics)
-                lines = ulog_bulk.fill(ulog, sv, fw, wanted, half[1])
+                lines = ulog_bulk.fill(ulog, sv, fw, printed, wanted, half[1])
         if plain and lines is None:  # not parsed as planned: pyulog, whole
             ulog, printed, failed, _ = _pyulog(self._whole())
         cut = sv.cut_short

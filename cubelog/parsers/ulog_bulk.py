@@ -15,9 +15,10 @@ pyulog reads a ULog record by record in Python, although nearly all of a log is 
    pyulog gives changed parameters and dropouts (the latest data timestamp before them).
 
 So the reader holds the columns, one window and the small records, not the file and a copy of
-its rows. The result is pyulog's, value for value (``tests/test_ulog.py`` compares both on every
-ULog in the test data, damaged ones included); ``python benchmarks/bench_parse.py 1000000 ulog``
-times both (``speedup_ulog``) and measures the peak memory (``rss_ratio_ulog``).
+its rows (unless it falls back to pyulog's own read of the whole file, below). The result is
+pyulog's, value for value (``tests/test_ulog.py`` compares both on every ULog in the test data,
+damaged ones included); ``python benchmarks/bench_parse.py 1000000 ulog`` times both
+(``speedup_ulog``) and measures the peak memory (``rss_ratio_ulog``).
 
 Anything pyulog would read another way (appended data, a removed subscription, an unknown
 record type, a subscription given twice, data before the definitions end, a format without a
@@ -226,9 +227,13 @@ def survey(fw: FileWindows, progress: Progress | None = None) -> Survey:
     )
 
 
-# Gather kernel state (int64): changed parameters and dropouts stamped so far, and whether a
-# data record was skipped as pyulog skips it (the file is then marked corrupt)
-_PARAMS, _DROPS, _CORRUPT = range(3)
+# Gather kernel state (int64): changed parameters and dropouts stamped so far, whether a
+# data record was skipped as pyulog skips it (the file is then marked corrupt), and whether a
+# message id has more data records than the survey counted (the file changed in between)
+_PARAMS, _DROPS, _CORRUPT, _CHANGED = range(4)
+# what pyulog prints at the first record it cannot read in the data section, unless a data
+# record marked the file corrupt before
+_DATA_CORRUPTION = "File corruption detected while reading file data!"
 
 
 @njit(cache=True)
@@ -281,7 +286,9 @@ def _gather_window(
                 if missing_at[mid] < 0:
                     missing_at[mid] = at
                 st[_CORRUPT] = 1
-            elif size - 2 < width[s] or size - 2 > max_size[s] or filled[s] >= cap[s]:
+            elif filled[s] >= cap[s]:
+                st[_CHANGED] = 1
+            elif size - 2 < width[s] or size - 2 > max_size[s]:
                 st[_CORRUPT] = 1
             else:
                 row = pos + 5
@@ -356,6 +363,7 @@ def fill(
     ulog: Any,
     sv: Survey,
     fw: FileWindows,
+    said: str = "",
     wanted: Collection[str] | None = None,
     progress: Progress | None = None,
 ) -> list[str] | None:
@@ -370,13 +378,15 @@ def fill(
         ulog: The pyulog ``ULog`` that parsed ``sv.stripped``.
         sv: The survey of the file.
         fw: The file's windows.
+        said: What pyulog printed while it parsed ``sv.stripped``.
         wanted: Gather every field only of the subscriptions named here (``name[multi_id]``
             or message name); the others get their timestamps alone. None: all.
         progress: Called with (bytes done, total bytes).
 
     Returns:
         The lines pyulog would have printed, or None when the parse does not line up with the
-        survey (the caller then reads the whole file with pyulog).
+        survey, the file changed since the survey, or pyulog's words would depend on where
+        its data records were (the caller then reads the whole file with pyulog).
     """
     from pyulog import ULog
 
@@ -414,7 +424,7 @@ def fill(
     late = sv.offs > sv.section
     param_t = np.zeros(int(((sv.types == _P) & late).sum()), np.uint64)
     drop_t = np.zeros(int((sv.types == _O).sum()), np.uint64)
-    st = np.zeros(3, np.int64)
+    st = np.zeros(4, np.int64)
 
     def per_sub(get: Any) -> npt.NDArray[np.int64]:
         return np.array([get(s) for s in subs], np.int64)
@@ -446,6 +456,8 @@ def fill(
     fw.scan(TAIL, frame, progress)
     if st[_PARAMS] != len(ulog._changed_parameters) or st[_DROPS] != len(ulog._dropouts):
         return None
+    if st[_CHANGED] or (st[_CORRUPT] and _DATA_CORRUPTION in said):
+        return None  # pyulog says it only when no data record marked the file corrupt first
     printed = []
     for mid in np.flatnonzero(missing_at >= 0)[np.argsort(missing_at[missing_at >= 0])]:
         printed.append(  # pyulog's words, once per id, in file order
@@ -455,7 +467,8 @@ def fill(
         ulog._missing_message_ids.add(int(mid))
     if st[_CORRUPT]:
         ulog._file_corrupt = True
-    for k, sub in enumerate(subs):
+    for k in reversed(range(len(subs))):  # pyulog's order: its subscriptions popped last first
+        sub = subs[k]
         rows = int(filled[k])
         if not rows:
             continue
