@@ -1,12 +1,16 @@
 """Replay speed: the ESC kernel rate, a per-sample Python baseline, and `cubelog replay` end to end.
 
 Prints a table, then one JSON line last with ``esc_samples_per_s``, ``speedup_vs_python``,
-``replay_10min_s``, ``replay_demo_s``, ``info_demo_s`` and ``first_run_extra_s``.
+``servo_samples_per_s``, ``servo_python_samples_per_s``, ``replay_10min_s``, ``replay_demo_s``,
+``info_demo_s`` and ``first_run_extra_s``.
 
 - kernel: :func:`cubelog.model.esc.esc_run` over the inputs of a 10-minute 1 kHz synthetic log
   (600k samples), warm, one core.
 - baseline: the same estimator written as a per-sample Python loop (the kernel's ``py_func``,
   i.e. the identical code interpreted) on a 20k-sample slice, in the same run.
+- servo model: :func:`cubelog.model.plant.servo_response` (what ``--servo model`` and every
+  autopilot log use) over that log's servo signal as commands, best of 3, against the same code
+  interpreted (``servo_step`` too) on the first 20k samples; both give the same numbers.
 - end to end: ``cubelog replay LOG`` on that log (an MCAP of ~4 M messages) in a fresh process
   with a warm compile cache, as a user runs it.
 - split: the same replay through the library calls the command makes (its memory tuning first,
@@ -195,6 +199,30 @@ def main() -> None:
         )
         py_rate = m / (time.perf_counter() - t0)
 
+        # The servo model (`--servo model`, and every autopilot log: no measured servo angle):
+        # the compiled loop against the same code interpreted, servo_step interpreted too.
+        from cubelog.model import plant
+
+        v = params.vehicle
+        cmd = np.ascontiguousarray(inp.servo, dtype=np.float64).reshape(n, -1)
+        dts = np.full(n, float(inp.dt))
+        lag = (float(v.servo_tau), float(v.servo_rate), float(v.servo_limit))
+        plant.servo_response(cmd[:10], dts[:10], *lag)  # warm
+        servo_s = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            servo_out = plant.servo_response(cmd, dts, *lag)
+            servo_s.append(time.perf_counter() - t0)
+        servo_rate = n / min(servo_s)
+        compiled_step, plant.servo_step = plant.servo_step, plant.servo_step.py_func
+        try:
+            t0 = time.perf_counter()
+            servo_py = plant.servo_response.py_func(cmd[:m], dts[:m], *lag)
+            servo_py_rate = m / (time.perf_counter() - t0)
+        finally:
+            plant.servo_step = compiled_step
+        assert np.array_equal(servo_py, servo_out[:m])  # the same numbers
+
         cmd = [sys.executable, "-m", "cubelog.cli", "replay", str(log_path), "--quiet"]
         subprocess.run(cmd, check=True, capture_output=True)  # warm the caches
         times = []
@@ -246,6 +274,11 @@ def main() -> None:
     print(f"{'ESC kernel (numba, 600k samples, best of 5)':<52}{rate:>14,.0f}")
     print(f"{'per-sample Python (same code, 20k samples)':<52}{py_rate:>14,.0f}")
     print(f"speedup: {rate / py_rate:,.0f}x")
+    print(
+        f"servo model (cubelog.model.plant.servo_response, {n:,} samples): compiled "
+        f"{servo_rate:,.0f} samples/s, the same code interpreted ({m:,} samples) "
+        f"{servo_py_rate:,.0f} samples/s ({servo_rate / servo_py_rate:,.0f}x)"
+    )
     print(f"cubelog replay, 10-minute 1 kHz MCAP ({size_mb:.0f} MB), end to end: {e2e:.2f} s")
     print(
         "  split (library calls, new process): "
@@ -285,6 +318,8 @@ def main() -> None:
                 "esc_samples_per_s": round(rate),
                 "python_samples_per_s": round(py_rate),
                 "speedup_vs_python": round(rate / py_rate, 1),
+                "servo_samples_per_s": round(servo_rate),
+                "servo_python_samples_per_s": round(servo_py_rate),
                 "replay_10min_s": round(e2e, 2),
                 "replay_10min_decode_s": round(split["decode"], 2),
                 "replay_10min_rest_s": round(

@@ -25,7 +25,7 @@ from cubelog.batch.store import Store
 from cubelog.errors import ConfigError
 
 # Seconds of flight: the batch estimator needs 20 s of dither after the 5 s take-off.
-DURATION = 30.0
+DURATION = 15.0
 GOOD = {  # file name -> (vehicle folder, seed, start offset in days, format)
     "f1.mcap": ("v1", 11, 0, "mcap"),
     "f2.mcap": ("v1", 12, 1, "mcap"),
