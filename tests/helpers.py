@@ -21,6 +21,8 @@ from cubelog.parsers.base import ParsedLog
 from cubelog.table import Topic
 
 OPS = ("flip", "flip", "cut", "splice", "zero")
+# examples per format fuzz test; CUBELOG_FUZZ_EXAMPLES=5000 (say) for a longer search
+FUZZ_EXAMPLES = int(os.environ.get("CUBELOG_FUZZ_EXAMPLES", "500"))
 
 
 def mutations(

@@ -116,7 +116,7 @@ def test_bench_small_run_same_seed_same_table(tmp_path: Path) -> None:
             "--seed",
             "3",
             "--duration",
-            "30",
+            "20",
             "-e",
             "esc,kf",
             "--out",

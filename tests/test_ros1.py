@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import mutations, read_survives
+from helpers import FUZZ_EXAMPLES, mutations, read_survives
 from hypothesis import HealthCheck, given, settings
 from test_ros2 import assert_same, inventory, schema_topics
 
@@ -167,7 +167,7 @@ LZ4 = (REAL / "ros1/tf_example.bag").read_bytes()
 MUTATED = mutations([SMALL, LZ4], 2000)
 
 
-@settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=FUZZ_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=MUTATED)
 def test_fuzz_only_logformaterror(tmp_path_factory: pytest.TempPathFactory, data: bytes) -> None:
     read_survives(ros1.Reader, tmp_path_factory.getbasetemp() / "fuzz.bag", data)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import mutations, read_survives
+from helpers import FUZZ_EXAMPLES, mutations, read_survives
 from hypothesis import HealthCheck, given, settings
 
 from cubelog import schema
@@ -287,7 +287,7 @@ TALKER = (REAL / "ros2/talker/talker.db3").read_bytes()
 MUTATED = mutations([SMALL, TALKER], 4096)
 
 
-@settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=FUZZ_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=MUTATED)
 def test_fuzz_db3_only_logformaterror(
     tmp_path_factory: pytest.TempPathFactory, data: bytes

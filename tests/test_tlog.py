@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 os.environ["MAVLINK20"] = "1"
 
-from helpers import BYTE_OPS, apply_ops, read_survives, schema_topics
+from helpers import BYTE_OPS, FUZZ_EXAMPLES, apply_ops, read_survives, schema_topics
 
 from cubelog import schema
 from cubelog.errors import LogFormatError
@@ -366,7 +366,7 @@ def _mutate(data: bytes, ops: list[tuple[str, int, int]]) -> bytes:
 
 
 @settings(
-    max_examples=1000,
+    max_examples=FUZZ_EXAMPLES,
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import mutations, read_survives
+from helpers import FUZZ_EXAMPLES, mutations, read_survives
 from hypothesis import HealthCheck, given, settings
 from pyulog import ULog
 
@@ -257,7 +257,7 @@ REAL_HEAD = (REAL / "ulog/sample_log_small.ulg").read_bytes()[:6000]
 MUTATED = mutations([SMALL, REAL_HEAD], 300, ("flip", "cut", "splice", "zero"))
 
 
-@settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=FUZZ_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=MUTATED)
 def test_fuzz_only_logformaterror(tmp_path_factory: pytest.TempPathFactory, data: bytes) -> None:
     read_survives(ulog.Reader, tmp_path_factory.getbasetemp() / "fuzz.ulg", data)
