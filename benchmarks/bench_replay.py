@@ -221,7 +221,7 @@ def main() -> None:
             servo_py_rate = m / (time.perf_counter() - t0)
         finally:
             plant.servo_step = compiled_step
-        assert np.array_equal(servo_py, servo_out[:m])  # the same numbers
+        assert np.array_equal(servo_py, servo_out[:m], equal_nan=True)  # the same numbers
 
         cmd = [sys.executable, "-m", "cubelog.cli", "replay", str(log_path), "--quiet"]
         subprocess.run(cmd, check=True, capture_output=True)  # warm the caches

@@ -14,8 +14,9 @@ REAL = SHARED / "data" / "real"
 
 os.environ.setdefault("CUBELOG_NO_PROGRESS", "1")
 
-# CI runs the property and fuzz tests on a fixed set of examples (the same 1000 mutations per
-# format every run), so that a result is reproducible; locally every run draws new ones.
+# CI runs the property and fuzz tests on a fixed set of examples (the same FUZZ_EXAMPLES
+# mutations per format every run, helpers.py), so that a result is reproducible; locally every
+# run draws new ones.
 settings.register_profile("ci", derandomize=True)
 if os.environ.get("CI"):
     settings.load_profile("ci")

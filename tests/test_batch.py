@@ -24,8 +24,9 @@ from cubelog.batch.discover import content_hash, discover
 from cubelog.batch.store import Store
 from cubelog.errors import ConfigError
 
-# Seconds of flight: the batch estimator needs 20 s of dither after the 5 s take-off.
-DURATION = 15.0
+# Seconds of flight: 15 s of dither after the 5 s take-off (at 15 s of flight, seeds 11-15
+# converged 13-14 s in, within 1.3 mm of the truth: 20 s leaves a margin)
+DURATION = 20.0
 GOOD = {  # file name -> (vehicle folder, seed, start offset in days, format)
     "f1.mcap": ("v1", 11, 0, "mcap"),
     "f2.mcap": ("v1", 12, 1, "mcap"),

@@ -60,19 +60,24 @@ def solve_dot(a, b):  # BLAS (dot) and LAPACK (solve) through scipy's capsules
 """
 
 
-def _run(mode: str, folder: str) -> dict:  # type: ignore[type-arg]
-    return python_json(PROBE, mode, folder, env=FULL_LOAD)  # type: ignore[no-any-return]
+def _run(mode: str, folder: Path) -> dict:  # type: ignore[type-arg]
+    env = {**FULL_LOAD, "NUMBA_CACHE_DIR": str(folder / "numba-cache")}
+    return python_json(PROBE, mode, str(folder), env=env)  # type: ignore[no-any-return]
 
 
 def test_a_kernel_runs_without_importing_scipy_linalg_and_linalg_still_works(
     tmp_path: Path,
 ) -> None:
     """With the preload, a BLAS and LAPACK kernel compiles (numba's BLAS probe, LAPACK typing)
-    and gives what numba's own path gives (which loads the same kernel from the cache)."""
+    and gives scipy's and numpy's numbers, and what numba's own path gives (which loads the
+    same kernel from the cache)."""
     (tmp_path / "blas_kernel.py").write_text(BLAS_KERNEL)
-    pre = _run("pre", str(tmp_path))
-    assert list((tmp_path / "__pycache__").glob("blas_kernel.solve_dot-*.nbi"))  # compiled
-    plain = _run("plain", str(tmp_path))
+    pre = _run("pre", tmp_path)
+    assert list((tmp_path / "numba-cache").rglob("blas_kernel.solve_dot-*.nbi"))  # compiled
+    plain = _run("plain", tmp_path)
+    a = np.array([[4.0, 1.0, 0.5], [1.0, 3.0, 0.2], [0.5, 0.2, 2.0]])
+    assert np.allclose(pre["solve"], pre["scipy_solve"])  # LAPACK, against scipy's own
+    assert np.allclose(pre["dot"], a @ np.array([1.0, 2.0, 3.0]))  # BLAS, against numpy
     assert pre["pre"] is True and plain["pre"] is False
     assert plain["scipy_linalg_after_kernel"] is True  # what numba's probe costs without it
     assert pre["scipy_linalg_after_kernel"] is False

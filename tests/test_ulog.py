@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import io
+import os
 import re
 import struct
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +18,7 @@ from pyulog import ULog
 from cubelog import schema
 from cubelog.errors import LogFormatError
 from cubelog.parsers import detect_format, read_log, ulog, ulog_bulk
-from cubelog.parsers.base import FileWindows, LogMeta
+from cubelog.parsers.base import FileWindows, LogMeta, ParsedLog
 from cubelog.table import Topic
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
@@ -466,11 +468,12 @@ def test_two_subscriptions_of_one_topic_keep_pyulogs_pick(tmp_path: Path) -> Non
     _same_read(path)
 
 
+@pytest.mark.parametrize("bulk", [True, False])
 def test_a_log_growing_between_the_walks_reads_as_surveyed(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, bulk: bool
 ) -> None:
     """A logger appends while the reader works: the read is the file as it was when read
-    began, with no corruption reported."""
+    began, with no corruption reported (pyulog's own read too)."""
     data = (REAL / "ulog/sample.ulg").read_bytes()
     end = _records(data)[-1]
     data = data[: end[0] + 3 + end[1]]
@@ -478,19 +481,48 @@ def test_a_log_growing_between_the_walks_reads_as_surveyed(
     path, ref = tmp_path / "growing.ulg", tmp_path / "as-surveyed.ulg"
     path.write_bytes(data)
     ref.write_bytes(data)
+    _change_after_survey(monkeypatch, lambda: path.open("ab").write(more))
+    got = ulog.Reader(path, bulk=bulk).read()
+    monkeypatch.undo()
+    want = ulog.Reader(ref, bulk=bulk).read()
+    assert got.damage.warnings == want.damage.warnings and got.damage.bad_frames == 0
+    _same_topics(got, want)
+
+
+def test_a_log_cut_between_the_walks_reads_as_the_cut_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The file is cut inside a record after the survey: the read is that of the cut file,
+    reported truncated."""
+    data = (REAL / "ulog/sample.ulg").read_bytes()
+    recs = _records(data)
+    last = max(i for i, r in enumerate(recs) if r[2] == ord("D"))
+    assert not {r[2] for r in recs[last:]} & {ord("P"), ord("O")}  # no later event to miss
+    at = recs[last][0] + 5  # inside the last data record
+    path, ref = tmp_path / "cut-later.ulg", tmp_path / "cut.ulg"
+    path.write_bytes(data)
+    ref.write_bytes(data[:at])
+    _change_after_survey(monkeypatch, lambda: os.truncate(path, at))
+    got = ulog.Reader(path).read()
+    monkeypatch.undo()
+    want = ulog.Reader(ref).read()
+    assert got.damage.truncated and want.damage.truncated
+    assert got.damage.warnings == want.damage.warnings
+    _same_topics(got, want)
+
+
+def _change_after_survey(monkeypatch: pytest.MonkeyPatch, change: Callable[[], object]) -> None:
     survey = ulog_bulk.survey
 
-    def survey_then_grow(fw: FileWindows, progress: object = None) -> ulog_bulk.Survey:
+    def survey_then_change(fw: FileWindows, progress: object = None) -> ulog_bulk.Survey:
         sv = survey(fw)
-        with path.open("ab") as f:
-            f.write(more)
+        change()
         return sv
 
-    monkeypatch.setattr(ulog_bulk, "survey", survey_then_grow)
-    got = ulog.Reader(path).read()
-    monkeypatch.setattr(ulog_bulk, "survey", survey)
-    want = ulog.Reader(ref).read()
-    assert got.damage.warnings == want.damage.warnings and got.damage.bad_frames == 0
+    monkeypatch.setattr(ulog_bulk, "survey", survey_then_change)
+
+
+def _same_topics(got: ParsedLog, want: ParsedLog) -> None:
     assert got.topics.keys() == want.topics.keys()
     for name, t in got.topics.items():
         assert np.array_equal(t.time_ns, want.topics[name].time_ns), name

@@ -453,6 +453,20 @@ class FileWindows:
             raise LogFormatError(self.path, f"cannot read: {exc}", offset) from None
         return self._buf[: m or 0]
 
+    def read_all(self) -> bytes:
+        """The file's bytes up to its length at open (fewer when it shrank since).
+
+        Raises:
+            LogFormatError: When the file cannot be read.
+        """
+        from cubelog.errors import LogFormatError
+
+        try:
+            self._f.seek(0)
+            return self._f.read(self.total)
+        except (OSError, ValueError) as exc:
+            raise LogFormatError(self.path, f"cannot read: {exc}", 0) from None
+
     def scan(
         self,
         tail: int,

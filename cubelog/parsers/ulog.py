@@ -214,15 +214,18 @@ class Reader(ReaderBase):
             half = _halves(progress, total)
             sv = ulog_bulk.survey(fw, half[0])
             plain = self._bulk and sv.plain()
-            ulog, printed, failed, ended = _pyulog(sv.stripped if plain else self._whole())
+            whole = b"" if plain else fw.read_all()
+            ulog, printed, failed, ended = _pyulog(sv.stripped if plain else whole)
             lines = None
             if plain and failed is None and ended:
                 wanted = None if topics is None else set(topics)
                 lines = ulog_bulk.fill(ulog, sv, fw, printed, wanted, half[1])
-        if plain and lines is None:  # not parsed as planned: pyulog, whole
-            ulog, printed, failed, _ = _pyulog(self._whole())
-        cut = sv.cut_short
-        del sv
+            if plain and lines is None:  # not parsed as planned: pyulog, whole
+                whole = fw.read_all()
+                ulog, printed, failed, _ = _pyulog(whole)
+        # the file as it was at open (a log that grows meanwhile is read as surveyed)
+        cut = sv.cut_short or (lines is None and len(whole) < sv.size)
+        del sv, whole
         ulog_bulk.READS["whole" if lines is None else "bulk"] += 1
         printed += "".join(f"{line}\n" for line in lines or ())
         if failed is not None:
@@ -281,13 +284,6 @@ class Reader(ReaderBase):
         if progress:
             progress(total, total)
         return ParsedLog(str(self.path), FORMAT, result, meta, damage, undecoded)
-
-    def _whole(self) -> bytes:
-        """The whole file, for pyulog's own read."""
-        try:
-            return self.path.read_bytes()
-        except OSError as exc:
-            raise LogFormatError(self.path, f"cannot read: {exc.strerror or exc}") from None
 
     @staticmethod
     def _meta(ulog: Any) -> LogMeta:

@@ -256,6 +256,7 @@ def _gather_window(
     filled: npt.NDArray[np.int64],
     block: npt.NDArray[np.uint8],
     missing_at: npt.NDArray[np.int64],
+    seen: npt.NDArray[np.int64],
     latest: npt.NDArray[np.uint64],
     param_t: npt.NDArray[np.uint64],
     drop_t: npt.NDArray[np.uint64],
@@ -265,7 +266,8 @@ def _gather_window(
     their columns in ``block``, as pyulog's loop keeps them.
 
     A data record of a message id without a subscription yet (``sub_of`` -1, or its A record
-    at ``added_at`` later) is skipped and its first offset noted in ``missing_at``; one shorter
+    at ``added_at`` later) is skipped and its first offset noted in ``missing_at`` (``seen``
+    counts every data record per id, for the check against the survey); one shorter
     than its subscription's ``width`` or longer than its ``max_size`` is skipped. Subscription
     ``s`` has the fields ``fstart[s]:fstart[s + 1]``: each copies ``f_size`` bytes from
     ``f_src`` in the record to column ``f_dst`` + row × ``f_size``. ``latest`` is the running
@@ -281,6 +283,7 @@ def _gather_window(
         at = base + pos
         if t == _D and size >= 2:
             mid = int(buf[pos + 3]) | (int(buf[pos + 4]) << 8)
+            seen[mid] += 1
             s = sub_of[mid]
             if s < 0 or added_at[mid] > at:
                 if missing_at[mid] < 0:
@@ -363,7 +366,7 @@ def fill(
     ulog: Any,
     sv: Survey,
     fw: FileWindows,
-    said: str = "",
+    said: str,
     wanted: Collection[str] | None = None,
     progress: Progress | None = None,
 ) -> list[str] | None:
@@ -420,6 +423,7 @@ def fill(
     block = np.empty(lay.nbytes, np.uint8)
     filled = np.zeros(len(subs), np.int64)
     missing_at = np.full(65536, -1, np.int64)
+    seen = np.zeros(65536, np.int64)  # data records per message id, as the survey counts them
     latest = np.full(1, ulog._start_timestamp, np.uint64)
     late = sv.offs > sv.section
     param_t = np.zeros(int(((sv.types == _P) & late).sum()), np.uint64)
@@ -443,6 +447,7 @@ def fill(
         filled,
         block,
         missing_at,
+        seen,
         latest,
         param_t,
         drop_t,
@@ -453,7 +458,9 @@ def fill(
         start = 16 if base == 0 else 0
         return _gather_window(data, base, start, limit, sv.section, *tables), False
 
-    fw.scan(TAIL, frame, progress)
+    end = fw.scan(TAIL, frame, progress)
+    if end != sv.end or not np.array_equal(seen, sv.counts):
+        return None  # the file changed since the survey: pyulog reads it whole
     if st[_PARAMS] != len(ulog._changed_parameters) or st[_DROPS] != len(ulog._dropouts):
         return None
     if st[_CHANGED] or (st[_CORRUPT] and _DATA_CORRUPTION in said):
