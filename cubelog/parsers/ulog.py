@@ -209,6 +209,7 @@ class Reader(ReaderBase):
         if progress:
             progress(0, self._size or 0)
         damage = Damage()
+        wanted = set(topics) if topics is not None else None
         with FileWindows(self.path, ulog_bulk.WINDOW) as fw:
             total = fw.total
             half = _halves(progress, total)
@@ -218,7 +219,6 @@ class Reader(ReaderBase):
             ulog, printed, failed, ended = _pyulog(sv.stripped if plain else whole)
             lines = None
             if plain and failed is None and ended:
-                wanted = None if topics is None else set(topics)
                 lines = ulog_bulk.fill(ulog, sv, fw, printed, wanted, half[1])
             if plain and lines is None:  # not parsed as planned: pyulog, whole
                 whole = fw.read_all()
@@ -249,7 +249,6 @@ class Reader(ReaderBase):
 
         meta = self._meta(ulog)
         cubelog_written = meta.metadata.get("ulog.info", {}).get("sys_name") == "cubelog"
-        wanted = set(topics) if topics is not None else None
         result: dict[str, Topic] = {}
         undecoded: dict[str, tuple[str, int]] = {}
         for ds in sorted(ulog.data_list, key=_first_time):

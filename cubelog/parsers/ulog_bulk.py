@@ -227,10 +227,9 @@ def survey(fw: FileWindows, progress: Progress | None = None) -> Survey:
     )
 
 
-# Gather kernel state (int64): changed parameters and dropouts stamped so far, whether a
-# data record was skipped as pyulog skips it (the file is then marked corrupt), and whether a
-# message id has more data records than the survey counted (the file changed in between)
-_PARAMS, _DROPS, _CORRUPT, _CHANGED = range(4)
+# Gather kernel state (int64): changed parameters and dropouts stamped so far, and whether a
+# data record was skipped as pyulog skips it (the file is then marked corrupt)
+_PARAMS, _DROPS, _CORRUPT = range(3)
 # what pyulog prints at the first record it cannot read in the data section, unless a data
 # record marked the file corrupt before
 _DATA_CORRUPTION = "File corruption detected while reading file data!"
@@ -290,7 +289,7 @@ def _gather_window(
                     missing_at[mid] = at
                 st[_CORRUPT] = 1
             elif filled[s] >= cap[s]:
-                st[_CHANGED] = 1
+                pass  # more than the survey counted: the file changed (``seen`` tells the caller)
             elif size - 2 < width[s] or size - 2 > max_size[s]:
                 st[_CORRUPT] = 1
             else:
@@ -397,8 +396,11 @@ def fill(
     sub_of = np.full(65536, -1, np.int32)
     added_at = np.zeros(65536, np.int64)
     subs: list[Any] = []
-    for p, at in zip(sv.added(), sv.offs[sv.types == _A].tolist(), strict=True):
-        payload = sv.stripped[p + 3 : p + 3 + int.from_bytes(sv.stripped[p : p + 2], "little")]
+    is_add = sv.types == _A
+    for p, at, size in zip(
+        sv.added(), sv.offs[is_add].tolist(), sv.sizes[is_add].tolist(), strict=True
+    ):
+        payload = sv.stripped[p + 3 : p + 3 + size]
         try:
             sub = ULog._MessageAddLogged(payload, header, ulog._message_formats)
         except (IndexError, KeyError, ValueError, OverflowError):
@@ -428,7 +430,7 @@ def fill(
     late = sv.offs > sv.section
     param_t = np.zeros(int(((sv.types == _P) & late).sum()), np.uint64)
     drop_t = np.zeros(int((sv.types == _O).sum()), np.uint64)
-    st = np.zeros(4, np.int64)
+    st = np.zeros(3, np.int64)
 
     def per_sub(get: Any) -> npt.NDArray[np.int64]:
         return np.array([get(s) for s in subs], np.int64)
@@ -463,7 +465,7 @@ def fill(
         return None  # the file changed since the survey: pyulog reads it whole
     if st[_PARAMS] != len(ulog._changed_parameters) or st[_DROPS] != len(ulog._dropouts):
         return None
-    if st[_CHANGED] or (st[_CORRUPT] and _DATA_CORRUPTION in said):
+    if st[_CORRUPT] and _DATA_CORRUPTION in said:
         return None  # pyulog says it only when no data record marked the file corrupt first
     printed = []
     for mid in np.flatnonzero(missing_at >= 0)[np.argsort(missing_at[missing_at >= 0])]:
