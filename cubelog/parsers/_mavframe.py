@@ -17,6 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from cubelog.jit import njit
+from cubelog.parsers._bytes import load_u64
 
 MAGIC_V1 = 0xFE
 MAGIC_V2 = 0xFD
@@ -43,12 +44,42 @@ def _x25_table() -> npt.NDArray[np.int64]:
 _X25_TABLE = _x25_table()
 
 
-@njit(cache=True)
+def _x25_slices() -> npt.NDArray[np.int64]:
+    """Slicing-by-8 tables, flat: ``S[k * 256 + x]`` is the CRC of byte ``x`` followed by ``k``
+    zero bytes, starting from 0. The CRC is linear, so eight bytes ``b0 .. b7`` from state
+    ``c`` give ``XOR_j S[(7 - j) * 256 + d_j]`` with ``d = b ^ c`` (``c`` in the low two bytes):
+    eight independent lookups where the byte loop chains eight."""
+    t = np.empty((8, 256), np.int64)
+    t[0] = _X25_TABLE
+    for k in range(1, 8):
+        t[k] = (t[k - 1] >> 8) ^ _X25_TABLE[t[k - 1] & 0xFF]
+    return t.ravel()
+
+
+_X25_SLICES = _x25_slices()
+
+
+@njit(cache=True, error_model="numpy")
 def _x25(data: npt.NDArray[np.uint8], start: Any, stop: Any, extra: Any) -> Any:
-    tab = _X25_TABLE
+    """The MAVLink x25 CRC of ``data[start:stop]`` and then the byte ``extra`` (CRC_EXTRA)."""
+    tab = _X25_SLICES
     crc = np.int64(0xFFFF)
-    for i in range(start, stop):
-        crc = (crc >> 8) ^ tab[(crc ^ data[i]) & 0xFF]
+    i = start
+    while i + 8 <= stop:
+        v = np.int64(load_u64(data, i)) ^ crc
+        crc = (
+            tab[1792 + (v & 0xFF)]
+            ^ tab[1536 + ((v >> 8) & 0xFF)]
+            ^ tab[1280 + ((v >> 16) & 0xFF)]
+            ^ tab[1024 + ((v >> 24) & 0xFF)]
+            ^ tab[768 + ((v >> 32) & 0xFF)]
+            ^ tab[512 + ((v >> 40) & 0xFF)]
+            ^ tab[256 + ((v >> 48) & 0xFF)]
+            ^ tab[(v >> 56) & 0xFF]
+        )
+        i += 8
+    for j in range(i, stop):
+        crc = (crc >> 8) ^ tab[(crc ^ data[j]) & 0xFF]
     return (crc >> 8) ^ tab[(crc ^ extra) & 0xFF]
 
 

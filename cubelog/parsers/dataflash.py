@@ -281,25 +281,20 @@ def _decode(
         g_op0[grp.gid] = len(ops.src)
         plan_ops(grp, want, whole, ops)
         g_op1[grp.gid] = len(ops.src)
-    out = np.empty(ops.ends[0] // 8, np.float64)
+    cols = md.make_columns(ops.ends[0])
+    out = cols.f8
     scratch = np.empty(ops.ends[1], np.uint8)
     times = np.empty(rows, np.int64)
     g_row = np.zeros(ng, np.int64)
     tstate = np.array([-1, -1], np.int64)
-    op_arrays = (
-        np.array(ops.src, np.int64),
-        np.array(ops.size, np.int64),
-        np.array(ops.dst, np.int64),
-        np.array(ops.buf, np.int8),
-        np.array(ops.kind, np.int64),
-        np.array(ops.scale, np.float64),
-    )
+    op_arrays = md.make_ops(ops.src, ops.size, ops.dst, ops.buf, ops.kind, ops.scale)
+    wk = md.make_work(ng, max((i1 - i0 for _, i0, i1 in sc.windows), default=0))
     for base, i0, i1 in sc.windows:
         data = fw.read(base)
         md.decode_dataflash_window(
             data, base, sc.off, sc.types, sc.gens, i0, i1, type_base, FMT_TYPE, key_group,
-            g_time, g_tsrc, g_tkind, g_tscale, g_row, g_op0, g_op1, *op_arrays,
-            out.view(np.uint8), out, scratch, times, tstate, _MAX_TIME_US,
+            g_time, g_tsrc, g_tkind, g_tscale, g_row, g_op0, g_op1, op_arrays, cols, scratch,
+            times, tstate, _MAX_TIME_US, wk,
         )  # fmt: skip
     # the record index is not needed any more: free it before the topics are built
     sc.off, sc.types, sc.gens = np.empty(0, np.int64), np.empty(0, np.uint8), np.empty(0, np.int32)

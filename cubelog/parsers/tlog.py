@@ -314,17 +314,19 @@ def _decode(
         if keep or special:
             decode[g] = (keep, special)
     lay, places = layout(sc, decode)
-    out = np.empty(lay.out_bytes // 8, np.float64).view(np.uint8)
+    kept = md.make_columns(lay.out_bytes)
+    out = kept.u1
     scratch = np.empty(lay.scratch_bytes, np.uint8)
     times = np.empty(lay.rows, np.int64)
     g_row = np.zeros(sc.gmid.size, np.int64)
     tstate = np.array([-1, 0, -1], np.int64)
+    ops = md.make_ops(lay.op_src, lay.op_size, lay.op_dst, lay.op_buf)
+    wk = md.make_work(sc.gmid.size, max((i1 - i0 for _, i0, i1 in sc.windows), default=0))
     for base, i0, i1 in sc.windows:
         data = fw.read(base)
         md.decode_tlog_window(
             data, base, sc.off, sc.gid, i0, i1, lay.g_time, g_row, lay.g_op0, lay.g_op1,
-            lay.op_src, lay.op_size, lay.op_dst, lay.op_buf, out, scratch, times, tstate,
-            _MIN_US, _MAX_US,
+            ops, kept, scratch, times, tstate, _MIN_US, _MAX_US, wk,
         )  # fmt: skip
     # the record index is not needed any more: free it before the topics are built
     record_idx = {g: np.flatnonzero(sc.gid == g) for g, (_, sp) in decode.items() if sp}
