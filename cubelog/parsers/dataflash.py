@@ -7,19 +7,17 @@ Format
     MULT records map those ids to unit labels and multipliers.
 
 Reading
-    The file is read twice in bounded windows (:mod:`cubelog.parsers._mavdecode`), never held
-    whole in memory. A compiled scan
-    (:func:`cubelog.parsers._mavdecode.scan_dataflash_window`) finds every record boundary,
-    updating its per-type length table from FMT records as it meets them. A byte that does not
-    start a known record that fits is skipped (``damage.bytes_skipped``); after a skip a record
-    is only accepted when the next record (or the end of the file) follows it. A file that ends
-    inside a record sets ``damage.truncated``. With the columns allocated from the counts of
-    each message, a compiled decode pass then copies each record's fields straight into them.
-    Values are not scaled,
-    except for the fixed-point format characters that define a scale themselves: ``c C e E``
-    (× 0.01) and ``L`` (× 1e-7, degrees); those columns are float64. Units are the UNIT labels,
-    prefixed by the MULT multiplier as pymavlink does (``µs``, ``mG``); columns scaled by their
-    format keep the bare label.
+    The file is read twice in bounded windows (:mod:`cubelog.parsers._mavdecode`), never held whole
+    in memory. A compiled scan (:func:`cubelog.parsers._mavdecode.scan_dataflash_window`) finds
+    every record boundary, updating its per-type length table from FMT records as it meets them. A
+    byte that does not start a known record that fits is skipped (``damage.bytes_skipped``); after a
+    skip a record is only accepted when the next record (or the end of the file) follows it. A file
+    that ends inside a record sets ``damage.truncated``. With the columns allocated from the counts
+    of each message, a compiled decode pass (:mod:`cubelog.parsers._mavcolumns`) then copies each
+    record's fields straight into them. Values are not scaled, except for the fixed-point format
+    characters that define a scale themselves: ``c C e E`` (× 0.01) and ``L`` (× 1e-7, degrees);
+    those columns are float64. Units are the UNIT labels, prefixed by the MULT multiplier as
+    pymavlink does (``µs``, ``mG``); columns scaled by their format keep the bare label.
 
     One :class:`~cubelog.table.Topic` per message name (``IMU``, ``ATT``, ``RCOU``); multi-instance
     messages keep their instance column (``I``) in the one topic. ``time_ns`` is ``TimeUS`` × 1000
@@ -55,6 +53,7 @@ import numpy as np
 import numpy.typing as npt
 
 from cubelog.errors import LogFormatError
+from cubelog.parsers import _mavcolumns as mc
 from cubelog.parsers import _mavdecode as md
 from cubelog.parsers.base import (
     Damage,
@@ -281,17 +280,17 @@ def _decode(
         g_op0[grp.gid] = len(ops.src)
         plan_ops(grp, want, whole, ops)
         g_op1[grp.gid] = len(ops.src)
-    cols = md.make_columns(ops.ends[0])
+    cols = mc.make_columns(ops.ends[0])
     out = cols.f8
     scratch = np.empty(ops.ends[1], np.uint8)
     times = np.empty(rows, np.int64)
     g_row = np.zeros(ng, np.int64)
     tstate = np.array([-1, -1], np.int64)
-    op_arrays = md.make_ops(ops.src, ops.size, ops.dst, ops.buf, ops.kind, ops.scale)
-    wk = md.make_work(ng, max((i1 - i0 for _, i0, i1 in sc.windows), default=0))
+    op_arrays = mc.make_ops(ops.src, ops.size, ops.dst, ops.buf, ops.kind, ops.scale)
+    wk = mc.make_work(ng, max((i1 - i0 for _, i0, i1 in sc.windows), default=0))
     for base, i0, i1 in sc.windows:
         data = fw.read(base)
-        md.decode_dataflash_window(
+        mc.decode_dataflash_window(
             data, base, sc.off, sc.types, sc.gens, i0, i1, type_base, FMT_TYPE, key_group,
             g_time, g_tsrc, g_tkind, g_tscale, g_row, g_op0, g_op1, op_arrays, cols, scratch,
             times, tstate, _MAX_TIME_US, wk,
@@ -302,7 +301,7 @@ def _decode(
     if first_us < 0:
         times[:] = 0
     else:
-        times[times == md.NO_TIME] = first_us
+        times[times == mc.NO_TIME] = first_us
     times *= 1000
     bufs = (out.view(np.uint8), scratch)
 

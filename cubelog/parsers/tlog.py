@@ -7,24 +7,24 @@ Format
     pymavlink's generated module (ids, wire field order, types, array lengths, CRC_EXTRA).
 
 Reading
-    The file is read twice in bounded windows (:mod:`cubelog.parsers._mavdecode`), never held
-    whole in memory. A compiled scan (:func:`cubelog.parsers._mavdecode.scan_tlog_window`)
-    frames every record: it checks magic, length, message id and the x25 CRC with CRC_EXTRA. A
-    structurally complete frame with a bad CRC or an unknown id, followed by the next record, is
-    skipped and counted in ``damage.bad_frames``; anything else that is not a good record
-    (garbage, a cut) is passed over byte by byte until the next good frame, counted in
-    ``damage.bytes_skipped``; a file that ends inside a record sets ``damage.truncated``.
-    Then, with the columns allocated from the counts of each (message id, source), a compiled
-    decode pass copies every field of every payload straight into its column (bytes past the
-    payload read as zero: MAVLink v2 strips trailing zero bytes), at the offsets of pymavlink's
-    struct format. Each message name becomes one :class:`~cubelog.table.Topic` (``RAW_IMU``,
-    ``ATTITUDE``), ``type`` = message name, ``time_ns`` = tlog timestamp × 1000 (absolute), one
-    column per field in the message definition's order (arrays as ``name[i]``; char[] fields go
-    to ``static`` when constant and are dropped otherwise), units from pymavlink's field units.
-    When a message comes from several (sysid, compid), the most frequent source keeps the plain
-    name and the others are ``NAME@sys.comp``. PARAM_VALUE also fills ``meta.params`` (last value
-    wins); STATUSTEXT fills ``meta.text`` (chunked texts, ``id != 0``, are joined);
-    ``meta.start_ns`` is the first record's timestamp.
+    The file is read twice in bounded windows (:mod:`cubelog.parsers._mavdecode`), never held whole
+    in memory. A compiled scan (:func:`cubelog.parsers._mavdecode.scan_tlog_window`) frames every
+    record: it checks magic, length, message id and the x25 CRC with CRC_EXTRA. A structurally
+    complete frame with a bad CRC or an unknown id, followed by the next record, is skipped and
+    counted in ``damage.bad_frames``; anything else that is not a good record (garbage, a cut) is
+    passed over byte by byte until the next good frame, counted in ``damage.bytes_skipped``; a file
+    that ends inside a record sets ``damage.truncated``. Then, with the columns allocated from the
+    counts of each (message id, source), a compiled decode pass (:mod:`cubelog.parsers._mavcolumns`)
+    copies every field of every payload straight into its column (bytes past the payload read as
+    zero: MAVLink v2 strips trailing zero bytes), at the offsets of pymavlink's struct format. Each
+    message name becomes one :class:`~cubelog.table.Topic` (``RAW_IMU``, ``ATTITUDE``), ``type`` =
+    message name, ``time_ns`` = tlog timestamp × 1000 (absolute), one column per field in the
+    message definition's order (arrays as ``name[i]``; char[] fields go to ``static`` when constant
+    and are dropped otherwise), units from pymavlink's field units. When a message comes from
+    several (sysid, compid), the most frequent source keeps the plain name and the others are
+    ``NAME@sys.comp``. PARAM_VALUE also fills ``meta.params`` (last value wins); STATUSTEXT fills
+    ``meta.text`` (chunked texts, ``id != 0``, are joined); ``meta.start_ns`` is the first record's
+    timestamp.
 
 Writing
     :func:`write` writes cubelog-schema topics as standard MAVLink v2 messages (see
@@ -43,7 +43,7 @@ import numpy as np
 import numpy.typing as npt
 
 from cubelog.errors import LogFormatError
-from cubelog.parsers import _mavdecode as md
+from cubelog.parsers import _mavcolumns as mc
 from cubelog.parsers import _mavframe as mf
 from cubelog.parsers.base import (
     Damage,
@@ -314,17 +314,17 @@ def _decode(
         if keep or special:
             decode[g] = (keep, special)
     lay, places = layout(sc, decode)
-    kept = md.make_columns(lay.out_bytes)
+    kept = mc.make_columns(lay.out_bytes)
     out = kept.u1
     scratch = np.empty(lay.scratch_bytes, np.uint8)
     times = np.empty(lay.rows, np.int64)
     g_row = np.zeros(sc.gmid.size, np.int64)
     tstate = np.array([-1, 0, -1], np.int64)
-    ops = md.make_ops(lay.op_src, lay.op_size, lay.op_dst, lay.op_buf)
-    wk = md.make_work(sc.gmid.size, max((i1 - i0 for _, i0, i1 in sc.windows), default=0))
+    ops = mc.make_ops(lay.op_src, lay.op_size, lay.op_dst, lay.op_buf)
+    wk = mc.make_work(sc.gmid.size, max((i1 - i0 for _, i0, i1 in sc.windows), default=0))
     for base, i0, i1 in sc.windows:
         data = fw.read(base)
-        md.decode_tlog_window(
+        mc.decode_tlog_window(
             data, base, sc.off, sc.gid, i0, i1, lay.g_time, g_row, lay.g_op0, lay.g_op1,
             ops, kept, scratch, times, tstate, _MIN_US, _MAX_US, wk,
         )  # fmt: skip
@@ -341,7 +341,7 @@ def _decode(
         if first_us < 0:
             times[:] = 0
         else:
-            times[times == md.NO_TIME] = first_us * 1000
+            times[times == mc.NO_TIME] = first_us * 1000
     meta = LogMeta(start_ns=max(first_us, 0) * 1000)
     bufs = (out, scratch)
 
