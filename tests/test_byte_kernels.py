@@ -7,6 +7,8 @@ every length around the 8-byte slices, from every alignment.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from numba import njit
@@ -86,3 +88,55 @@ def test_loads_without_jit_are_the_same_functions_in_python() -> None:
         int.from_bytes(d[1:9].tobytes(), "big"),
     ]
     assert [int(x) for x in out.stdout.split()] == want
+
+
+_DIGEST = """
+import hashlib, sys
+from pathlib import Path
+import numpy as np
+from cubelog.parsers import read_log
+
+def digest(path):
+    log = read_log(Path(path))
+    h = hashlib.sha256()
+    for name in sorted(log.topics):
+        t = log.topics[name]
+        h.update(name.encode() + t.time_ns.tobytes())
+        for col in sorted(t.columns):
+            h.update(col.encode() + np.ascontiguousarray(t.columns[col]).tobytes())
+    h.update(repr(log.damage).encode())
+    return h.hexdigest()
+
+print(" ".join(digest(p) for p in sys.argv[1:]))
+"""
+
+
+def test_mavlink_readers_without_jit_read_the_same(tmp_path: Path) -> None:
+    """The tlog and DataFlash scan and decode kernels run as plain Python with
+    ``NUMBA_DISABLE_JIT`` (the loads' Python versions included) and read what the compiled
+    kernels read, on the start of a real log of each (cut: the last record is truncated)."""
+    import os
+    import subprocess
+    import sys
+
+    real = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+    files = []
+    for src, n in (
+        (real / "tlog" / "small.tlog", 30_000),
+        (real / "dataflash" / "small.BIN", 20_000),
+    ):
+        dst = tmp_path / src.name
+        dst.write_bytes(src.read_bytes()[:n])
+        files.append(str(dst))
+    runs = []
+    for jit_off in ("0", "1"):
+        env = dict(os.environ, NUMBA_DISABLE_JIT=jit_off)
+        out = subprocess.run(
+            [sys.executable, "-c", _DIGEST, *files],
+            env=env,
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        runs.append(out.stdout.split())
+    assert len(runs[0]) == 2 and runs[0] == runs[1]

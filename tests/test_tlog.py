@@ -160,6 +160,111 @@ def test_real_columns_match_pymavlink() -> None:
     assert att.units["roll"] == "rad"
 
 
+def _assert_equals_pymavlink(path: Path) -> int:
+    """Every column and the count of every topic of a tlog equal pymavlink's decode of each
+    message (``recv_match``), source by source; returns the number of values compared."""
+    from pymavlink import mavutil
+
+    log = read_log(path)
+    conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
+    ref: dict[tuple[str, int, int], list[object]] = {}
+    try:
+        while (m := conn.recv_match()) is not None:
+            if m.get_type() != "BAD_DATA":
+                ref.setdefault((m.get_type(), m.get_srcSystem(), m.get_srcComponent()), []).append(
+                    m
+                )
+    finally:
+        conn.close()
+    # the plain name is the most frequent source (ties: the lower source), as the reader names
+    plain = {}
+    for key, _msgs in sorted(ref.items(), key=lambda kv: (-len(kv[1]), kv[0][1] << 8 | kv[0][2])):
+        plain.setdefault(key[0], key)
+    compared = 0
+    for name, top in log.topics.items():
+        if "@" in name:
+            mtype, src = name.split("@")
+            sys_id, comp_id = (int(x) for x in src.split("."))
+            key = (mtype, sys_id, comp_id)
+        else:
+            key = plain[top.type]
+        msgs = ref[key]
+        assert len(top.time_ns) == len(msgs), name
+        for col, values in top.columns.items():
+            if col.endswith("]"):
+                field, i = col[:-1].split("[")
+                want = [getattr(m, field)[int(i)] for m in msgs]
+            else:
+                want = [getattr(m, col) for m in msgs]
+            np.testing.assert_array_equal(values, np.array(want, dtype=values.dtype), err_msg=name)
+            compared += len(want)
+    return compared
+
+
+@pytest.mark.parametrize("path", [SMALL, VTOL, DAMAGED], ids=lambda p: p.name)
+def test_every_column_of_a_real_tlog_equals_pymavlink(path: Path) -> None:
+    """All three real logs, every topic and column (small.tlog and the 2023 log are MAVLink v2
+    with payloads cut of their trailing zeros; vtol.tlog is v1)."""
+    assert _assert_equals_pymavlink(path) > 100_000
+
+
+def test_cut_v1_and_signed_frames_equal_pymavlink(tmp_path: Path) -> None:
+    """v2 payloads cut at every length (each cut ends in a nonzero byte, as a sender trims only
+    zeros), signed v2 frames and v1 frames, all in one file: cubelog's columns equal
+    pymavlink's."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav2
+    from pymavlink.generator.mavcrc import x25crc
+
+    rng = np.random.default_rng(3)
+    packer = mav2.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def ints(n: int, lo: int, hi: int) -> list[int]:
+        return [int(x) for x in rng.integers(lo, hi, n)]
+
+    def fl(n: int) -> list[float]:
+        return [float(x) for x in rng.uniform(-3, 3, n)]
+
+    msgs = []
+    for _ in range(12):
+        msgs += [
+            mav2.MAVLink_raw_imu_message(ints(1, 1, 2**62)[0], *ints(9, -30000, 30000), 1, 20),
+            mav2.MAVLink_attitude_message(ints(1, 0, 2**31)[0], *fl(6)),
+            mav2.MAVLink_system_time_message(ints(1, 1, 2**62)[0], ints(1, 0, 2**31)[0]),
+            mav2.MAVLink_servo_output_raw_message(ints(1, 0, 2**31)[0], 0, *ints(16, 0, 65535)),
+        ]
+    out = bytearray()
+    ts = 1_700_000_000_000_000
+    for k, msg in enumerate(msgs):
+        raw = msg.pack(packer)
+        mid = msg.get_msgId()  # not msg.id: RAW_IMU has a field of that name
+        full = bytes(raw[10 : 10 + raw[1]]).ljust(msg.unpacker.size, b"\0")
+        cuts = range(1, len(full) + 1)
+        for cut in (cuts[k % len(cuts)], len(full)):
+            payload = bytearray(full[:cut])
+            payload[-1] = payload[-1] or 7  # a cut ends in a nonzero byte
+            mode = (k + cut) % 3
+            signed = False
+            if mode == 2:  # v1: the whole payload
+                head = bytes([0xFE, len(full), k & 255, 1, 1, mid])
+                body = full
+            else:
+                signed = mode == 1
+                head = bytes([0xFD, len(payload), int(signed), 0, k & 255, 1, 1])
+                head += struct.pack("<I", mid)[:3]
+                body = bytes(payload)
+            crc = x25crc(head[1:] + body)
+            crc.accumulate(bytes([msg.crc_extra]))
+            sig = rng.bytes(13) if head[0] == 0xFD and signed else b""
+            out += struct.pack(">Q", ts) + head + body + struct.pack("<H", crc.crc) + sig
+            ts += 1000
+    path = tmp_path / "cuts.tlog"
+    path.write_bytes(bytes(out))
+    assert _assert_equals_pymavlink(path) == 936  # 96 records, 9.75 columns on average
+    log = read_log(path)
+    assert sum(len(t) for t in log.topics.values()) == 2 * len(msgs)
+    assert log.damage.bad_frames == 0 and log.damage.bytes_skipped == 0
+
+
 def test_sources_and_meta() -> None:
     log = read_log(SMALL)
     # several sources of HEARTBEAT: the most frequent keeps the plain name

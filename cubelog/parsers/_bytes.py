@@ -2,7 +2,8 @@
 
 numba reads ``data[s]`` with a signed index through a check for negative indices (Python's
 wrap-around), one per byte, so four byte reads combined with shifts stay four loads, four checks
-and the shifts; :mod:`cubelog.parsers._mavdecode`'s kernels spent most of their time there. Each
+and the shifts; the MAVLink decode kernels (:mod:`cubelog.parsers._mavcolumns`) spent most of
+their time there. Each
 function below is one unaligned machine load (and a byte swap for big-endian), with no check at
 all: the caller guarantees ``0 <= s`` and ``s + width <= len(data)``.
 
@@ -34,6 +35,7 @@ def _loader(width: int, big: bool) -> Any:
             isinstance(arr, types.Array)
             and arr.dtype == types.uint8
             and arr.ndim == 1
+            and arr.layout == "C"  # the load adds the index to the data pointer
             and isinstance(idx, types.Integer)
         ):
             return None

@@ -4,7 +4,7 @@ After the scan pass (:mod:`cubelog.parsers._mavdecode`) has found every record a
 allocated the columns from the counts, the reader hands each window to
 :func:`decode_tlog_window` or :func:`decode_dataflash_window`.
 
-Column copies are described by "ops" (:class:`Ops`): ``src`` (byte offset in the payload or
+Column copies are described by "ops" (:class:`OpTable`): ``src`` (byte offset in the payload or
 record), ``size`` (bytes), ``dst`` (byte offset of the column in its buffer; row ``r`` goes to
 ``dst + r * size``), ``buf`` (0: the kept column buffer, 1: a scratch buffer for strings and
 whole rows that are parsed once and dropped), and for DataFlash ``kind`` and ``scale`` (scaled
@@ -33,7 +33,7 @@ from cubelog.parsers._mavframe import MAGIC_V2
 NO_TIME = np.iinfo(np.int64).min
 
 
-class Ops(NamedTuple):
+class OpTable(NamedTuple):
     """The column copies of all groups (see the module docstring); op ``o`` is entry ``o``."""
 
     src: npt.NDArray[np.int64]
@@ -44,10 +44,17 @@ class Ops(NamedTuple):
     scale: npt.NDArray[np.float64]
 
 
-def make_ops(src: Any, size: Any, dst: Any, buf: Any, kind: Any = None, scale: Any = None) -> Ops:
-    """:class:`Ops` from sequences (``kind`` and ``scale`` default to plain copies)."""
+def make_op_table(
+    src: Any, size: Any, dst: Any, buf: Any, kind: Any = None, scale: Any = None
+) -> OpTable:
+    """:class:`OpTable` from sequences (``kind`` and ``scale`` default to plain copies).
+
+    Raises:
+        ValueError: When a copy into the kept columns does not start at a multiple of 8 (the
+            decode stores 2-, 4- and 8-byte words at ``dst / size + row``).
+    """
     n = len(src)
-    return Ops(
+    table = OpTable(
         np.asarray(src, np.int64),
         np.asarray(size, np.int64),
         np.asarray(dst, np.int64),
@@ -55,6 +62,10 @@ def make_ops(src: Any, size: Any, dst: Any, buf: Any, kind: Any = None, scale: A
         np.zeros(n, np.int64) if kind is None else np.asarray(kind, np.int64),
         np.zeros(n, np.float64) if scale is None else np.asarray(scale, np.float64),
     )
+    copies = (table.buf == 0) & (table.kind == 0)
+    if np.any(table.dst[copies] % 8):
+        raise ValueError("a kept column does not start at a multiple of 8 bytes")
+    return table
 
 
 class Columns(NamedTuple):
@@ -239,7 +250,7 @@ def decode_tlog_window(
     g_row: npt.NDArray[np.int64],
     g_op0: npt.NDArray[np.int64],
     g_op1: npt.NDArray[np.int64],
-    ops: Ops,
+    ops: OpTable,
     out: Columns,
     scratch: npt.NDArray[np.uint8],
     times: npt.NDArray[np.int64],
@@ -337,7 +348,7 @@ def decode_dataflash_window(
     g_row: npt.NDArray[np.int64],
     g_op0: npt.NDArray[np.int64],
     g_op1: npt.NDArray[np.int64],
-    ops: Ops,
+    ops: OpTable,
     out: Columns,
     scratch: npt.NDArray[np.uint8],
     times: npt.NDArray[np.int64],

@@ -1,8 +1,8 @@
 """Compiled framing kernels shared by the MAVLink tlog and ArduPilot DataFlash modules.
 
-Everything here works on bytes held as one ``uint8`` array. The readers frame and decode their
-files window by window with :mod:`cubelog.parsers._mavdecode`, which uses the frame helpers
-here (:func:`_frame_shape`, :func:`_x25`).
+Everything here works on bytes held as one ``uint8`` array. The readers frame their files window
+by window with :mod:`cubelog.parsers._mavdecode` (which uses the frame helpers here,
+:func:`_frame_shape` and :func:`_x25`) and decode them with :mod:`cubelog.parsers._mavcolumns`.
 
 - :func:`gather_rows` / :func:`scatter_rows`: copy variable-position byte rows into (or out of)
   a dense matrix, for bulk decoding and bulk writing.

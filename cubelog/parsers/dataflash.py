@@ -286,7 +286,7 @@ def _decode(
     times = np.empty(rows, np.int64)
     g_row = np.zeros(ng, np.int64)
     tstate = np.array([-1, -1], np.int64)
-    op_arrays = mc.make_ops(ops.src, ops.size, ops.dst, ops.buf, ops.kind, ops.scale)
+    op_arrays = mc.make_op_table(ops.src, ops.size, ops.dst, ops.buf, ops.kind, ops.scale)
     wk = mc.make_work(ng, max((i1 - i0 for _, i0, i1 in sc.windows), default=0))
     for base, i0, i1 in sc.windows:
         data = fw.read(base)

@@ -3,7 +3,7 @@
 :func:`scan_windows` finds the records window by window
 (:func:`_mavdecode.scan_dataflash_window`): file offset, type and definition generation of each,
 and the FMT rows; :func:`fmt_defs` reads the definitions; :class:`Group` and :class:`Ops` place
-the columns of each message for :func:`_mavdecode.decode_dataflash_window`. Used by
+the columns of each message for :func:`_mavcolumns.decode_dataflash_window`. Used by
 :class:`cubelog.parsers.dataflash.Reader`.
 """
 
@@ -142,7 +142,8 @@ class Group:
 
 
 class Ops:
-    """The copies of the decode pass (see :mod:`cubelog.parsers._mavdecode`)."""
+    """The copies of the decode pass, as they are planned (see :mod:`cubelog.parsers._mavcolumns`;
+    :func:`cubelog.parsers._mavcolumns.make_op_table` makes the kernels' arrays)."""
 
     def __init__(self) -> None:
         self.src: list[int] = []

@@ -3,7 +3,7 @@
 :func:`scan_windows` frames a tlog window by window (:func:`_mavdecode.scan_tlog_window`) into
 one index entry per good record (file offset and group = message id and source);
 :func:`layout` places the columns of the groups to decode for
-:func:`_mavdecode.decode_tlog_window`. Used by :class:`cubelog.parsers.tlog.Reader`.
+:func:`_mavcolumns.decode_tlog_window`. Used by :class:`cubelog.parsers.tlog.Reader`.
 """
 
 from __future__ import annotations
