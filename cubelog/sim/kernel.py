@@ -91,7 +91,11 @@ N_SERVO_Q = 3
 N_VEL_BETA = 4
 N_CRASH_ANGLE = 5
 N_GROUND_Z = 6
-N_SIZE = 7
+N_GYRO_SD = 7  # the noise inputs are standard normal draws, scaled here by these
+N_ACCEL_SD = 8
+N_ATT_SD = 9
+N_POS_SD = 10
+N_SIZE = 11
 
 # Crash reasons.
 CRASH_NONE = 0
@@ -165,6 +169,8 @@ def run(
     beta = sens[N_VEL_BETA]
     crash_angle = sens[N_CRASH_ANGLE]
     ground_z = sens[N_GROUND_Z]
+    gyro_sd, accel_sd = sens[N_GYRO_SD], sens[N_ACCEL_SD]
+    att_sd, pos_sd = sens[N_ATT_SD], sens[N_POS_SD]
     pos_int = cs[C_POS_INT : C_POS_INT + 3]
     att_int = cs[C_ATT_INT : C_ATT_INT + 3]
     att_euler = cs[C_ATT_EULER : C_ATT_EULER + 3]
@@ -215,18 +221,18 @@ def run(
         a2 = cross3(w0, w1, w2, wr[0], wr[1], wr[2])
         sf = mtv3(r, x[X_ACC], x[X_ACC + 1], x[X_ACC + 2] - g)
         gyro = (
-            w0 + gyro_bias[0] + n_gyro[k, 0],
-            w1 + gyro_bias[1] + n_gyro[k, 1],
-            w2 + gyro_bias[2] + n_gyro[k, 2],
+            w0 + gyro_bias[0] + n_gyro[k, 0] * gyro_sd,
+            w1 + gyro_bias[1] + n_gyro[k, 1] * gyro_sd,
+            w2 + gyro_bias[2] + n_gyro[k, 2] * gyro_sd,
         )
         accel = (
-            sf[0] + (a1[0] + a2[0]) + accel_bias[0] + n_accel[k, 0],
-            sf[1] + (a1[1] + a2[1]) + accel_bias[1] + n_accel[k, 1],
-            sf[2] + (a1[2] + a2[2]) + accel_bias[2] + n_accel[k, 2],
+            sf[0] + (a1[0] + a2[0]) + accel_bias[0] + n_accel[k, 0] * accel_sd,
+            sf[1] + (a1[1] + a2[1]) + accel_bias[1] + n_accel[k, 1] * accel_sd,
+            sf[2] + (a1[2] + a2[2]) + accel_bias[2] + n_accel[k, 2] * accel_sd,
         )
         if ph_att == 0:
             for i in range(3):
-                att_euler[i] = euler[i] + n_att[k, i]
+                att_euler[i] = euler[i] + n_att[k, i] * att_sd
             aq = quat_of_euler(att_euler[0], att_euler[1], att_euler[2])
             for i in range(4):
                 att_q[i] = aq[i]
@@ -234,7 +240,7 @@ def run(
         if ph_mocap == 0:
             for i in range(3):
                 pos_prev[i] = pos_meas[i]
-                pos_meas[i] = origin[i] + n_pos[k, i]
+                pos_meas[i] = origin[i] + n_pos[k, i] * pos_sd
             if k > 0:
                 for i in range(3):
                     raw = (pos_meas[i] - pos_prev[i]) / (mocap_stride * dt)

@@ -8,6 +8,7 @@ follow) and returns a :class:`SimResult` with the per-step arrays and the summar
 from __future__ import annotations
 
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from itertools import pairwise
 from typing import Any
@@ -173,6 +174,13 @@ class SimResult:
         }
 
 
+def _zeros_in_memory(shape: tuple[int, int]) -> FloatArray:
+    """An array of zeros whose pages are all in memory (written once)."""
+    a = np.empty(shape)
+    a.fill(0.0)
+    return a
+
+
 def simulate(
     scenario: Scenario, progress: Callable[[int, int], None] | None = None, chunk_s: float = 5.0
 ) -> SimResult:
@@ -213,16 +221,18 @@ def simulate(
         dither[on, 1] = d1
         dither[on, 2] = d2
 
+    # The output rows' pages are faulted in by another thread while this one draws the noise
+    # (both release the GIL), so the kernel's first writes find them in memory.
+    pool = ThreadPoolExecutor(max_workers=1)
+    out_future = pool.submit(_zeros_in_memory, (n, K.O_SIZE))
+    pool.shutdown(wait=False)
     rng = np.random.default_rng(scenario.seed)
     s = p.sensors
-    # One draw for the four sensors (the same stream, in the same order, as four draws), each
-    # block then scaled in place.
+    # One draw for the four sensors (the same stream, in the same order, as four draws); the
+    # kernel scales each sample by its sensor's noise as it reads it (the same product as
+    # scaling the blocks here, without four passes over them).
     noise = rng.standard_normal((4, n, 3))
     n_gyro, n_accel, n_att, n_pos = noise
-    n_gyro *= s.gyro_noise
-    n_accel *= s.accel_noise
-    n_att *= s.att_noise
-    n_pos *= s.pos_noise
     stamp_err: npt.NDArray[np.int64] | None = None
     if errors.imu_time_jitter > 0:  # drawn last: the other draws do not depend on it
         lim = 0.45 * dt
@@ -249,6 +259,10 @@ def simulate(
     sens[K.N_VEL_BETA] = 0.3
     sens[K.N_CRASH_ANGLE] = scenario.crash_angle
     sens[K.N_GROUND_Z] = scenario.ground_z
+    sens[K.N_GYRO_SD] = s.gyro_noise
+    sens[K.N_ACCEL_SD] = s.accel_noise
+    sens[K.N_ATT_SD] = s.att_noise
+    sens[K.N_POS_SD] = s.pos_noise
     cs = K.initial_controller_state()
     cs[K.C_POS_MEAS : K.C_POS_MEAS + 3] = sp_pos[0]
     c = p.controller
@@ -260,7 +274,7 @@ def simulate(
     cs[K.C_SERVO_MEAS : K.C_SERVO_MEAS + 2] = np.round(c2_0 / s.servo_quantum) * s.servo_quantum
     esc_state = initial_state(p.esc.p0)
     coef = coefficients(p.esc, dt)
-    out = np.zeros((n, K.O_SIZE))
+    out = out_future.result()
     args: tuple[Any, ...] = (
         rates.physics_substeps,
         dt,
