@@ -97,13 +97,25 @@ def geometry_terms(
     T_bar(p_hat) = M_tau(p_hat, C2) C1 = T_geom - p_hat x F, so the estimator needs only these
     two vectors per sample, whatever its estimate. T_geom is Eq. (6) with p_c = 0.
     """
+    geometry_terms_sc(c1, np.sin(th1), np.cos(th1), np.sin(th2), np.cos(th2), geo, tgeom, force)
+
+
+@njit(cache=True, inline="always")
+def geometry_terms_sc(
+    c1: FloatArray,
+    s1: float,
+    c1_: float,
+    s2: float,
+    c2_: float,
+    geo: FloatArray,
+    tgeom: FloatArray,
+    force: FloatArray,
+) -> None:
+    """:func:`geometry_terms` of the servo angles' sines and cosines (``s1 = sin th1``,
+    ``c1_ = cos th1``, ``s2``, ``c2_``), for a caller that has them already."""
     r = geo[0]
     l = geo[1]
     xi = geo[2]
-    s1 = np.sin(th1)
-    c1_ = np.cos(th1)
-    s2 = np.sin(th2)
-    c2_ = np.cos(th2)
     f1 = c1[0]
     f2 = c1[1]
     f3 = c1[2]

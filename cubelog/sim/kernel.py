@@ -23,9 +23,10 @@ How the loop is written (measured with ``benchmarks/bench_sim.py`` and ablations
   an atomic reference count in and out; hence the tuples, the scratch arrays allocated once
   below, and numpy's error model on the loop's callees. The 4x4 solve keeps arrays (partial
   pivoting swaps rows), inlined into the allocation. The onboard ESC stays the one-sample
-  ``esc_run`` shared with replay (so replay reproduces the onboard estimate to the last bit),
-  and its ``geometry_terms`` takes the servo angles, not their sines and cosines, so those are
-  computed twice per step (up to a tenth of the step in an ablation).
+  ``esc_run`` shared with replay (so replay reproduces the onboard estimate to the last bit);
+  its geometry terms come from ``geometry_terms_sc``, the body of replay's ``geometry_terms``,
+  given the held servo angles' sines and cosines this loop already has (computing them again
+  every step was up to a tenth of the step in an ablation).
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ import numpy.typing as npt
 from cubelog.jit import njit
 from cubelog.model.allocation import allocate_sc
 from cubelog.model.control import attitude_control_t, position_control_t, yaw_error
-from cubelog.model.esc import S_GAMMA, S_PHAT, S_V, esc_run, geometry_terms
+from cubelog.model.esc import S_GAMMA, S_PHAT, S_V, esc_run, geometry_terms_sc
 from cubelog.model.plant import (
     X_ACC,
     X_DOMEGA,
@@ -282,7 +283,9 @@ def run(
         for i in range(3):
             gyro2[0, i] = gyro[i]
             d2[0, i] = d[i]
-        geometry_terms(c1, servo_meas[0], servo_meas[1], geo, tgeom2[0], force2[0])
+        geometry_terms_sc(
+            c1, servo_sc[0], servo_sc[1], servo_sc[2], servo_sc[3], geo, tgeom2[0], force2[0]
+        )
         active1[0] = esc_active[k]
         _esc_run(
             esc_state,
