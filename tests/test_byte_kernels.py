@@ -108,13 +108,15 @@ def digest(path):
     return h.hexdigest()
 
 print(" ".join(digest(p) for p in sys.argv[1:]))
+print(" ".join(" ".join(sorted(read_log(Path(p)).topics)) for p in sys.argv[1:]))
 """
 
 
 def test_mavlink_readers_without_jit_read_the_same(tmp_path: Path) -> None:
     """The tlog and DataFlash scan and decode kernels run as plain Python with
     ``NUMBA_DISABLE_JIT`` (the loads' Python versions included) and read what the compiled
-    kernels read, on the start of a real log of each (cut: the last record is truncated)."""
+    kernels read, on the start of a real log of each (cut: the last record is truncated; both
+    starts hold data records, DataFlash's scaled integers among them)."""
     import os
     import subprocess
     import sys
@@ -123,7 +125,7 @@ def test_mavlink_readers_without_jit_read_the_same(tmp_path: Path) -> None:
     files = []
     for src, n in (
         (real / "tlog" / "small.tlog", 30_000),
-        (real / "dataflash" / "small.BIN", 20_000),
+        (real / "dataflash" / "small.BIN", 80_000),
     ):
         dst = tmp_path / src.name
         dst.write_bytes(src.read_bytes()[:n])
@@ -138,5 +140,7 @@ def test_mavlink_readers_without_jit_read_the_same(tmp_path: Path) -> None:
             text=True,
             check=True,
         )
-        runs.append(out.stdout.split())
-    assert len(runs[0]) == 2 and runs[0] == runs[1]
+        runs.append(out.stdout.splitlines())
+    assert runs[0] == runs[1]
+    topics = runs[0][1].split()
+    assert "ATTITUDE" in topics and "IMU" in topics and "ATT" in topics  # data, not headers

@@ -181,6 +181,7 @@ def _assert_equals_pymavlink(path: Path) -> int:
     for key, _msgs in sorted(ref.items(), key=lambda kv: (-len(kv[1]), kv[0][1] << 8 | kv[0][2])):
         plain.setdefault(key[0], key)
     compared = 0
+    keys = set()
     for name, top in log.topics.items():
         if "@" in name:
             mtype, src = name.split("@")
@@ -188,8 +189,21 @@ def _assert_equals_pymavlink(path: Path) -> int:
             key = (mtype, sys_id, comp_id)
         else:
             key = plain[top.type]
+        keys.add(key)
         msgs = ref[key]
         assert len(top.time_ns) == len(msgs), name
+        np.testing.assert_allclose(
+            top.time_ns / 1e9, [m._timestamp for m in msgs], rtol=0, atol=2e-6, err_msg=name
+        )
+        first = msgs[0]
+        fields = set()
+        for f in first.fieldnames:
+            v = getattr(first, f)
+            if isinstance(v, list):
+                fields |= {f"{f}[{i}]" for i in range(len(v))}
+            elif not isinstance(v, (str, bytes)):
+                fields.add(f)
+        assert set(top.columns) == fields, name
         for col, values in top.columns.items():
             if col.endswith("]"):
                 field, i = col[:-1].split("[")
@@ -198,6 +212,9 @@ def _assert_equals_pymavlink(path: Path) -> int:
                 want = [getattr(m, col) for m in msgs]
             np.testing.assert_array_equal(values, np.array(want, dtype=values.dtype), err_msg=name)
             compared += len(want)
+    undecoded = {(v[0],) for v in log.undecoded.values()} if log.undecoded else set()
+    missing = {k for k in set(ref) - keys if (k[0],) not in undecoded}
+    assert not missing, f"pymavlink has messages the log has no topic for: {sorted(missing)}"
     return compared
 
 
@@ -209,9 +226,9 @@ def test_every_column_of_a_real_tlog_equals_pymavlink(path: Path) -> None:
 
 
 def test_cut_v1_and_signed_frames_equal_pymavlink(tmp_path: Path) -> None:
-    """v2 payloads cut at every length (each cut ends in a nonzero byte, as a sender trims only
-    zeros), signed v2 frames and v1 frames, all in one file: cubelog's columns equal
-    pymavlink's."""
+    """For four message types, v2 payloads cut at every length (a cut ends in a nonzero byte,
+    as a sender trims only zeros), each unsigned and signed, and v1 frames, all in one file:
+    cubelog's columns and times equal pymavlink's."""
     from pymavlink.dialects.v20 import ardupilotmega as mav2
     from pymavlink.generator.mavcrc import x25crc
 
@@ -224,44 +241,54 @@ def test_cut_v1_and_signed_frames_equal_pymavlink(tmp_path: Path) -> None:
     def fl(n: int) -> list[float]:
         return [float(x) for x in rng.uniform(-3, 3, n)]
 
-    msgs = []
-    for _ in range(12):
-        msgs += [
-            mav2.MAVLink_raw_imu_message(ints(1, 1, 2**62)[0], *ints(9, -30000, 30000), 1, 20),
-            mav2.MAVLink_attitude_message(ints(1, 0, 2**31)[0], *fl(6)),
-            mav2.MAVLink_system_time_message(ints(1, 1, 2**62)[0], ints(1, 0, 2**31)[0]),
-            mav2.MAVLink_servo_output_raw_message(ints(1, 0, 2**31)[0], 0, *ints(16, 0, 65535)),
-        ]
+    def frame(msg: object, payload: bytes, v1: bool, signed: bool, seq: int) -> bytes:
+        mid = msg.get_msgId()  # type: ignore[attr-defined]  # not .id: RAW_IMU has that field
+        if v1:
+            head = bytes([0xFE, len(payload), seq & 255, 1, 1, mid])
+        else:
+            head = bytes([0xFD, len(payload), int(signed), 0, seq & 255, 1, 1])
+            head += struct.pack("<I", mid)[:3]
+        crc = x25crc(head[1:] + payload)
+        crc.accumulate(bytes([msg.crc_extra]))  # type: ignore[attr-defined]
+        return head + payload + struct.pack("<H", crc.crc) + (rng.bytes(13) if signed else b"")
+
+    def make(kind: int) -> object:
+        if kind == 0:
+            return mav2.MAVLink_raw_imu_message(
+                ints(1, 1, 2**62)[0], *ints(9, -30000, 30000), 1, 20
+            )
+        if kind == 1:
+            return mav2.MAVLink_attitude_message(ints(1, 0, 2**31)[0], *fl(6))
+        if kind == 2:
+            return mav2.MAVLink_system_time_message(ints(1, 1, 2**62)[0], ints(1, 0, 2**31)[0])
+        return mav2.MAVLink_servo_output_raw_message(ints(1, 0, 2**31)[0], 0, *ints(16, 0, 65535))
+
     out = bytearray()
     ts = 1_700_000_000_000_000
-    for k, msg in enumerate(msgs):
-        raw = msg.pack(packer)
-        mid = msg.get_msgId()  # not msg.id: RAW_IMU has a field of that name
-        full = bytes(raw[10 : 10 + raw[1]]).ljust(msg.unpacker.size, b"\0")
-        cuts = range(1, len(full) + 1)
-        for cut in (cuts[k % len(cuts)], len(full)):
-            payload = bytearray(full[:cut])
-            payload[-1] = payload[-1] or 7  # a cut ends in a nonzero byte
-            mode = (k + cut) % 3
-            signed = False
-            if mode == 2:  # v1: the whole payload
-                head = bytes([0xFE, len(full), k & 255, 1, 1, mid])
-                body = full
-            else:
-                signed = mode == 1
-                head = bytes([0xFD, len(payload), int(signed), 0, k & 255, 1, 1])
-                head += struct.pack("<I", mid)[:3]
-                body = bytes(payload)
-            crc = x25crc(head[1:] + body)
-            crc.accumulate(bytes([msg.crc_extra]))
-            sig = rng.bytes(13) if head[0] == 0xFD and signed else b""
-            out += struct.pack(">Q", ts) + head + body + struct.pack("<H", crc.crc) + sig
+    n = 0
+    for kind in range(4):
+        size = make(kind).unpacker.size  # type: ignore[attr-defined]
+        for cut in range(1, size + 1):
+            for signed in (False, True):
+                msg = make(kind)
+                raw = msg.pack(packer)  # type: ignore[attr-defined]
+                payload = bytearray(bytes(raw[10 : 10 + raw[1]]).ljust(size, b"\0")[:cut])
+                payload[-1] = payload[-1] or 7
+                out += struct.pack(">Q", ts) + frame(msg, bytes(payload), False, signed, n)
+                ts += 1000
+                n += 1
+        for _ in range(3):  # v1: the whole payload
+            msg = make(kind)
+            raw = msg.pack(packer)  # type: ignore[attr-defined]
+            payload = bytes(raw[10 : 10 + raw[1]]).ljust(size, b"\0")
+            out += struct.pack(">Q", ts) + frame(msg, payload, True, False, n)
             ts += 1000
+            n += 1
     path = tmp_path / "cuts.tlog"
     path.write_bytes(bytes(out))
-    assert _assert_equals_pymavlink(path) == 936  # 96 records, 9.75 columns on average
+    assert _assert_equals_pymavlink(path) > 2000
     log = read_log(path)
-    assert sum(len(t) for t in log.topics.values()) == 2 * len(msgs)
+    assert sum(len(t) for t in log.topics.values()) == n
     assert log.damage.bad_frames == 0 and log.damage.bytes_skipped == 0
 
 

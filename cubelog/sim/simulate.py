@@ -8,7 +8,6 @@ follow) and returns a :class:`SimResult` with the per-step arrays and the summar
 from __future__ import annotations
 
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from itertools import pairwise
 from typing import Any
@@ -174,13 +173,6 @@ class SimResult:
         }
 
 
-def _zeros_in_memory(shape: tuple[int, int]) -> FloatArray:
-    """An array of zeros whose pages are all in memory (written once)."""
-    a = np.empty(shape)
-    a.fill(0.0)
-    return a
-
-
 def simulate(
     scenario: Scenario, progress: Callable[[int, int], None] | None = None, chunk_s: float = 5.0
 ) -> SimResult:
@@ -221,11 +213,6 @@ def simulate(
         dither[on, 1] = d1
         dither[on, 2] = d2
 
-    # The output rows' pages are faulted in by another thread while this one draws the noise
-    # (both release the GIL), so the kernel's first writes find them in memory.
-    pool = ThreadPoolExecutor(max_workers=1)
-    out_future = pool.submit(_zeros_in_memory, (n, K.O_SIZE))
-    pool.shutdown(wait=False)
     rng = np.random.default_rng(scenario.seed)
     s = p.sensors
     # One draw for the four sensors (the same stream, in the same order, as four draws); the
@@ -274,7 +261,7 @@ def simulate(
     cs[K.C_SERVO_MEAS : K.C_SERVO_MEAS + 2] = np.round(c2_0 / s.servo_quantum) * s.servo_quantum
     esc_state = initial_state(p.esc.p0)
     coef = coefficients(p.esc, dt)
-    out = out_future.result()
+    out = np.zeros((n, K.O_SIZE))
     args: tuple[Any, ...] = (
         rates.physics_substeps,
         dt,
