@@ -55,6 +55,24 @@ def test_round_trip(tmp_path: Path, kind: str) -> None:
     assert log.topics["/imu"].frame_id == "base_link_frd"
 
 
+def test_time_column_of_other_than_whole_nanoseconds_is_skipped(tmp_path: Path) -> None:
+    """An empty time cell (pyarrow reads NaN) or a fractional one: the table is skipped with a
+    warning naming it, not read as garbage integers; the other tables are read."""
+    out = tmp_path / "csv"
+    export.write(out, _topics(), LogMeta(), kind="csv")
+    victim = out / "topics" / "0001.csv"  # the second topic, RAW
+    lines = victim.read_text().splitlines()
+    head = [h.strip('"') for h in lines[0].split(",")]
+    at = head.index("time_ns")
+    for bad in ("", "1.5"):
+        row = lines[3].split(",")
+        row[at] = bad
+        victim.write_text("\n".join([*lines[:3], ",".join(row), *lines[4:]]) + "\n")
+        log = read_log(out)
+        assert "RAW" not in log.topics and "/imu" in log.topics
+        assert any("RAW" in w and "time_ns" in w for w in log.damage.warnings)
+
+
 @settings(max_examples=FUZZ_EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck))
 @given(data=st.data())
 def test_fuzz_export(

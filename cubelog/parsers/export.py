@@ -117,6 +117,20 @@ def write_csv(path: Path, topics: Sequence[Topic], meta: LogMeta, source_format:
     write(path, topics, meta, kind="csv", source_format=source_format)
 
 
+def _whole_ns(t: np.ndarray) -> np.ndarray | None:
+    """A time column as int64 ns, or None when it holds other than whole numbers in range (a
+    damaged or hand-edited table: an empty cell reads as NaN, a flipped type bit as floats)."""
+    if t.dtype.kind in "iu":
+        if t.dtype.kind == "u" and t.size and int(t.max()) >= 2**63:
+            return None
+        return t.astype(np.int64)
+    if t.dtype.kind != "f":
+        return None
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(t) & (np.abs(t) < 2.0**63) & (t == np.round(t))
+    return t.astype(np.int64) if bool(np.all(ok)) else None
+
+
 def _read_csv(pacsv: Any, f: Path) -> Any:
     """A CSV table with ``nan``/``inf`` read as floats (pyarrow's default reads ``nan`` as a
     null, and an all-NaN column as type null, which comes back as objects)."""
@@ -209,11 +223,18 @@ class Reader(ReaderBase):
                 if "time_ns" not in names:
                     result.damage.warn(f"{name}: table {f.name} has no time_ns column; skipped")
                     continue
+                time_ns = _whole_ns(table.column("time_ns").to_numpy())
+                if time_ns is None:
+                    result.damage.warn(
+                        f"{name}: table {f.name} has a time_ns column of other than whole "
+                        "nanoseconds (empty, fractional or not finite); skipped"
+                    )
+                    continue
                 cols = {c: table.column(c).to_numpy() for c in names if c != "time_ns"}
                 topic = Topic(
                     name,
                     typ,
-                    table.column("time_ns").to_numpy().astype(np.int64),
+                    time_ns,
                     cols,
                     str(e.get("frame_id", "")),
                     dict(e.get("units") or {}),
