@@ -20,6 +20,7 @@ nothing (an allocation in a kernel makes its cache load import numba's array mod
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -95,8 +96,10 @@ class Work(NamedTuple):
     lim: npt.NDArray[np.int64]
 
 
-def make_work(groups: int, records: int) -> Work:
-    """Work arrays for ``groups`` groups and windows of up to ``records`` records."""
+def make_work(groups: int, windows: Sequence[tuple[int, int, int]]) -> Work:
+    """Work arrays for ``groups`` groups and the scan's windows (file offset, first record, one
+    past the last): as many slots as the largest window has records."""
+    records = max((i1 - i0 for _, i0, i1 in windows), default=0)
     return Work(
         np.zeros(groups, np.int64),
         np.zeros(groups, np.int64),

@@ -25,13 +25,6 @@ DF_HEAD1 = 0xA3
 DF_HEAD2 = 0x95
 
 
-@njit(cache=True, inline="always")
-def _x25_step(crc: int, b: int) -> int:
-    tmp = (b ^ (crc & 0xFF)) & 0xFF
-    tmp = (tmp ^ (tmp << 4)) & 0xFF
-    return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-
-
 def _x25_table() -> npt.NDArray[np.int64]:
     """``T[x]`` such that one x25 step is ``(crc >> 8) ^ T[(crc ^ byte) & 0xFF]``."""
     out = np.empty(256, np.int64)
@@ -194,9 +187,6 @@ def pack_tlog_v2(
         out[q + 9] = (msgid >> 16) & 0xFF
         for j in range(m):
             out[q + 10 + j] = rows[i, j]
-        crc = 0xFFFF
-        for j in range(q + 1, q + 10 + m):
-            crc = _x25_step(crc, out[j])
-        crc = _x25_step(crc, crc_extra)
+        crc = _x25(out, q + 1, q + 10 + m, crc_extra)
         out[q + 10 + m] = crc & 0xFF
         out[q + 11 + m] = (crc >> 8) & 0xFF

@@ -287,7 +287,7 @@ def _decode(
     g_row = np.zeros(ng, np.int64)
     tstate = np.array([-1, -1], np.int64)
     op_arrays = mc.make_op_table(ops.src, ops.size, ops.dst, ops.buf, ops.kind, ops.scale)
-    wk = mc.make_work(ng, max((i1 - i0 for _, i0, i1 in sc.windows), default=0))
+    wk = mc.make_work(ng, sc.windows)
     for base, i0, i1 in sc.windows:
         data = fw.read(base)
         mc.decode_dataflash_window(

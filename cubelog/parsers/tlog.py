@@ -321,7 +321,7 @@ def _decode(
     g_row = np.zeros(sc.gmid.size, np.int64)
     tstate = np.array([-1, 0, -1], np.int64)
     ops = mc.make_op_table(lay.op_src, lay.op_size, lay.op_dst, lay.op_buf)
-    wk = mc.make_work(sc.gmid.size, max((i1 - i0 for _, i0, i1 in sc.windows), default=0))
+    wk = mc.make_work(sc.gmid.size, sc.windows)
     for base, i0, i1 in sc.windows:
         data = fw.read(base)
         mc.decode_tlog_window(
