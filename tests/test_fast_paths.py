@@ -30,9 +30,9 @@ def _general_ros2(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def _general_ros1(monkeypatch: pytest.MonkeyPatch) -> None:
-    from cubelog.parsers import ros1
+    from cubelog.parsers import ros1_chunks
 
-    monkeypatch.setattr(ros1, "start_sink", lambda *a, **k: None)
+    monkeypatch.setattr(ros1_chunks, "start_sink", lambda *a, **k: None)
 
 
 def _assert_same(fast: ParsedLog, slow: ParsedLog) -> None:

@@ -171,3 +171,90 @@ MUTATED = mutations([SMALL, LZ4], 2000)
 @given(data=MUTATED)
 def test_fuzz_only_logformaterror(tmp_path_factory: pytest.TempPathFactory, data: bytes) -> None:
     read_survives(ros1.Reader, tmp_path_factory.getbasetemp() / "fuzz.bag", data)
+
+
+# ---------------------------------------------------------------- two threads
+
+
+def _threads_bag(path: Path, n: int) -> None:
+    """An LZ4 bag written with rosbags: two IMU topics whose frame_id grows mid-bag (one in
+    each half of the chunks), one whose frame_id stays, and a String topic of varying length."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    t = store.types
+    Imu, Header, Time = (
+        t["sensor_msgs/msg/Imu"],
+        t["std_msgs/msg/Header"],
+        t["builtin_interfaces/msg/Time"],
+    )
+    Q, V, S = (
+        t["geometry_msgs/msg/Quaternion"],
+        t["geometry_msgs/msg/Vector3"],
+        t["std_msgs/msg/String"],
+    )
+    z = np.zeros(9)
+    w = Writer(path)
+    w.set_compression(Writer.CompressionFormat.LZ4)
+    with w:
+        a = w.add_connection("/imu_a", "sensor_msgs/msg/Imu", typestore=store)
+        b = w.add_connection("/imu_b", "sensor_msgs/msg/Imu", typestore=store)
+        c = w.add_connection("/imu_c", "sensor_msgs/msg/Imu", typestore=store)
+        s = w.add_connection("/log", "std_msgs/msg/String", typestore=store)
+        for i in range(n):
+            ns = 1_000_000_000 + i * 1_000_000
+            for conn, grow in ((a, 3 * n // 4), (b, n // 5), (c, n)):
+                frame = "base" if i < grow else "base_link"
+                msg = Imu(
+                    Header(i, Time(ns // 10**9, ns % 10**9), frame),
+                    Q(0, 0, 0, 1),
+                    z,
+                    V(float(i), 1.0, 2.0),
+                    z,
+                    V(3.0, 4.0, float(-i)),
+                    z,
+                )
+                w.write(conn, ns, store.serialize_ros1(msg, "sensor_msgs/msg/Imu"))
+            if i % 3 == 0:
+                w.write(s, ns, store.serialize_ros1(S("x" * (i % 41)), "std_msgs/msg/String"))
+
+
+def test_two_threads_read_as_one(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import cubelog.parsers.ros1_chunks as chunks
+
+    n = 9_000
+    path = tmp_path / "threads.bag"
+    _threads_bag(path, n)
+    calls: list[set[int]] = []
+    real = chunks._in_pair
+
+    def spy(*args: object) -> set[int]:
+        calls.append(real(*args))  # type: ignore[arg-type]
+        return calls[-1]
+
+    monkeypatch.setattr(chunks, "_in_pair", spy)
+    two = read_log(path)
+    assert len(calls) == 1, "the chunks after the first were not read by two threads"
+    assert len(calls[0]) == 2  # /imu_a and /imu_b left their sinks; /imu_c kept its own
+    monkeypatch.setattr(chunks, "PAIR_MIN", 10**9)
+    one = read_log(path)
+    assert len(calls) == 1
+    assert two.damage.warnings == one.damage.warnings
+    assert set(two.topics) == set(one.topics) == {"/imu_a", "/imu_b", "/imu_c", "/log"}
+    for name, topic in one.topics.items():
+        other = two.topics[name]
+        np.testing.assert_array_equal(other.time_ns, topic.time_ns)
+        assert list(other.columns) == list(topic.columns)
+        for k in topic.columns:
+            np.testing.assert_array_equal(
+                np.asarray(other.columns[k]), np.asarray(topic.columns[k])
+            )
+    for name in ("/imu_a", "/imu_b", "/imu_c"):  # the values written, whichever thread read them
+        imu = two.topics[name]
+        np.testing.assert_array_equal(imu.columns["angular_velocity.x"], np.arange(n, dtype=float))
+        np.testing.assert_array_equal(
+            imu.columns["linear_acceleration.z"], -np.arange(n, dtype=float)
+        )
+        np.testing.assert_array_equal(imu.time_ns, 1_000_000_000 + np.arange(n) * 1_000_000)
+    assert len(two.topics["/log"]) == len(range(0, n, 3))

@@ -4,8 +4,10 @@ Reading
     The bag header, connection records, chunk infos and chunk headers are read with
     ``rosbags.rosbag1.Reader`` (bz2 and lz4 chunks are decompressed with its decompressors). Its
     per-message index parsing is replaced by a vectorised one (the 12-byte index entries are
-    read with ``np.frombuffer``), and messages are cut out of each decompressed chunk with numpy
-    gathers at the indexed offsets instead of one header parse per message. Each topic is then
+    read with ``np.frombuffer``), and messages are cut out of each decompressed chunk at the
+    indexed offsets in one compiled pass instead of one header parse per message; the chunks
+    of a large bag are read by two threads (:mod:`cubelog.parsers.ros1_chunks`). A topic of
+    one fixed layout is decoded straight into its columns chunk by chunk; any other is then
     decoded at once with ``cdr.decode_bulk(..., ros1=True)`` (per message with
     ``cdr.decode_each`` when messages differ in shape), with the types defined in the bag's
     connection records registered on top of ROS 1 Noetic
@@ -40,16 +42,15 @@ import numpy as np
 from cubelog.errors import LogFormatError
 from cubelog.parsers import cdr
 from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, ReaderBase
-from cubelog.parsers.cdr_columns import start_sink
 from cubelog.parsers.magic import detect_ros1 as detect
 from cubelog.parsers.pagealloc import without_hugepage_advice
+from cubelog.parsers.ros1_chunks import ChunkPlan, read_chunks
 from cubelog.parsers.ros1_records import (
     _OP_IDX,
     MAGIC,
     METADATA_TOPIC,
     _Conn,
     _Msgs,
-    locate_messages,
 )
 from cubelog.parsers.ros1_recover import _partial_chunk as _partial_chunk
 from cubelog.parsers.ros1_recover import _scan as _scan
@@ -97,27 +98,6 @@ def _fast_reader_class() -> Any:
     return _FastReader
 
 
-def _extract(raw: bytes, offs: np.ndarray, conn_id: int) -> list[bytes] | np.ndarray | None:
-    """Cut message payloads out of a decompressed chunk at indexed offsets, vectorised.
-
-    Returns:
-        An ``(n, size)`` uint8 array when all messages have one size, else a list of payloads;
-        None when the records at the offsets do not all look like message records of
-        ``conn_id`` with one header length.
-    """
-    loc = locate_messages(raw, offs, conn_id)
-    if loc is None:
-        return None
-    buf, dstart, dlen = loc
-    if len(dstart) == 0:
-        return []
-    if dlen[0] > 0 and np.all(dlen == dlen[0]):
-        size = int(dlen[0])
-        return np.lib.stride_tricks.sliding_window_view(buf, size)[dstart]
-    dend = dstart + dlen
-    return [raw[a:b] for a, b in zip(dstart.tolist(), dend.tolist(), strict=True)]
-
-
 def _sink_store(conns: list[_Conn], topics: Collection[str] | None) -> tuple[Any, set[int]]:
     """The ROS 1 typestore of the bag and the connections that may be decoded straight into
     columns (the only connection of a wanted topic with a known type)."""
@@ -137,35 +117,6 @@ def _sink_store(conns: list[_Conn], topics: Collection[str] | None) -> tuple[Any
         and g[0].msgtype in store.fielddefs
     }
     return store, ok
-
-
-def _to_sink(
-    m: _Msgs, store: Any, msgtype: str, raw: bytes, offs: np.ndarray, cid: int, t: np.ndarray
-) -> bool:
-    """Decode one chunk's messages of a connection straight from the chunk into its column
-    sink (one compiled pass; the sink is started from the connection's first message).
-
-    Returns:
-        Whether they were decoded; False (nothing written) when they are not all one size of
-        that layout, or the connection has collected messages the general way already.
-    """
-    if m.parts or m.buf is not None:
-        return False
-    loc = locate_messages(raw, offs, cid)
-    if loc is None:
-        raise ValueError("indexed offsets do not point at message records")
-    buf, dstart, dlen = loc
-    if len(dstart) == 0:
-        return m.sink is not None
-    size = int(dlen[0])
-    if size <= 0 or not np.all(dlen == size):
-        return False
-    if m.sink is None:
-        first = raw[int(dstart[0]) : int(dstart[0]) + size]
-        m.sink = start_sink(store, msgtype, first, m.total, ros1=True)
-        if m.sink is None:
-            return False
-    return size == m.sink.layout.size and bool(m.sink.add_at(buf, dstart, t))
 
 
 def _read_indexed(
@@ -204,36 +155,10 @@ def _read_indexed(
                 msgs[cid].total = sum(len(arr) for _pos, arr in entries)
         store, can_sink = _sink_store(conns, topics) if sinks else (None, set())
         types = {c.id: c.msgtype for c in conns}
-        redo: set[int] = set()
-        total = len(by_chunk)
-        for k, (pos, entries) in enumerate(sorted(by_chunk.items())):
-            chunk = fast.chunks[pos]
-            assert fast.bio is not None
-            fast.bio.seek(chunk.datapos)
-            comp = fast.bio.read(chunk.datasize)
-            if len(comp) != chunk.datasize:
-                raise ValueError("chunk cut")
-            raw = chunk.decompressor(comp)
-            for cid, arr in entries:
-                if cid not in msgs:
-                    raise ValueError(f"index for unknown connection {cid}")
-                if cid in redo:
-                    continue
-                t = arr["sec"].astype(np.int64) * 1_000_000_000 + arr["nsec"].astype(np.int64)
-                m = msgs[cid]
-                if cid in can_sink and _to_sink(m, store, types[cid], raw, arr["offset"], cid, t):
-                    continue
-                if m.sink is not None:  # messages that do not fit its layout: read it again
-                    redo.add(cid)
-                    m.sink = None
-                    continue
-                got = _extract(raw, arr["offset"], cid)
-                if got is None:
-                    raise ValueError("indexed offsets do not point at message records")
-                m.times.append(t)
-                m.add(got)
-            if progress:
-                progress(k + 1, total)
+        chunks = [(fast.chunks[pos], entries) for pos, entries in sorted(by_chunk.items())]
+        assert fast.bio is not None
+        plan = ChunkPlan(chunks, msgs, store, can_sink, types)
+        redo = read_chunks(plan, fast.bio.fileno(), progress)
     finally:
         fast.close()
     if redo:  # shapes that change within a connection: read those the general way
