@@ -22,6 +22,7 @@ A user's mapping (``--mapping FILE``) is tried before the built-in presets, sign
 from __future__ import annotations
 
 import fnmatch
+import functools
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -292,7 +293,16 @@ PRESETS = ("cubelog", "ardupilot", "px4", "ros")
 
 
 def builtin_mapping() -> Mapping:
-    """The built-in presets in order: cubelog schema (every format), ArduPilot, PX4, generic ROS."""
+    """The built-in presets in order: cubelog schema (every format), ArduPilot, PX4, generic ROS.
+
+    The presets are parsed once per process; each call returns a new mapping (its own
+    ``signals`` lists; the sources are frozen)."""
+    cached = _builtin_presets()
+    return Mapping(cached.name, {k: list(v) for k, v in cached.signals.items()})
+
+
+@functools.cache
+def _builtin_presets() -> Mapping:
     result = Mapping("builtin")
     for name in PRESETS:
         text = resources.files("cubelog.log").joinpath(f"presets/{name}.toml").read_text("utf-8")
