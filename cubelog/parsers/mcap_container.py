@@ -330,7 +330,7 @@ def sink_indexed(data: Any, offs: npt.NDArray[np.int64], cid: int, sink: Any) ->
         Whether they were decoded (False: they do not fit the sink, nothing was written).
     """
     arr = np.frombuffer(data, dtype=np.uint8)
-    offs = np.sort(offs)
+    offs = np.sort(offs, kind="stable")
     log = np.empty(len(offs), dtype=np.int64)
     if not _message_heads(arr, offs, cid, sink.layout.size, log):
         return False
@@ -363,7 +363,7 @@ def sink_many(data: Any, jobs: Sequence[tuple[int, npt.NDArray[np.int64], Any]])
     arr = np.frombuffer(data, dtype=np.uint8)
     if sum(len(offs) for _c, offs, _s in jobs) < PAIR_MIN:
         return [sink_indexed(arr, offs, cid, sink) for cid, offs, sink in jobs]
-    parts = [(cid, np.sort(offs), sink) for cid, offs, sink in jobs]
+    parts = [(cid, np.sort(offs, kind="stable"), sink) for cid, offs, sink in jobs]
     rooms = [sink.filled + len(offs) <= sink.capacity for _c, offs, sink in parts]
 
     def half(second: bool) -> list[bool]:
@@ -405,7 +405,7 @@ def split_indexed(
     for cid, offs in index.items():
         if len(offs) == 0:
             continue
-        offs = np.sort(offs)
+        offs = np.sort(offs, kind="stable")
         if offs[-1] + 31 > len(data) or np.any(np.diff(offs) < 31):
             return None
         head = gather(arr, offs, 31)
