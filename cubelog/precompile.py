@@ -4,7 +4,8 @@
 hover-com, writes it as MCAP, reads it back, replays it with ``--check``, compares every
 estimator on it and writes its HTML report: the same library calls as ``cubelog simulate``,
 ``replay``, ``compare`` and ``report``; then it writes the flight in every other format the
-simulator writes (ROS 1 and 2 bags, ULog, DataFlash, tlog) and reads each back. So every kernel
+simulator writes (ROS 1 and 2 bags, ULog, DataFlash, tlog) and reads each back, and flies a
+quad-x for 2 s (``cubelog simulate --vehicle``'s multirotor simulator). So every kernel
 those commands run is compiled for the argument types they pass, and stored where
 numba caches (next to the sources; in a user cache folder when site-packages is read-only; in
 ``NUMBA_CACHE_DIR`` when that is set). It also writes cubelog's own bytecode (``compileall``, as
@@ -46,7 +47,7 @@ def precompile(duration: float = PRECOMPILE_DURATION_S) -> dict[str, float]:
 
     Returns:
         Wall time of each step, s (``simulate``, ``replay``, ``compare``, ``report``,
-        ``formats``, ``bytecode``).
+        ``formats``, ``vehicle``, ``bytecode``).
 
     Raises:
         CubelogError: When a step fails (as the commands would).
@@ -58,8 +59,10 @@ def precompile(duration: float = PRECOMPILE_DURATION_S) -> dict[str, float]:
     from cubelog.replay.registry import ESTIMATORS
     from cubelog.reports import report_from_paths
     from cubelog.sim.logs import write_sim_log
+    from cubelog.sim.multirotor import simulate_multirotor, write_multirotor_log
     from cubelog.sim.scenario import builtin
     from cubelog.sim.simulate import simulate
+    from cubelog.vehicle.file import resolve_vehicle
 
     times: dict[str, float] = {}
     with tempfile.TemporaryDirectory(prefix="cubelog-precompile-") as tmp:
@@ -93,6 +96,12 @@ def precompile(duration: float = PRECOMPILE_DURATION_S) -> dict[str, float]:
             write_sim_log(short, other, fmt)
             read_log(other)
         times["formats"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        quad = Path(tmp) / "quad.mcap"
+        write_multirotor_log(simulate_multirotor(short.scenario, resolve_vehicle("quad-x")), quad)
+        read_log(quad)
+        times["vehicle"] = time.perf_counter() - t0
     times["bytecode"] = compile_bytecode()
     return times
 
