@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import struct
 import tempfile
 from pathlib import Path
 
@@ -178,7 +179,9 @@ def test_fuzz_only_logformaterror(tmp_path_factory: pytest.TempPathFactory, data
 
 def _threads_bag(path: Path, n: int) -> None:
     """An LZ4 bag written with rosbags: two IMU topics whose frame_id grows mid-bag (one in
-    each half of the chunks), one whose frame_id stays, and a String topic of varying length."""
+    each half of the chunks), one whose frame_id stays, one on two connections (same-size
+    messages collected, not decoded into columns chunk by chunk), and a String topic of
+    varying length."""
     from rosbags.rosbag1 import Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -201,10 +204,14 @@ def _threads_bag(path: Path, n: int) -> None:
         a = w.add_connection("/imu_a", "sensor_msgs/msg/Imu", typestore=store)
         b = w.add_connection("/imu_b", "sensor_msgs/msg/Imu", typestore=store)
         c = w.add_connection("/imu_c", "sensor_msgs/msg/Imu", typestore=store)
+        d = [
+            w.add_connection("/imu_d", "sensor_msgs/msg/Imu", typestore=store, callerid=who)
+            for who in ("/one", "/two")
+        ]
         s = w.add_connection("/log", "std_msgs/msg/String", typestore=store)
         for i in range(n):
             ns = 1_000_000_000 + i * 1_000_000
-            for conn, grow in ((a, 3 * n // 4), (b, n // 5), (c, n)):
+            for conn, grow in ((a, 3 * n // 4), (b, n // 5), (c, n), (d[i % 2], n)):
                 frame = "base" if i < grow else "base_link"
                 msg = Imu(
                     Header(i, Time(ns // 10**9, ns % 10**9), frame),
@@ -241,7 +248,7 @@ def test_two_threads_read_as_one(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
     one = read_log(path)
     assert len(calls) == 1
     assert two.damage.warnings == one.damage.warnings
-    assert set(two.topics) == set(one.topics) == {"/imu_a", "/imu_b", "/imu_c", "/log"}
+    assert set(two.topics) == set(one.topics) == {"/imu_a", "/imu_b", "/imu_c", "/imu_d", "/log"}
     for name, topic in one.topics.items():
         other = two.topics[name]
         np.testing.assert_array_equal(other.time_ns, topic.time_ns)
@@ -250,7 +257,12 @@ def test_two_threads_read_as_one(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
             np.testing.assert_array_equal(
                 np.asarray(other.columns[k]), np.asarray(topic.columns[k])
             )
-    for name in ("/imu_a", "/imu_b", "/imu_c"):  # the values written, whichever thread read them
+    for name in (
+        "/imu_a",
+        "/imu_b",
+        "/imu_c",
+        "/imu_d",
+    ):  # the values written, whichever thread read them
         imu = two.topics[name]
         np.testing.assert_array_equal(imu.columns["angular_velocity.x"], np.arange(n, dtype=float))
         np.testing.assert_array_equal(
@@ -258,3 +270,48 @@ def test_two_threads_read_as_one(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
         )
         np.testing.assert_array_equal(imu.time_ns, 1_000_000_000 + np.arange(n) * 1_000_000)
     assert len(two.topics["/log"]) == len(range(0, n, 3))
+
+
+def _records(data: bytes) -> list[tuple[int, int, dict[str, bytes]]]:
+    """(start, length, header fields) of each top-level record of a bag."""
+    from cubelog.parsers.ros1_records import _fields
+
+    out, pos = [], len(ros1.MAGIC)
+    while pos + 4 <= len(data):
+        (hlen,) = struct.unpack_from("<I", data, pos)
+        (dlen,) = struct.unpack_from("<I", data, pos + 4 + hlen)
+        out.append((pos, 8 + hlen + dlen, _fields(data[pos + 4 : pos + 4 + hlen])))
+        pos += 8 + hlen + dlen
+    return out
+
+
+def test_two_index_records_of_one_connection_in_a_chunk_scan_the_bag(tmp_path: Path) -> None:
+    n = 3000
+    path = tmp_path / "threads.bag"
+    _threads_bag(path, n)
+    data = bytearray(path.read_bytes())
+    recs = _records(bytes(data))
+    chunks = [i for i, r in enumerate(recs) if r[2]["op"] == bytes([5])]
+    pairs = []  # (chunk, to, from): two IMU connections with index records of one length
+    for i in chunks:
+        index = {
+            struct.unpack("<I", f["conn"])[0]: (at, size)
+            for at, size, f in recs[i + 1 : i + 7]
+            if f["op"] == bytes([4])
+        }
+        pairs += [
+            (index[x], index[y], y)
+            for x in (0, 1, 2)
+            for y in (0, 1, 2)
+            if x != y and index[x][1] == index[y][1]
+        ]
+    (to, size), (at, _size), copied = pairs[0]
+    data[to : to + size] = data[at : at + size]  # the first's record becomes a copy of the other's
+    path.write_bytes(bytes(data))
+    log = read_log(path)
+    assert any(
+        f"two index records of connection {copied} in one chunk" in w for w in log.damage.warnings
+    )
+    for name in ("/imu_a", "/imu_b", "/imu_c", "/imu_d"):  # read from the chunks themselves
+        imu = log.topics[name]
+        np.testing.assert_array_equal(imu.columns["angular_velocity.x"], np.arange(n, dtype=float))

@@ -6,7 +6,7 @@ Reading
     per-message index parsing is replaced by a vectorised one (the 12-byte index entries are
     read with ``np.frombuffer``), and messages are cut out of each decompressed chunk at the
     indexed offsets in one compiled pass instead of one header parse per message; the chunks
-    of a large bag are read by two threads (:mod:`cubelog.parsers.ros1_chunks`). A topic of
+    after the first ones are read by two threads (:mod:`cubelog.parsers.ros1_chunks`). A topic of
     one fixed layout is decoded straight into its columns chunk by chunk; any other is then
     decoded at once with ``cdr.decode_bulk(..., ros1=True)`` (per message with
     ``cdr.decode_each`` when messages differ in shape), with the types defined in the bag's
@@ -148,7 +148,10 @@ def _read_indexed(
         by_chunk: dict[int, list[tuple[int, np.ndarray]]] = {}
         for cid, entries in fast.np_index.items():
             for pos, arr in entries:
-                by_chunk.setdefault(pos, []).append((cid, arr))
+                in_chunk = by_chunk.setdefault(pos, [])
+                if in_chunk and in_chunk[-1][0] == cid:  # a damaged index: scan instead
+                    raise ValueError(f"two index records of connection {cid} in one chunk")
+                in_chunk.append((cid, arr))
         msgs: dict[int, _Msgs] = {c.id: _Msgs() for c in conns}
         for cid, entries in fast.np_index.items():
             if cid in msgs:

@@ -5,15 +5,21 @@ The chunks are read in file order until every connection that may be decoded str
 columns has met its first message (which starts its sink, or shows that it has no fixed
 layout). The chunks after those are then read by two threads at once, the first half of them
 here and the second in :func:`cubelog.parsers.parallel.pair`'s worker, when they hold at least
-:data:`PAIR_MIN` messages and most of them go to sinks: each sink connection's rows per chunk
-follow from the index, so each thread fills its own rows. The reads (``os.pread``),
+:data:`PAIR_MIN` messages and at least half of them go to sinks: each sink connection's rows
+per chunk follow from the index, so each thread fills its own rows. The reads (``os.pread``),
 decompression and compiled kernels release the GIL. The result is the same as one pass: the
-collected messages of the second half are appended after the first half's, in chunk order.
+collected messages of the second half are held until both halves are done, then appended after
+the first half's, in chunk order (a same-size connection's are copied into its one buffer and
+let go one chunk at a time, so at the peak they are held twice).
+
+Each chunk holds at most one index record per connection (the caller checks it: a repeated one
+would give two entries the same rows).
 """
 
 from __future__ import annotations
 
 import os
+from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -251,7 +257,7 @@ def _in_pair(
     half = min(max(half, 1), len(rest) - 1)
     failed: set[int] = set()
     done = [0, 0]
-    later: list[tuple[int, npt.NDArray[np.int64], _Got]] = []
+    later: deque[tuple[int, npt.NDArray[np.int64], _Got]] = deque()
 
     def run(lo: int, hi: int, side: int) -> None:
         for i in range(lo, hi):
@@ -277,7 +283,8 @@ def _in_pair(
                 report(done[0] + done[1])
 
     pair(lambda: run(0, half, 0), lambda: run(half, len(rest), 1))
-    for cid, t, got in later:
+    while later:  # each one let go as it is added (same-size ones are copied into m.buf)
+        cid, t, got = later.popleft()
         m = plan.msgs[cid]
         m.times.append(t)
         m.add(got)
