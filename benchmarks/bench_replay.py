@@ -2,7 +2,9 @@
 
 Prints a table, then one JSON line last with ``esc_samples_per_s``, ``speedup_vs_python``,
 ``servo_samples_per_s``, ``servo_python_samples_per_s``, ``replay_10min_s``, ``replay_demo_s``,
-``info_demo_s`` and ``first_run_extra_s``.
+``info_demo_s`` and ``first_run_extra_s``, among others: ``replay_10min_startup_s``,
+``replay_10min_decode_s`` and ``replay_10min_rest_s`` are the split's phases as printed,
+``replay_10min_not_decode_s`` is its process time less the decode.
 
 - kernel: :func:`cubelog.model.esc.esc_run` over the inputs of a 10-minute 1 kHz synthetic log
   (600k samples), warm, one core.
@@ -322,7 +324,9 @@ def main() -> None:
                 "servo_python_samples_per_s": round(servo_py_rate),
                 "replay_10min_s": round(e2e, 2),
                 "replay_10min_decode_s": round(split["decode"], 2),
-                "replay_10min_rest_s": round(
+                "replay_10min_startup_s": round(split["startup"], 2),
+                "replay_10min_rest_s": round(split["rest"], 2),  # the printed split's "rest"
+                "replay_10min_not_decode_s": round(
                     split["total"] - split["decode"], 2
                 ),  # startup, kernels, inputs, ESC, summary, interpreter exit
                 "replay_10min_lib_s": round(split["total"], 2),
