@@ -126,6 +126,45 @@ def test_written_file_is_deterministic(tmp_path: Path) -> None:
         cmcap.write(tmp_path / "x.mcap", topics, LogMeta(), compression="gzip")
 
 
+def test_chunks_compressed_in_a_worker_write_the_same_bytes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Chunks of PAIR_CHUNK and more are compressed (and CRC'd) in a worker thread while the
+    next one is laid out: the file is byte for byte the one written in one thread, and the
+    mcap library reads every record of it with its CRCs checked."""
+    import threading
+
+    from cubelog.parsers import mcap_write
+
+    topics = schema_topics(8000, seed=5)
+    where: list[str] = []
+    pack = mcap_write._pack
+
+    def spy(compress: Any, data: bytes) -> tuple[bytes, int]:
+        where.append(threading.current_thread().name)
+        return pack(compress, data)
+
+    monkeypatch.setattr(mcap_write, "_pack", spy)
+    two, one = tmp_path / "two.mcap", tmp_path / "one.mcap"
+    cmcap.write(two, topics, LogMeta(metadata=META), chunk_size=mcap_write.PAIR_CHUNK)
+    assert len(where) >= 4 and all(w.startswith("cubelog-mcap") for w in where), where
+    monkeypatch.setattr(mcap_write, "PAIR_CHUNK", 1 << 40)
+    where.clear()
+    cmcap.write(one, topics, LogMeta(metadata=META), chunk_size=512 * 1024)
+    assert where and set(where) == {threading.current_thread().name}
+    assert two.read_bytes() == one.read_bytes()
+    with two.open("rb") as f:
+        chunks = [
+            r
+            for r in StreamReader(f, emit_chunks=True, validate_crcs=True).records
+            if isinstance(r, Chunk)
+        ]
+    assert len(chunks) == len(where)
+    log = read_log(two)
+    assert log.damage.ok, log.damage.warnings
+    np.testing.assert_array_equal(log.topics["/imu"].time_ns, topics[0].time_ns)
+
+
 def test_written_file_integrity(written: tuple[Path, list[Topic]]) -> None:
     """CRCs, chunk indexes and message indexes point where they should."""
     path, _ = written

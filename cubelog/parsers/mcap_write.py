@@ -5,6 +5,8 @@ message records, the ``mcap`` library's record classes for the rest), because th
 per-message ``Writer.add_message`` is too slow for a million messages. The result is a standard
 indexed MCAP (chunk and message indexes, statistics, metadata index, summary offsets, CRCs):
 ``mcap.reader.make_reader`` seeks in it and ``mcap_ros2.decoder.DecoderFactory`` decodes it.
+Chunks of :data:`PAIR_CHUNK` bytes and more are compressed in a worker thread while the next
+one is laid out; the file is the same byte for byte as when written in one thread.
 """
 
 from __future__ import annotations
@@ -12,6 +14,8 @@ from __future__ import annotations
 import struct
 import zlib
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -21,14 +25,22 @@ import numpy.typing as npt
 
 from cubelog.parsers import cdr
 from cubelog.parsers.base import LogMeta
-from cubelog.parsers.mcap_container import MAGIC, OP_CHUNK, OP_MESSAGE, OP_MESSAGE_INDEX
+from cubelog.parsers.mcap_container import (
+    MAGIC,
+    OP_CHUNK,
+    OP_MESSAGE,
+    OP_MESSAGE_INDEX,
+    crc32,
+)
 from cubelog.table import Topic
 from cubelog.version import __version__
 
-__all__ = ["CHUNK_SIZE", "LIBRARY", "OFFERED_QOS", "write"]
+__all__ = ["CHUNK_SIZE", "LIBRARY", "OFFERED_QOS", "PAIR_CHUNK", "write"]
 
 LIBRARY = f"cubelog {__version__}"
 CHUNK_SIZE = 4 * 1024 * 1024
+PAIR_CHUNK = 512 * 1024
+"""Chunks of at least this target size are compressed in a worker thread (see :func:`write`)."""
 
 
 @lru_cache(maxsize=2)
@@ -50,6 +62,23 @@ def _record_dtype(size: int) -> np.dtype:
             ("data", "u1", (size,)),
         ]
     )
+
+
+@dataclass(frozen=True)
+class _ChunkBody:
+    """One chunk before compression: its records' bytes, their offsets in it and log times,
+    its channels and, per channel, which of its messages are that channel's."""
+
+    data: bytes
+    offs: npt.NDArray[np.int64]
+    times: npt.NDArray[np.int64]
+    cids: list[int]
+    sels: list[npt.NDArray[np.bool_]]
+
+
+def _pack(compress: Callable[[bytes], bytes], data: bytes) -> tuple[bytes, int]:
+    """A chunk's compressed bytes and the CRC-32 of its uncompressed ones (in the worker)."""
+    return compress(data), crc32(data)
 
 
 def _compressor(compression: str) -> tuple[str, Callable[[bytes], bytes]]:
@@ -194,23 +223,25 @@ def write(
             metadata_indexes.append(MetadataIndex(offset=offset, length=len(blob), name=name))
 
         chunk_indexes: list[ChunkIndex] = []
-        a = 0
-        while a < n_total:
-            b = int(np.searchsorted(end_off, start_off[a] + chunk_size, side="right"))
-            b = max(b, a + 1)
+
+        def build(a: int, b: int) -> _ChunkBody:
+            """Chunk ``a .. b`` (message rows in file order) laid out uncompressed."""
             offs = start_off[a:b] - start_off[a]
-            ct = t_ord[a:b]
             cc = c_ord[a:b]
             buf = np.empty(int(end_off[b - 1] - start_off[a]), dtype=np.uint8)
             rows = row_ord[a:b]
-            for cid in np.unique(cc).tolist():
-                sel = cc == cid
+            cids = np.unique(cc).tolist()
+            sels = [cc == cid for cid in cids]
+            for cid, sel in zip(cids, sels, strict=True):
                 rec = records[cid - 1]
                 win = np.lib.stride_tricks.sliding_window_view(buf, rec.shape[1], writeable=True)
                 win[offs[sel]] = rec[rows[sel]]
-            data = buf.tobytes()
-            compressed = compress(data)
-            t0, t1 = int(ct.min()), int(ct.max())
+            return _ChunkBody(buf.tobytes(), offs, t_ord[a:b], cids, sels)
+
+        def put(body: _ChunkBody, packed: Future[tuple[bytes, int]]) -> None:
+            """Write a chunk (its compressed bytes and CRC from the worker) and its indexes."""
+            compressed, data_crc = packed.result()
+            t0, t1 = int(body.times.min()), int(body.times.max())
             comp_b = comp_name.encode()
             head = struct.pack(
                 "<BQQQQI",
@@ -218,8 +249,8 @@ def write(
                 8 + 8 + 8 + 4 + 4 + len(comp_b) + 8 + len(compressed),
                 t0,
                 t1,
-                len(data),
-                zlib.crc32(data),
+                len(body.data),
+                data_crc,
             )
             head += struct.pack("<I", len(comp_b)) + comp_b + struct.pack("<Q", len(compressed))
             chunk_start = f.tell()
@@ -230,14 +261,16 @@ def write(
             index_offsets: dict[int, int] = {}
             index_blobs: list[bytes] = []
             pos = index_start
-            for cid in np.unique(cc).tolist():
-                sel = cc == cid
+            for cid, sel in zip(body.cids, body.sels, strict=True):
                 entries = np.empty((int(sel.sum()), 2), dtype="<u8")
-                entries[:, 0] = ct[sel]
-                entries[:, 1] = offs[sel]
-                body = entries.tobytes()
+                entries[:, 0] = body.times[sel]
+                entries[:, 1] = body.offs[sel]
+                blob_body = entries.tobytes()
                 blob = (
-                    struct.pack("<BQHI", OP_MESSAGE_INDEX, 2 + 4 + len(body), cid, len(body)) + body
+                    struct.pack(
+                        "<BQHI", OP_MESSAGE_INDEX, 2 + 4 + len(blob_body), cid, len(blob_body)
+                    )
+                    + blob_body
                 )
                 index_offsets[int(cid)] = pos
                 pos += len(blob)
@@ -253,10 +286,33 @@ def write(
                     message_index_length=pos - index_start,
                     compression=comp_name,
                     compressed_size=len(compressed),
-                    uncompressed_size=len(data),
+                    uncompressed_size=len(body.data),
                 )
             )
-            a = b
+
+        # One worker compresses (and CRCs) each chunk while this thread lays out the next one
+        # (both release the GIL); chunks are written in order, at most two in flight. Small or
+        # uncompressed chunks are packed here: handing them over would cost more than it saves.
+        threaded = bool(comp_name) and chunk_size >= PAIR_CHUNK
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="cubelog-mcap") as pool:
+            pending: tuple[_ChunkBody, Future[tuple[bytes, int]]] | None = None
+            a = 0
+            while a < n_total or pending is not None:
+                nxt = None
+                if a < n_total:
+                    b = int(np.searchsorted(end_off, start_off[a] + chunk_size, side="right"))
+                    b = max(b, a + 1)
+                    body = build(a, b)
+                    if threaded:
+                        packed = pool.submit(_pack, compress, body.data)
+                    else:
+                        packed = Future()
+                        packed.set_result(_pack(compress, body.data))
+                    nxt = (body, packed)
+                    a = b
+                if pending is not None:
+                    put(*pending)
+                pending = nxt
 
         DataEnd(data_section_crc=0).write(builder)
         f.write(builder.end())
