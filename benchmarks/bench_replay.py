@@ -3,8 +3,11 @@
 Prints a table, then one JSON line last with ``esc_samples_per_s``, ``speedup_vs_python``,
 ``servo_samples_per_s``, ``servo_python_samples_per_s``, ``replay_10min_s``, ``replay_demo_s``,
 ``info_demo_s`` and ``first_run_extra_s``, among others: ``replay_10min_startup_s``,
-``replay_10min_decode_s`` and ``replay_10min_rest_s`` are the split's phases as printed,
-``replay_10min_not_decode_s`` is its process time less the decode.
+``replay_10min_kernels_s``, ``replay_10min_decode_s`` and ``replay_10min_rest_s`` are the
+split's phases as printed (wall times inside the process); ``replay_10min_lib_s`` is that
+process's wall time as the parent sees it (the phases plus the interpreter's own start-up and
+exit, which no phase covers) and ``replay_10min_not_decode_s`` that less the decode. (Before
+f448763, ``replay_10min_rest_s`` was what ``replay_10min_not_decode_s`` is now.)
 
 - kernel: :func:`cubelog.model.esc.esc_run` over the inputs of a 10-minute 1 kHz synthetic log
   (600k samples), warm, one core.
@@ -17,7 +20,8 @@ Prints a table, then one JSON line last with ``esc_samples_per_s``, ``speedup_vs
   with a warm compile cache, as a user runs it.
 - split: the same replay through the library calls the command makes (its memory tuning first,
   :mod:`cubelog.memtune`), in a fresh process, timed per phase (best of 2): ``startup``
-  (interpreter, imports), ``kernels`` (numba's first kernel: its target set-up, the ESC's cached
+  (the memory tuning and the imports, timed from the script's first line: the interpreter's
+  own start-up is before it), ``kernels`` (numba's first kernel: its target set-up, the ESC's cached
   kernels), ``decode`` (``load_for_replay`` of the topics a replay reads, MCAP decoding),
   ``rest`` (parameters, aligned inputs, the ESC, the summary), so that the end-to-end figure can
   be read as decode against the rest; and the same process without the memory tuning
@@ -325,6 +329,7 @@ def main() -> None:
                 "replay_10min_s": round(e2e, 2),
                 "replay_10min_decode_s": round(split["decode"], 2),
                 "replay_10min_startup_s": round(split["startup"], 2),
+                "replay_10min_kernels_s": round(split["kernels"], 2),
                 "replay_10min_rest_s": round(split["rest"], 2),  # the printed split's "rest"
                 "replay_10min_not_decode_s": round(
                     split["total"] - split["decode"], 2

@@ -131,7 +131,7 @@ def test_chunks_compressed_in_a_worker_write_the_same_bytes(
 ) -> None:
     """Chunks of PAIR_CHUNK and more are compressed (and CRC'd) in a worker thread while the
     next one is laid out: the file is byte for byte the one written in one thread, and the
-    mcap library reads every record of it with its CRCs checked."""
+    mcap library reads every chunk of it with its CRC checked."""
     import threading
 
     from cubelog.parsers import mcap_write
@@ -160,6 +160,9 @@ def test_chunks_compressed_in_a_worker_write_the_same_bytes(
             if isinstance(r, Chunk)
         ]
     assert len(chunks) == len(where)
+    # each chunk's CRC checked by the mcap library (zlib), not by the crc32 that wrote it
+    n = sum(len(breakup_chunk(c, validate_crc=True)) for c in chunks)
+    assert n == sum(len(t) for t in topics)
     log = read_log(two)
     assert log.damage.ok, log.damage.warnings
     np.testing.assert_array_equal(log.topics["/imu"].time_ns, topics[0].time_ns)

@@ -67,13 +67,13 @@ def _record_dtype(size: int) -> np.dtype:
 @dataclass(frozen=True)
 class _ChunkBody:
     """One chunk before compression: its records' bytes, their offsets in it and log times,
-    its channels and, per channel, which of its messages are that channel's."""
+    its channels and, per channel, the positions of that channel's messages in it."""
 
     data: bytes
     offs: npt.NDArray[np.int64]
     times: npt.NDArray[np.int64]
     cids: list[int]
-    sels: list[npt.NDArray[np.bool_]]
+    sels: list[npt.NDArray[np.intp]]
 
 
 def _pack(compress: Callable[[bytes], bytes], data: bytes) -> tuple[bytes, int]:
@@ -231,16 +231,16 @@ def write(
             buf = np.empty(int(end_off[b - 1] - start_off[a]), dtype=np.uint8)
             rows = row_ord[a:b]
             cids = np.unique(cc).tolist()
-            sels = [cc == cid for cid in cids]
+            sels = [np.flatnonzero(cc == cid) for cid in cids]
             for cid, sel in zip(cids, sels, strict=True):
                 rec = records[cid - 1]
                 win = np.lib.stride_tricks.sliding_window_view(buf, rec.shape[1], writeable=True)
                 win[offs[sel]] = rec[rows[sel]]
             return _ChunkBody(buf.tobytes(), offs, t_ord[a:b], cids, sels)
 
-        def put(body: _ChunkBody, packed: Future[tuple[bytes, int]]) -> None:
-            """Write a chunk (its compressed bytes and CRC from the worker) and its indexes."""
-            compressed, data_crc = packed.result()
+        def put(body: _ChunkBody, compressed: bytes, data_crc: int) -> None:
+            """Write a chunk (compressed, with the CRC of its uncompressed bytes) and its
+            message indexes."""
             t0, t1 = int(body.times.min()), int(body.times.max())
             comp_b = comp_name.encode()
             head = struct.pack(
@@ -262,7 +262,7 @@ def write(
             index_blobs: list[bytes] = []
             pos = index_start
             for cid, sel in zip(body.cids, body.sels, strict=True):
-                entries = np.empty((int(sel.sum()), 2), dtype="<u8")
+                entries = np.empty((len(sel), 2), dtype="<u8")
                 entries[:, 0] = body.times[sel]
                 entries[:, 1] = body.offs[sel]
                 blob_body = entries.tobytes()
@@ -297,22 +297,20 @@ def write(
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="cubelog-mcap") as pool:
             pending: tuple[_ChunkBody, Future[tuple[bytes, int]]] | None = None
             a = 0
-            while a < n_total or pending is not None:
-                nxt = None
-                if a < n_total:
-                    b = int(np.searchsorted(end_off, start_off[a] + chunk_size, side="right"))
-                    b = max(b, a + 1)
-                    body = build(a, b)
-                    if threaded:
-                        packed = pool.submit(_pack, compress, body.data)
-                    else:
-                        packed = Future()
-                        packed.set_result(_pack(compress, body.data))
-                    nxt = (body, packed)
-                    a = b
+            while a < n_total:
+                b = int(np.searchsorted(end_off, start_off[a] + chunk_size, side="right"))
+                b = max(b, a + 1)
+                body = build(a, b)
+                a = b
+                if not threaded:
+                    put(body, *_pack(compress, body.data))
+                    continue
+                packed = pool.submit(_pack, compress, body.data)
                 if pending is not None:
-                    put(*pending)
-                pending = nxt
+                    put(pending[0], *pending[1].result())
+                pending = (body, packed)
+            if pending is not None:
+                put(pending[0], *pending[1].result())
 
         DataEnd(data_section_crc=0).write(builder)
         f.write(builder.end())
