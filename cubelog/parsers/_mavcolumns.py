@@ -335,8 +335,7 @@ def _le(data: npt.NDArray[np.uint8], s: Any, w: Any, n: Any) -> Any:
 @njit(cache=True, error_model="numpy")
 def decode_dataflash_window(
     data: npt.NDArray[np.uint8],
-    base: int,
-    off: npt.NDArray[np.int64],
+    off: npt.NDArray[np.int32],
     types: npt.NDArray[np.uint8],
     gens: npt.NDArray[np.int32],
     i0: int,
@@ -370,8 +369,7 @@ def decode_dataflash_window(
 
     Args:
         data: The window's bytes.
-        base: File offset of the window.
-        off: File offset of every record.
+        off: Offset of every record in its window.
         types: Type of every record.
         gens: Definition generation of every record.
         i0: First record to decode.
@@ -406,7 +404,7 @@ def decode_dataflash_window(
         if g >= 0:
             kind = g_tkind[g]
             if kind != 0:
-                s = off[i] - base + g_tsrc[g]
+                s = np.int64(off[i]) + g_tsrc[g]
                 if kind == 1:
                     v = np.int64(load_u64(data, s)) if s + 8 <= n else _le(data, s, 8, n)
                 else:
@@ -437,7 +435,7 @@ def decode_dataflash_window(
         if g < 0 or g_time[g] < 0:
             continue
         j = first[g] + cnt[g]
-        pos[j] = off[i] - base
+        pos[j] = off[i]
         lim[j] = n
         cnt[g] += 1
     _decode_groups(data, wk, g_row, g_op0, g_op1, ops, out, scratch)

@@ -181,7 +181,7 @@ def scan_dataflash_window(
     lengths: npt.NDArray[np.int32],
     gens: npt.NDArray[np.int32],
     fmt_type: int,
-    out_off: npt.NDArray[np.int64],
+    out_off: npt.NDArray[np.int32],
     out_type: npt.NDArray[np.uint8],
     out_gen: npt.NDArray[np.int32],
     k0: int,
@@ -202,7 +202,7 @@ def scan_dataflash_window(
         lengths: In/out, record length by type (-1 unknown).
         gens: In/out, number of FMT records seen by type.
         fmt_type: Type id of FMT (128).
-        out_off: Output, record file offsets, from ``k0`` on.
+        out_off: Output, record offsets in the window, from ``k0`` on.
         out_type: Output, record types.
         out_gen: Output, definition generation of each record's type (FMT records: of the type
             they define, or -1).
@@ -259,7 +259,7 @@ def scan_dataflash_window(
                                         lengths[nt] = nl
                                         gens[nt] += 1
                                         g = gens[nt]
-                            out_off[k] = base + p
+                            out_off[k] = p
                             out_type[k] = t
                             out_gen[k] = g
                             k += 1

@@ -291,12 +291,12 @@ def _decode(
     for base, i0, i1 in sc.windows:
         data = fw.read(base)
         mc.decode_dataflash_window(
-            data, base, sc.off, sc.types, sc.gens, i0, i1, type_base, FMT_TYPE, key_group,
+            data, sc.off, sc.types, sc.gens, i0, i1, type_base, FMT_TYPE, key_group,
             g_time, g_tsrc, g_tkind, g_tscale, g_row, g_op0, g_op1, op_arrays, cols, scratch,
             times, tstate, _MAX_TIME_US, wk,
         )  # fmt: skip
     # the record index is not needed any more: free it before the topics are built
-    sc.off, sc.types, sc.gens = np.empty(0, np.int64), np.empty(0, np.uint8), np.empty(0, np.int32)
+    sc.off, sc.types, sc.gens = np.empty(0, np.int32), np.empty(0, np.uint8), np.empty(0, np.int32)
     first_us = int(tstate[1])
     if first_us < 0:
         times[:] = 0

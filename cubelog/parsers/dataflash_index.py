@@ -35,11 +35,12 @@ _SCALED_KINDS = {"<i2": 1, "<u2": 2, "<i4": 3, "<u4": 4}
 
 @dataclass
 class Scan:
-    """The records of a DataFlash log: file offset, type and definition generation of each,
+    """The records of a DataFlash log: offset in its window, type and definition generation
+    of each,
     the FMT rows (and the generation each defines), the number of FMT records by type, and
     the windows the records were found in."""
 
-    off: npt.NDArray[np.int64]
+    off: npt.NDArray[np.int32]  # in its window (``windows`` holds the windows' file offsets)
     types: npt.NDArray[np.uint8]
     gens: npt.NDArray[np.int32]
     fmt_rows: npt.NDArray[np.uint8]
@@ -60,7 +61,7 @@ def scan_windows(fw: FileWindows, progress: Progress | None) -> Scan:
     stats[5] = 1
     cap = max(1024, fw.total // 48 + 16)
     idx: list[np.ndarray] = [
-        np.empty(cap, np.int64),
+        np.empty(cap, np.int32),  # offsets in the window (a window is far below 2 GiB)
         np.empty(cap, np.uint8),
         np.empty(cap, np.int32),
     ]
@@ -71,6 +72,8 @@ def scan_windows(fw: FileWindows, progress: Progress | None) -> Scan:
 
     def frame(data: npt.NDArray[np.uint8], base: int, limit: int) -> tuple[int, bool]:
         nonlocal k
+        if data.shape[0] > np.iinfo(np.int32).max:
+            raise ValueError(f"a window of {data.shape[0]} bytes: record offsets in it are int32")
         start = 0
         k_win = k
         while True:
@@ -86,7 +89,7 @@ def scan_windows(fw: FileWindows, progress: Progress | None) -> Scan:
             windows.append((base, k_win, k))
             fi = k_win + np.flatnonzero(types[k_win:k] == FMT_TYPE)
             if fi.size:
-                fmt_rows.append(rows(data, off[fi] - base, FMT_LEN))
+                fmt_rows.append(rows(data, off[fi].astype(np.int64), FMT_LEN))
                 fmt_gens.append(gen[fi])
         return start, int(stats[3]) == md.END
 
