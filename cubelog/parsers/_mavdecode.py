@@ -6,7 +6,8 @@ so that neither the whole file nor a per-message-type copy of it is ever held in
 1. a scan pass frames the records of each window (for a tlog: magic, length, message id and x25
    CRC with CRC_EXTRA, and resynchronisation; for DataFlash: the record boundaries checked
    against the next header, with the FMT lengths as they are met) and keeps
-   one small index entry per record (its file offset, and its group or type);
+   one small index entry per record (for a tlog its file offset and group, for DataFlash its
+   offset in the window, type and definition generation);
 2. once the number of records of each group is known, the columns are allocated, and a decode
    pass (:mod:`cubelog.parsers._mavcolumns`) reads the same windows again and copies each
    record's fields straight into its columns.
@@ -177,7 +178,6 @@ def scan_dataflash_window(
     data: npt.NDArray[np.uint8],
     start: int,
     limit: int,
-    base: int,
     lengths: npt.NDArray[np.int32],
     gens: npt.NDArray[np.int32],
     fmt_type: int,
@@ -198,7 +198,6 @@ def scan_dataflash_window(
         data: The window's bytes (``data[0]`` is file byte ``base``).
         start: Offset in the window to start at.
         limit: Scan records starting before this offset.
-        base: File offset of the window.
         lengths: In/out, record length by type (-1 unknown).
         gens: In/out, number of FMT records seen by type.
         fmt_type: Type id of FMT (128).

@@ -94,6 +94,7 @@ _HEADER_TYPES = frozenset({"FMT", "FMTU", "UNIT", "MULT", "PARM", "MSG", "CTIM",
 REPEATED_STAMPS_OK = _HEADER_TYPES
 # bytes the reader holds of the file at a time
 WINDOW = 1 << 21
+assert np.iinfo(np.int32).max >= WINDOW  # the scan keeps record offsets in a window as int32
 MULT_PREFIX = {0.0: "", 1.0: "", 1e-1: "d", 1e-2: "c", 1e-3: "m", 1e-6: "µ", 1e-9: "n"}
 
 

@@ -1,10 +1,10 @@
 """Scanning a DataFlash log into its record index, and the column layout of the decode pass.
 
 :func:`scan_windows` finds the records window by window
-(:func:`_mavdecode.scan_dataflash_window`): file offset, type and definition generation of each,
-and the FMT rows; :func:`fmt_defs` reads the definitions; :class:`Group` and :class:`Ops` place
-the columns of each message for :func:`_mavcolumns.decode_dataflash_window`. Used by
-:class:`cubelog.parsers.dataflash.Reader`.
+(:func:`_mavdecode.scan_dataflash_window`): offset in its window, type and definition
+generation of each, and the FMT rows; :func:`fmt_defs` reads the definitions; :class:`Group`
+and :class:`Ops` place the columns of each message for
+:func:`_mavcolumns.decode_dataflash_window`. Used by :class:`cubelog.parsers.dataflash.Reader`.
 """
 
 from __future__ import annotations
@@ -36,9 +36,8 @@ _SCALED_KINDS = {"<i2": 1, "<u2": 2, "<i4": 3, "<u4": 4}
 @dataclass
 class Scan:
     """The records of a DataFlash log: offset in its window, type and definition generation
-    of each,
-    the FMT rows (and the generation each defines), the number of FMT records by type, and
-    the windows the records were found in."""
+    of each, the FMT rows (and the generation each defines), the number of FMT records by
+    type, and the windows the records were found in."""
 
     off: npt.NDArray[np.int32]  # in its window (``windows`` holds the windows' file offsets)
     types: npt.NDArray[np.uint8]
@@ -72,14 +71,12 @@ def scan_windows(fw: FileWindows, progress: Progress | None) -> Scan:
 
     def frame(data: npt.NDArray[np.uint8], base: int, limit: int) -> tuple[int, bool]:
         nonlocal k
-        if data.shape[0] > np.iinfo(np.int32).max:
-            raise ValueError(f"a window of {data.shape[0]} bytes: record offsets in it are int32")
         start = 0
         k_win = k
         while True:
             off, types, gen = idx
             k = md.scan_dataflash_window(
-                data, start, limit, base, lengths, gens, FMT_TYPE, off, types, gen, k, stats
+                data, start, limit, lengths, gens, FMT_TYPE, off, types, gen, k, stats
             )
             start = int(stats[4])
             if int(stats[3]) != md.FULL:
