@@ -8,6 +8,7 @@ from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from cubelog.model.allocation import (
+    NOT_SETTLED,
     SERVO1_SAT,
     SERVO2_SAT,
     THRUST_HIGH,
@@ -50,6 +51,16 @@ def test_feasible_wrench_is_produced_exactly(
     assume(flags == 0)
     np.testing.assert_allclose(torque(c1, c2[0], c2[1], p, GEO), t_des, atol=1e-9)
     np.testing.assert_allclose(net_force(c1, c2[0], c2[1]), f_des, atol=1e-9)
+
+
+def test_servos_that_never_settle_are_reported() -> None:
+    """Found by hypothesis: near the servo limit the fixed-point rounds cycle between a
+    saturated and an unsaturated round; it used to end on the unsaturated one and report 0
+    (no saturation) for a wrench it did not produce (0.08 N m off in yaw)."""
+    t_des, f_des = np.array([-0.4375, -0.375, 0.0]), np.array([1.0, -2.0, -15.0])
+    c1, c2, flags = allocate_settled(t_des, f_des, np.zeros(3), V)
+    assert flags & NOT_SETTLED and flags & SERVO1_SAT
+    assert np.max(np.abs(torque(c1, c2[0], c2[1], np.zeros(3), GEO) - t_des)) > 1e-3
 
 
 def test_servo_saturation_is_reported() -> None:

@@ -24,6 +24,9 @@ SERVO1_SAT = 4
 SERVO2_SAT = 8
 SERVO_SAT = SERVO1_SAT | SERVO2_SAT
 THRUST_SAT = THRUST_LOW | THRUST_HIGH
+NOT_SETTLED = 16
+"""From :func:`allocate_settled` only: the servo angles did not settle (with the flags seen on
+the way, e.g. a cycle between a saturated and an unsaturated round)."""
 
 
 def limits_array(vehicle: VehicleParams) -> FloatArray:
@@ -200,9 +203,12 @@ def allocate_settled(
     Iterates until the servo angles move by less than 1e-15 rad, at most ``iterations`` times:
     near large tilts each round only takes a few per cent off the remaining change (hypothesis
     found a feasible wrench still 4e-6 N m off after 100 rounds; 1000 settle it to 1e-15).
+    Near a servo limit the rounds can also cycle for good (hypothesis found one alternating
+    between a saturated and an unsaturated round): then the flags are ``NOT_SETTLED`` with
+    every flag of the last 100 rounds, never 0.
 
     Returns:
-        (C1, C2, flags) with C2 the settled servo angles.
+        (C1, C2, flags) with C2 the settled servo angles (the last round's when not settled).
     """
     from cubelog.model.geometry import geo_array
 
@@ -211,7 +217,8 @@ def allocate_settled(
     th = np.zeros(2)
     c1 = np.zeros(4)
     flags = 0
-    for _ in range(iterations):
+    seen = 0
+    for k in range(iterations):
         c1, c2, flags = allocate(
             np.asarray(torque_des, float),
             np.asarray(force_des, float),
@@ -222,7 +229,8 @@ def allocate_settled(
             lim,
         )
         if np.max(np.abs(c2 - th)) < 1e-15:
-            th = c2
-            break
+            return c1, c2, flags
+        if k >= iterations - 100:
+            seen |= flags
         th = c2
-    return c1, th, flags
+    return c1, th, flags | seen | NOT_SETTLED
