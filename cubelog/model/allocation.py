@@ -218,11 +218,14 @@ def allocate_settled(
     c1 = np.zeros(4)
     flags = 0
     seen = 0
+    t_des = np.asarray(torque_des, float)
+    f_des = np.asarray(force_des, float)
+    p = np.asarray(p_hat, float)
     for k in range(iterations):
         c1, c2, flags = allocate(
-            np.asarray(torque_des, float),
-            np.asarray(force_des, float),
-            np.asarray(p_hat, float),
+            t_des,
+            f_des,
+            p,
             th[0],
             th[1],
             geo,

@@ -168,25 +168,27 @@ def read_chunks(plan: ChunkPlan, fd: int, progress: Progress | None) -> set[int]
     """
     redo: set[int] = set()
     total = len(plan.chunks)
-    waiting = {cid for cid in plan.can_sink if plan.msgs[cid].total}
     k = 0
-    while k < total and waiting:
+
+    def next_in_order() -> None:
+        nonlocal k
         chunk, entries = plan.chunks[k]
         _in_order(plan, _chunk_bytes(fd, chunk), entries, redo)
         waiting.difference_update(cid for cid, _arr in entries)
         k += 1
         if progress:
             progress(k, total)
+
+    waiting = {cid for cid in plan.can_sink if plan.msgs[cid].total}
+    while k < total and waiting:
+        next_in_order()
     sinks = {cid: m.sink for cid, m in plan.msgs.items() if m.sink is not None and cid not in redo}
     rest = plan.chunks[k:]
     counts = [sum(len(arr) for _cid, arr in entries) for _chunk, entries in rest]
     into_sinks = sum(len(arr) for _chunk, entries in rest for cid, arr in entries if cid in sinks)
     if sum(counts) < PAIR_MIN or 2 * into_sinks < sum(counts):
-        for chunk, entries in rest:
-            _in_order(plan, _chunk_bytes(fd, chunk), entries, redo)
-            k += 1
-            if progress:
-                progress(k, total)
+        while k < total:
+            next_in_order()
         return redo
 
     def report(n: int) -> None:
@@ -228,8 +230,7 @@ def _in_order(
             redo.add(cid)
             m.sink = None
             continue
-        m.times.append(t)
-        m.add(_extract(raw, arr["offset"], cid))
+        m.add(_extract(raw, arr["offset"], cid), t)
 
 
 def _in_pair(
@@ -275,9 +276,7 @@ def _in_pair(
                 if side:
                     later.append((cid, t, got))
                 else:
-                    m = plan.msgs[cid]
-                    m.times.append(t)
-                    m.add(got)
+                    plan.msgs[cid].add(got, t)
             done[side] += 1
             if not side:
                 report(done[0] + done[1])
@@ -285,9 +284,7 @@ def _in_pair(
     pair(lambda: run(0, half, 0), lambda: run(half, len(rest), 1))
     while later:  # each one let go as it is added (same-size ones are copied into m.buf)
         cid, t, got = later.popleft()
-        m = plan.msgs[cid]
-        m.times.append(t)
-        m.add(got)
+        plan.msgs[cid].add(got, t)
     for cid, sink in sinks.items():
         if cid in failed:
             plan.msgs[cid].sink = None

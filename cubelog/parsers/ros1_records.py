@@ -192,9 +192,11 @@ class _Msgs:
     sink: Any = None
     """A :class:`cubelog.parsers.cdr_columns.ColumnSink` holding every message, decoded."""
 
-    def add(self, got: list[bytes] | np.ndarray) -> None:
-        """Append one chunk's messages; same-size arrays go into the preallocated buffer, so
-        that the topic is never held twice (parts and their concatenation)."""
+    def add(self, got: list[bytes] | np.ndarray, times: np.ndarray) -> None:
+        """Append one chunk's messages and their receive times; same-size arrays go into the
+        preallocated buffer, so that the topic is never held twice (parts and their
+        concatenation)."""
+        self.times.append(times)
         if isinstance(got, np.ndarray) and self.total:
             if self.buf is None and not self.parts:
                 self.buf = np.empty((self.total, got.shape[1]), dtype=np.uint8)
