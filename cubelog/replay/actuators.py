@@ -21,6 +21,7 @@ import numpy.typing as npt
 from cubelog.model.esc import geometry_terms_all
 from cubelog.model.geometry import geo_array
 from cubelog.model.params import Params, VehicleParams
+from cubelog.replay.filters import lag
 from cubelog.vehicle.description import Vehicle, cube
 
 FloatArray = npt.NDArray[np.float64]
@@ -79,11 +80,7 @@ def lagged(thrust: FloatArray, alpha: float) -> FloatArray:
     (as :func:`cubelog.replay.ident_kernel.thruster_regressors` does)."""
     if alpha >= 1.0 or thrust.shape[0] == 0:
         return np.asarray(thrust, dtype=np.float64)
-    from scipy.signal import lfilter
-
-    zi = (1.0 - alpha) * thrust[:1]
-    out, _ = lfilter([alpha], [1.0, -(1.0 - alpha)], thrust, axis=0, zi=zi)
-    return np.asarray(out, dtype=np.float64)
+    return lag(thrust, alpha)
 
 
 def thruster_regressors_vehicle(

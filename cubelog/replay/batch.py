@@ -25,6 +25,7 @@ import numpy.typing as npt
 
 from cubelog.model.params import Params
 from cubelog.replay.actuators import actuator_terms
+from cubelog.replay.filters import savgol
 from cubelog.replay.inputs import ReplayInputs
 from cubelog.replay.kf import (
     DEFAULT_MIN_EXCITATION_N,
@@ -58,8 +59,6 @@ def batch_measurements(inputs: ReplayInputs, params: Params) -> tuple[FloatArray
     Returns:
         (force (N, 3), y (N, 3), a description of the differentiator).
     """
-    from scipy.signal import savgol_filter  # imported here: scipy.signal takes ~1 s to import
-
     tg, fo = actuator_terms(inputs.thrust, inputs.servo, params, inputs.vehicle)
     win = savgol_window(inputs.dt)
     n = len(inputs)
@@ -70,10 +69,10 @@ def batch_measurements(inputs: ReplayInputs, params: Params) -> tuple[FloatArray
         dw = inputs.dw_ext
         how = "inputs.dw_ext (offline differentiator)"
     else:
-        dw = savgol_filter(inputs.gyro, win, order, deriv=1, delta=inputs.dt, axis=0)
+        dw = savgol(inputs.gyro, win, order, deriv=1, delta=inputs.dt)
         how = f"Savitzky-Golay derivative (order {order}, {win} samples)"
-    tgs = savgol_filter(tg, win, order, axis=0)
-    fos = np.ascontiguousarray(savgol_filter(fo, win, order, axis=0))
+    tgs = savgol(tg, win, order)
+    fos = savgol(fo, win, order)
     y = np.asarray(params.esc.j_hat, dtype=np.float64) * dw - tgs
     return fos, np.ascontiguousarray(y), how
 

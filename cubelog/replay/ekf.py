@@ -31,6 +31,7 @@ import numpy as np
 import numpy.typing as npt
 
 from cubelog.model.params import Params
+from cubelog.replay.filters import lag
 from cubelog.replay.inputs import ReplayInputs
 from cubelog.replay.kf import (
     DEFAULT_MIN_EXCITATION_N,
@@ -60,14 +61,8 @@ def lowpass2(x: FloatArray, cutoff_hz: float, dt: float) -> FloatArray:
     Returns:
         The filtered signal (N, 3).
     """
-    from scipy.signal import lfilter  # imported here: scipy.signal takes ~1 s to import
-
     a = 1.0 - math.exp(-2.0 * math.pi * cutoff_hz * dt)
-    out = np.asarray(x, dtype=np.float64)
-    for _ in range(2):
-        zi = (1.0 - a) * out[:1]  # steady state at the first value
-        out, _z = lfilter([a], [1.0, -(1.0 - a)], out, axis=0, zi=zi)
-    return np.ascontiguousarray(out)
+    return lag(x, a, passes=2)  # each pass starts at steady state at its first value
 
 
 def augmented_regressors(dw: FloatArray, force: FloatArray) -> FloatArray:

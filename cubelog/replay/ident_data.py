@@ -21,6 +21,7 @@ import numpy.typing as npt
 from cubelog.model.geometry import geo_array
 from cubelog.model.params import Params
 from cubelog.replay.actuators import is_cube, thruster_regressors_vehicle
+from cubelog.replay.filters import butter2_lowpass
 from cubelog.replay.ident_kernel import (
     filtfilt_rows,
     joint_rows,
@@ -106,12 +107,7 @@ class Regressors:
 def _lowpass(x: FloatArray, fs: float, corner_hz: float) -> FloatArray:
     """The zero-phase 2nd-order Butterworth low-pass of each column of ``x`` ((n, channels)),
     as ``scipy.signal.sosfiltfilt`` computes it (compiled: :func:`filtfilt_rows`)."""
-    from scipy.signal import butter, sosfilt_zi
-
-    fc = min(corner_hz, 0.3 * fs)
-    sos = butter(2, fc, fs=fs, output="sos")
-    c = np.array([sos[0, 0], sos[0, 1], sos[0, 2], sos[0, 4], sos[0, 5]], dtype=np.float64)
-    zi = np.ascontiguousarray(sosfilt_zi(sos)[0], dtype=np.float64)
+    c, zi = butter2_lowpass(min(corner_hz, 0.3 * fs), fs)
     padlen = min(3 * 6, x.shape[0] - 1)
     out = filtfilt_rows(np.ascontiguousarray(x.T, dtype=np.float64), c, zi, padlen)
     return np.ascontiguousarray(out.T)

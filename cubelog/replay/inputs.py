@@ -27,6 +27,7 @@ from cubelog.errors import MappingError, ReplayError
 from cubelog.log.flightlog import FlightLog, hold
 from cubelog.model.params import EscParams, Params, VehicleParams
 from cubelog.model.plant import servo_response
+from cubelog.replay.filters import savgol
 from cubelog.vehicle.description import Vehicle
 
 FloatArray = npt.NDArray[np.float64]
@@ -392,12 +393,8 @@ def build_inputs(
         active[nz[0] : nz[-1] + 1] = True
     dw_ext = None
     if differentiator == "smooth":
-        from scipy.signal import savgol_filter
-
         win = max(5, round(0.05 / (dt_ns * 1e-9)) | 1)
-        dw_ext = np.ascontiguousarray(
-            savgol_filter(gyro_v, win, 3, deriv=1, delta=dt_ns * 1e-9, axis=0)
-        )
+        dw_ext = savgol(gyro_v, win, 3, deriv=1, delta=dt_ns * 1e-9)
     elif differentiator != "causal":
         raise ReplayError(f"unknown differentiator {differentiator!r}, expected causal or smooth")
     return ReplayInputs(

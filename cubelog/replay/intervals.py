@@ -26,6 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from cubelog.replay.filters import t_quantile
+
 FloatArray = npt.NDArray[np.float64]
 
 BLOCK_S = 3.0
@@ -66,9 +68,7 @@ UNMODELLED = Unmodelled()
 
 def t_quantile95(dof: int) -> float:
     """Two-sided 95 % quantile of Student's t with ``dof`` degrees of freedom."""
-    from scipy.stats import t as student_t
-
-    return float(student_t.ppf(0.975, max(int(dof), 1)))
+    return t_quantile(0.975, max(int(dof), 1))
 
 
 def block_sums(x: FloatArray, block: int) -> FloatArray:
