@@ -36,6 +36,8 @@ from typing import Any
 
 MODULE = "scipy.linalg.cython_blas"
 PACKAGE = "scipy.linalg"
+PROBING_MODULE = "numba.np.arraymath"
+"""numba's module whose import probes for BLAS (``_check_blas``)."""
 
 
 class _LinkOnImport(importlib.abc.MetaPathFinder):
@@ -60,6 +62,21 @@ class _LinkOnImport(importlib.abc.MetaPathFinder):
 
         spec.loader.exec_module = exec_module  # type: ignore[method-assign]
         return spec
+
+
+class _PreloadBeforeProbe(importlib.abc.MetaPathFinder):
+    """Preload ``cython_blas`` when numba's array implementations are first imported after the
+    light loads are installed: their import runs the BLAS probe. A cached kernel that used one
+    of numba's array functions (the simulator's) imports that module as it is unpickled, on the
+    light path as on numba's own."""
+
+    def find_spec(
+        self, fullname: str, path: Sequence[str] | None, target: ModuleType | None = None
+    ) -> importlib.machinery.ModuleSpec | None:
+        if fullname == PROBING_MODULE:
+            sys.meta_path.remove(self)
+            preload_cython_blas()
+        return None  # the module itself is found as always
 
 
 def preload_cython_blas() -> bool:
@@ -282,7 +299,9 @@ def light_cache_loads() -> bool:
     a symbol (``numba.cpython.hashing``), then loads; a miss, or a load that fails, goes through
     numba's own path (refresh, load, compile), so nothing is ever compiled without the refresh.
     A cached kernel of one's own that calls BLAS imports numba's linear algebra, and with it
-    ``scipy.linalg``, as it loads (no cubelog kernel does).
+    ``scipy.linalg``, as it loads (no cubelog kernel does). A kernel that used one of numba's
+    array functions imports their module as it loads; ``cython_blas`` is preloaded for that
+    module's BLAS probe (:class:`_PreloadBeforeProbe`).
 
     Taken only for the numba versions in :data:`LIGHT_LOAD_VERSIONS` whose code has the expected
     shape; otherwise (or with ``CUBELOG_NUMBA_FULL_LOAD=1``) numba is left as it is.
@@ -338,6 +357,8 @@ def light_cache_loads() -> bool:
 
     load_overload._cubelog_light = True  # type: ignore[attr-defined]
     cache.load_overload = load_overload
+    if PROBING_MODULE not in sys.modules:
+        sys.meta_path.insert(0, _PreloadBeforeProbe())
     return True
 
 

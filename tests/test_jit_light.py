@@ -158,6 +158,28 @@ def test_every_cached_cubelog_kernel_loads_the_light_way() -> None:
     assert out["light"] == out["loaded"] and out["full"] == 0
 
 
+SIMULATE = r"""
+import dataclasses, json, sys
+from cubelog.sim.scenario import builtin
+from cubelog.sim.simulate import simulate
+r = simulate(dataclasses.replace(builtin("hover-com"), seed=1, duration=2.0))
+import cubelog.jit
+mods = ("numba.np.arraymath", "scipy.linalg.cython_blas", "scipy.linalg")
+flown = r.steps * r.dt_ns * 1e-9
+print(json.dumps({"mods": [m in sys.modules for m in mods], "s": flown, **cubelog.jit.LOADS}))
+"""
+
+
+def test_the_simulator_loads_without_scipy_linalg() -> None:
+    """The simulator's cached kernel uses numba's array functions: unpickling it imports their
+    module, whose BLAS probe finds the preloaded ``cython_blas`` instead of running
+    ``scipy.linalg``'s package (0.2-0.4 s of every ``cubelog simulate`` on a slow machine)."""
+    for env in (LIGHT, FULL):
+        out = python_json(SIMULATE, env=env)
+        assert out["mods"] == [True, True, False], out
+        assert out["s"] > 1.9
+
+
 LEFT_ALONE = r"""
 import json, sys
 import numba
