@@ -55,6 +55,44 @@ def test_round_trip(tmp_path: Path, kind: str) -> None:
     assert log.topics["/imu"].frame_id == "base_link_frd"
 
 
+def test_csv_keeps_each_columns_type_and_bits(tmp_path: Path) -> None:
+    """A float column of whole values, a float32 column, extremes, NaN and infinities, and an
+    integer column read back from CSV with their dtypes and exact values. A CSV export written
+    before the manifest named the dtypes (floats as Python's repr) reads as it did."""
+    t = 1_700_000_000_000_000_000 + np.arange(8, dtype=np.int64)
+    cols = {
+        "whole": np.arange(8, dtype=np.float64),
+        "f32": (np.arange(8) / 3.0).astype(np.float32),
+        "odd": np.array(
+            [5e-324, -0.0, 1e22, np.nan, np.inf, -np.inf, 1 / 3, 1.7976931348623157e308]
+        ),
+        "count": np.arange(8, dtype=np.int64) * 3,
+    }
+    out = tmp_path / "csv"
+    export.write(out, [Topic("/x", "X", t, cols)], LogMeta(), kind="csv")
+    got = read_log(out).topics["/x"].columns
+    for k, v in cols.items():
+        assert got[k].dtype == v.dtype, k
+        assert np.array_equal(got[k], v, equal_nan=True), k
+    manifest = out / export.MANIFEST
+    text = manifest.read_text("utf-8")
+    assert '"dtypes"' in text
+    old = tmp_path / "old"  # the earlier layout: repr text, no dtypes
+    shutil.copytree(out, old)
+    (old / export.MANIFEST).write_text(text.replace('"dtypes"', '"dtypes_unknown"'), "utf-8")
+    rows = [
+        "time_ns,whole,count",
+        *(
+            f"{int(a)},{float(b)!r},{int(c)}"
+            for a, b, c in zip(t, cols["whole"], cols["count"], strict=True)
+        ),
+    ]
+    (old / "topics" / "0000.csv").write_text("\n".join(rows) + "\n")
+    back = read_log(old).topics["/x"].columns
+    assert back["whole"].dtype == np.float64 and np.array_equal(back["whole"], cols["whole"])
+    assert np.array_equal(back["count"], cols["count"])
+
+
 def test_time_column_of_other_than_whole_nanoseconds_is_skipped(tmp_path: Path) -> None:
     """An empty time cell (pyarrow reads NaN) or a fractional one: the table is skipped with a
     warning naming it, not read as garbage integers; the other tables are read."""

@@ -8,8 +8,11 @@ Layout of ``OUT/``::
     topics/0000.parquet     one table per topic: column ``time_ns`` (int64) then the fields
     ...
 
-The same layout with ``.csv`` files is the CSV export (values written with full float64
-precision, ``repr`` round-trip). Both read back to the same topics.
+The same layout with ``.csv`` files is the CSV export: pyarrow's CSV writer, floats in their
+shortest round-trip form (``1`` for 1.0, ``1e-05``), and the manifest's ``dtypes`` per topic
+name each column's numpy type, so a float column of whole values reads back as floats (and a
+float32 one as float32). Both read back to the same topics. CSV exports written before the
+``dtypes`` (floats as Python's ``repr``) read as they did.
 """
 
 from __future__ import annotations
@@ -69,6 +72,11 @@ def _manifest_for(
                 "static": {k: v for k, v in t.static.items()},
                 "count": len(t),
                 "repeated_stamps_ok": t.type in repeated_ok,
+                **(
+                    {"dtypes": {k: np.asarray(v).dtype.str for k, v in t.columns.items()}}
+                    if kind == "csv"
+                    else {}
+                ),
             }
             for i, t in enumerate(topics)
         ],
@@ -104,11 +112,7 @@ def write(
         if kind == "parquet":
             pq.write_table(table, target, compression="zstd")
         else:
-            cols = {}
-            for k, v in arrays.items():
-                a = v.to_numpy(zero_copy_only=False)
-                cols[k] = pa.array([repr(float(x)) for x in a]) if a.dtype.kind == "f" else v
-            pacsv.write_csv(pa.table(cols), target)
+            pacsv.write_csv(table, target)
     (path / MANIFEST).write_text(json.dumps(manifest, indent=1, default=str) + "\n", "utf-8")
 
 
@@ -131,10 +135,31 @@ def _whole_ns(t: np.ndarray) -> np.ndarray | None:
     return t.astype(np.int64) if bool(np.all(ok)) else None
 
 
-def _read_csv(pacsv: Any, f: Path) -> Any:
+def _float_types(dtypes: Any) -> dict[str, Any]:
+    """pyarrow types for the float columns a manifest's ``dtypes`` names (what cannot be
+    understood is left to pyarrow's inference)."""
+    import pyarrow as pa
+
+    out: dict[str, Any] = {}
+    if not isinstance(dtypes, dict):
+        return out
+    for name, code in dtypes.items():
+        try:
+            dt = np.dtype(str(code))
+        except TypeError:
+            continue
+        if dt.kind == "f" and dt.itemsize in (4, 8):
+            out[str(name)] = pa.float32() if dt.itemsize == 4 else pa.float64()
+    return out
+
+
+def _read_csv(pacsv: Any, f: Path, dtypes: Any = None) -> Any:
     """A CSV table with ``nan``/``inf`` read as floats (pyarrow's default reads ``nan`` as a
-    null, and an all-NaN column as type null, which comes back as objects)."""
-    opts = pacsv.ConvertOptions(null_values=[], strings_can_be_null=False)
+    null, and an all-NaN column as type null, which comes back as objects), and the float
+    columns of ``dtypes`` (the manifest's) as floats however their values are written."""
+    opts = pacsv.ConvertOptions(
+        null_values=[], strings_can_be_null=False, column_types=_float_types(dtypes)
+    )
     return pacsv.read_csv(f, convert_options=opts)
 
 
@@ -218,7 +243,10 @@ class Reader(ReaderBase):
                 result.damage.warn(f"{name}: table {file!r} is outside the export; skipped")
                 continue
             try:  # pyarrow raises many types, also lazily (a damaged column name on access)
-                table = pq.read_table(f) if f.suffix == ".parquet" else _read_csv(pacsv, f)
+                if f.suffix == ".parquet":
+                    table = pq.read_table(f)
+                else:
+                    table = _read_csv(pacsv, f, e.get("dtypes"))
                 names = list(table.column_names)
                 if "time_ns" not in names:
                     result.damage.warn(f"{name}: table {f.name} has no time_ns column; skipped")
