@@ -3,12 +3,15 @@ run in an interpreter of their own (for process-wide settings)."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import os
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+import warnings
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -161,3 +164,86 @@ def hugepage_env(choice: str | None) -> dict[str, str]:
     if choice is not None:
         env["NUMPY_MADVISE_HUGEPAGE"] = choice
     return env
+
+
+CLI_ENV = {"CUBELOG_NO_PROGRESS": "1", "COLUMNS": "250"}
+"""What every command run by a test sees on top of the environment: no progress bar, and
+usage text that does not wrap."""
+
+
+class _Stream(io.TextIOWrapper):
+    """A captured standard stream: text over bytes (``.buffer`` works), never a terminal."""
+
+    def __init__(self) -> None:
+        super().__init__(io.BytesIO(), encoding="utf-8", newline="", write_through=True)
+
+    def value(self) -> str:
+        self.flush()
+        raw = self.buffer
+        assert isinstance(raw, io.BytesIO)
+        return raw.getvalue().decode("utf-8", errors="replace")
+
+
+@contextlib.contextmanager
+def _python_warnings() -> Iterator[None]:
+    """Python's warnings shown on (the captured) stderr as a new interpreter shows them (its
+    default filters), not collected by pytest: a stray warning line counts against a command's
+    output as it would for a user."""
+    with warnings.catch_warnings():
+        warnings.resetwarnings()
+        warnings.simplefilter("default")
+        for category in (DeprecationWarning, PendingDeprecationWarning, ImportWarning):
+            warnings.filterwarnings("ignore", category=category)
+        warnings.filterwarnings("ignore", category=ResourceWarning)
+        warnings.showwarning = warnings._showwarning_orig  # type: ignore[attr-defined]
+        yield
+
+
+def run_cli(
+    *args: str | Path, cwd: Path | None = None, env: dict[str, str] | None = None
+) -> subprocess.CompletedProcess[str]:
+    """``cubelog ARGS`` run in this process: the command's own dispatch
+    (:func:`cubelog.cli.app.run`: the same parsing, verbs, one-line errors and exit codes) with
+    stdout and stderr captured, in ``cwd``, with ``env`` set on top of :data:`CLI_ENV` for the
+    call. A new interpreter per command costs 1-2 s of imports and kernel loads on a slow
+    machine; what only a process shows (the exit path, memory tuning, a terminal) is tested
+    with :func:`run_cli_process`. An exception a command lets escape fails the test with its
+    traceback, where a process would print it."""
+    from cubelog.cli.app import run
+
+    out, err = _Stream(), _Stream()
+    saved = dict(os.environ)
+    here = os.getcwd()
+    try:
+        os.environ.update({**CLI_ENV, **(env or {})})
+        if cwd is not None:
+            os.chdir(cwd)
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), _python_warnings():
+            try:
+                code = run([str(a) for a in args])
+            except SystemExit as exc:  # a verb that exits by itself
+                code = exc.code if isinstance(exc.code, int) else int(exc.code is not None)
+    finally:
+        os.chdir(here)
+        os.environ.clear()
+        os.environ.update(saved)
+    return subprocess.CompletedProcess(["cubelog", *map(str, args)], code, out.value(), err.value())
+
+
+def run_cli_process(
+    *args: str | Path,
+    cwd: Path | None = None,
+    env: dict[str, str] | None = None,
+    timeout: float = 600,
+) -> subprocess.CompletedProcess[str]:
+    """``python -m cubelog.cli ARGS`` in a new process (as :func:`run_cli`, for what only a
+    process shows)."""
+    return subprocess.run(
+        [sys.executable, "-m", "cubelog.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=cwd,
+        env={**os.environ, **CLI_ENV, **(env or {})},
+        check=False,
+    )

@@ -5,13 +5,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import run_cli
 
 from cubelog.errors import ConfigError
 from cubelog.log import load
@@ -28,16 +26,6 @@ REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
 REAL_ULOG_DF = sorted(
     [*(REAL / "ulog").glob("*.ulg"), *(REAL / "dataflash").iterdir()] if REAL.is_dir() else []
 )
-
-
-def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "cubelog.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        env={**os.environ, "COLUMNS": "250", "CUBELOG_NO_PROGRESS": "1"},
-    )
 
 
 # ---------------------------------------------------------------- frames and conventions

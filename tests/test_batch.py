@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import run_cli_process
 
 from cubelog.batch import EngineSpec, run_batch
 from cubelog.batch.discover import content_hash, discover
@@ -36,18 +37,6 @@ GOOD = {  # file name -> (vehicle folder, seed, start offset in days, format)
 }
 BAD = ("garbage.mcap", "cut.mcap", "emptybag")
 TIME_COLS = ["compute_s"]
-
-
-def run_cli(*args: str, **kw: Any) -> subprocess.CompletedProcess[str]:
-    env = {**os.environ, "CUBELOG_NO_PROGRESS": "1"}
-    return subprocess.run(
-        [sys.executable, "-m", "cubelog.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        env=env,
-        **kw,
-    )
 
 
 @pytest.fixture(scope="module")
@@ -257,7 +246,7 @@ def test_sigint_then_rerun_finishes_the_rest(
     first = pd.read_parquet(out / "flights.parquet")
     n_first = len(first)
     assert 1 <= n_first < len(local_table)
-    r = run_cli(*args)
+    r = run_cli_process(*args)
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)
     assert summary["skipped"] == n_first and summary["processed"] == len(local_table) - n_first
@@ -275,7 +264,7 @@ def test_engine_options_are_checked(fleet: Path, tmp_path: Path) -> None:
         with pytest.raises(ConfigError):
             spec.validate()
     for bad in (["--engine", "dask", "--scheduler", "nowhere"], ["-e", "nonsense"]):
-        r = run_cli("batch", str(fleet), "--out", str(tmp_path / "o"), *bad)
+        r = run_cli_process("batch", str(fleet), "--out", str(tmp_path / "o"), *bad)
         assert r.returncode == 2, (bad, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
     store = Store(tmp_path / "s")

@@ -4,26 +4,13 @@ the sweeps: dither parameters refused, the same observability check as a single 
 from __future__ import annotations
 
 import json
-import os
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from helpers import run_cli
 
 SHARED = ("--params", "--set", "--mapping", "--servo", "--diff", "--truth")
-
-
-def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "cubelog.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        cwd=cwd,
-        env={**os.environ, "COLUMNS": "200", "CUBELOG_NO_PROGRESS": "1"},
-    )
 
 
 @pytest.mark.parametrize("verb", ["replay", "compare", "report"])

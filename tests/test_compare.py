@@ -3,23 +3,15 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import run_cli
 
 from cubelog.compare.bench import draw_runs, parse_vary
 from cubelog.errors import ConfigError
-
-
-def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "cubelog.cli", *args], capture_output=True, text=True, timeout=900
-    )
-
 
 METRICS = (
     "com",

@@ -4,13 +4,11 @@ topics a target cannot carry are named in one line; real logs convert without a 
 from __future__ import annotations
 
 import dataclasses
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import ROUNDTRIP_SIGNALS
+from helpers import ROUNDTRIP_SIGNALS, run_cli
 
 from cubelog.log import load
 from cubelog.log.flightlog import FlightLog
@@ -86,19 +84,10 @@ def test_convert_there_and_back(
         assert again.meta.params[k] == pytest.approx(v, rel=1e-6)
 
 
-def _cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "cubelog.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-
-
 def test_cli_names_what_cannot_be_carried(real_dir: Path, tmp_path: Path) -> None:
     # tilt_laser.bag holds xsens_mtig custom messages and the ROS 1 tf/tfMessage: no ROS 2 type
     out = tmp_path / "tilt.mcap"
-    r = _cli("convert", str(real_dir / "ros1/tilt_laser.bag"), str(out), "--to", "mcap", "-q")
+    r = run_cli("convert", str(real_dir / "ros1/tilt_laser.bag"), str(out), "--to", "mcap", "-q")
     assert r.returncode == 0, r.stderr
     assert "Traceback" not in r.stderr
     lines = [x for x in r.stderr.splitlines() if "not carried to mcap" in x]
@@ -122,7 +111,7 @@ def test_cli_names_what_cannot_be_carried(real_dir: Path, tmp_path: Path) -> Non
 def test_cli_nothing_to_carry_is_one_line(
     real_dir: Path, tmp_path: Path, log: str, to: str
 ) -> None:
-    r = _cli("convert", str(real_dir / log), str(tmp_path / f"out.{to}"), "--to", to, "-q")
+    r = run_cli("convert", str(real_dir / log), str(tmp_path / f"out.{to}"), "--to", to, "-q")
     assert r.returncode == 2
     assert "Traceback" not in r.stderr
     errors = [x for x in r.stderr.splitlines() if x.startswith("cubelog: error:")]
@@ -134,7 +123,7 @@ def test_real_log_to_ulog_keeps_every_topic(real_dir: Path, tmp_path: Path, log:
     """Field names such as ``type`` (MAVLink HEARTBEAT) used to clash with the record header."""
     src = read_log(real_dir / log)
     out = tmp_path / "out.ulg"
-    r = _cli("convert", str(real_dir / log), str(out), "--to", "ulog", "-q")
+    r = run_cli("convert", str(real_dir / log), str(out), "--to", "ulog", "-q")
     assert r.returncode == 0, r.stderr
     import pyulog
 

@@ -6,14 +6,12 @@ from __future__ import annotations
 
 import json
 import struct
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from helpers import schema_topics
+from helpers import run_cli, schema_topics
 
 from cubelog import schema
 from cubelog.log import load
@@ -24,12 +22,7 @@ FLIP_NS = 1 << 45  # a bit flip in a ns stamp: about 9.8 hours away
 
 
 def info(path: Path) -> dict[str, Any]:
-    r = subprocess.run(
-        [sys.executable, "-m", "cubelog.cli", "info", "--json", str(path)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    r = run_cli("info", "--json", path)
     assert r.returncode == 0, r.stderr
     assert "Traceback" not in r.stderr
     d: dict[str, Any] = json.loads(r.stdout)
@@ -69,9 +62,7 @@ def test_tlog_after_console_text(real_dir: Path, tmp_path: Path) -> None:
 def test_text_beyond_the_prefix_bound_is_not_a_tlog(real_dir: Path, tmp_path: Path) -> None:
     bad = tmp_path / "long-console.tlog"
     bad.write_bytes(b"x" * 70_000 + (real_dir / "tlog/vtol.tlog").read_bytes()[:20_000])
-    r = subprocess.run(
-        [sys.executable, "-m", "cubelog.cli", "info", str(bad)], capture_output=True, text=True
-    )
+    r = run_cli("info", bad)
     assert r.returncode == 2 and "unknown format" in r.stderr
 
 

@@ -4,13 +4,11 @@ and gives the same replay result (to each format's precision)."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import ROUNDTRIP_SIGNALS
+from helpers import ROUNDTRIP_SIGNALS, run_cli
 
 from cubelog.log import load
 from cubelog.replay import replay
@@ -36,25 +34,8 @@ def written(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     out = {}
     for fmt, (ext, _, _) in FORMATS.items():
         path = base / f"s40-{fmt}{ext}"
-        r = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "cubelog.cli",
-                "simulate",
-                "--duration",
-                "40",
-                "--seed",
-                "5",
-                "--format",
-                fmt,
-                "--out",
-                str(path),
-                "--quiet",
-            ],
-            capture_output=True,
-            text=True,
-            timeout=600,
+        r = run_cli(
+            "simulate", "--duration", "40", "--seed", "5", "--format", fmt, "--out", path, "--quiet"
         )
         assert r.returncode == 0, f"{fmt}: {r.stderr}"
         out[fmt] = path
@@ -89,12 +70,7 @@ def test_replay_same_in_every_format(written: dict[str, Path], fmt: str) -> None
 def test_cli_replay_on_converted_formats(written: dict[str, Path]) -> None:
     coms = {}
     for fmt in ("mcap", "ros2", "bin"):
-        r = subprocess.run(
-            [sys.executable, "-m", "cubelog.cli", "replay", str(written[fmt]), "--json", "--check"],
-            capture_output=True,
-            text=True,
-            timeout=600,
-        )
+        r = run_cli("replay", written[fmt], "--json", "--check")
         assert r.returncode == 0, r.stderr
         coms[fmt] = json.loads(r.stdout)["com"]
     assert coms["mcap"] == coms["ros2"] == coms["bin"]

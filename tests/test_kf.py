@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from helpers import run_cli
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -223,10 +222,7 @@ def test_kf_short_unobservable_input(hover: dict[str, Any]) -> None:
 
 
 def test_cli_replay_kf_json(hover: dict[str, Any]) -> None:
-    cmd = [sys.executable, "-m", "cubelog.cli", "replay", str(hover["path"]), "--estimator", "kf"]
-    proc = subprocess.run(
-        [*cmd, "--json"], capture_output=True, text=True, cwd=REPO, timeout=120, check=False
-    )
+    proc = run_cli("replay", hover["path"], "--estimator", "kf", "--json", cwd=REPO)
     assert proc.returncode == 0, proc.stderr
     s = json.loads(proc.stdout.strip().splitlines()[-1])
     assert s["estimator"] == "kf"

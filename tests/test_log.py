@@ -3,22 +3,15 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import run_cli
 
 from cubelog.errors import ConfigError, MappingError
 from cubelog.log import load, load_mapping
 from cubelog.log.mapping import convert_values
-
-
-def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "cubelog.cli", *args], capture_output=True, text=True, timeout=300
-    )
 
 
 def test_synthetic_log_signals(hover_mcap: Path, hover_result) -> None:  # type: ignore[no-untyped-def]

@@ -8,12 +8,11 @@ import dataclasses
 import hashlib
 import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import run_cli
 
 from cubelog import schema as S
 from cubelog.compare.bench import draw_runs, parse_vary
@@ -28,12 +27,6 @@ from cubelog.sim import kernel as K
 from cubelog.sim.logs import sim_meta, sim_topics, write_sim_log
 from cubelog.sim.scenario import Scenario, builtin, load_scenario
 from cubelog.sim.simulate import SimResult, mass_properties, simulate
-
-
-def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "cubelog.cli", *args], capture_output=True, text=True, timeout=600
-    )
 
 
 def hover(duration: float = 8.0, **errors: object) -> Scenario:

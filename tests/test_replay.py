@@ -4,24 +4,17 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from helpers import run_cli
 
 from cubelog.errors import MappingError
 from cubelog.log import load
 from cubelog.replay import ReplayResult, replay
 from cubelog.replay.sweep import parse_sweep
-
-
-def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "cubelog.cli", *args], capture_output=True, text=True, timeout=600
-    )
 
 
 def test_hover_com_replay_json_and_check(hover_mcap: Path) -> None:

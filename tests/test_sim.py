@@ -5,12 +5,11 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import run_cli
 
 from cubelog import schema as S
 from cubelog.model.esc import coefficients, esc_run, geometry_terms_all, initial_state
@@ -18,12 +17,6 @@ from cubelog.model.geometry import geo_array
 from cubelog.sim import kernel as K
 from cubelog.sim.scenario import builtin
 from cubelog.sim.simulate import mass_properties, simulate
-
-
-def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "cubelog.cli", *args], capture_output=True, text=True, timeout=600
-    )
 
 
 def test_experiment1_true_com_matches_paper() -> None:

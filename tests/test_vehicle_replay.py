@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import run_cli
 
 from cubelog.errors import MappingError, ReplayError
 from cubelog.log.flightlog import load_for_replay
@@ -43,12 +43,6 @@ position = [0.06, -0.04, -0.05]
 TRUTH = np.array([0.1 * 0.06, -0.1 * 0.04, -0.1 * 0.05]) / 1.6
 
 
-def _cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [str(BIN / "cubelog"), *args], capture_output=True, text=True, check=False, timeout=600
-    )
-
-
 @pytest.fixture(scope="module")
 def quad_mcap(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A quad-x flight written by ``cubelog simulate --vehicle quad-x`` as MCAP."""
@@ -56,7 +50,7 @@ def quad_mcap(tmp_path_factory: pytest.TempPathFactory) -> Path:
     sc = d / "quad.toml"
     sc.write_text(SCENARIO, encoding="utf-8")
     out = d / "quad.mcap"
-    proc = _cli("simulate", "--scenario-file", str(sc), "--vehicle", "quad-x", "-o", str(out))
+    proc = run_cli("simulate", "--scenario-file", str(sc), "--vehicle", "quad-x", "-o", str(out))
     assert proc.returncode == 0, proc.stderr
     assert "vehicle quad-x" in proc.stdout and "crashed         no" in proc.stdout
     return out
@@ -85,7 +79,7 @@ def test_the_general_path_equals_the_cube_kernels_on_the_cube(hover_mcap: Path) 
 
 def test_quad_x_flight_replays_x_and_y_within_1_mm(quad_mcap: Path) -> None:
     for est in ("ident", "kf"):
-        proc = _cli("replay", str(quad_mcap), "--estimator", est, "--json", "-q")
+        proc = run_cli("replay", str(quad_mcap), "--estimator", est, "--json", "-q")
         assert proc.returncode == 0, proc.stderr
         s = json.loads(proc.stdout)
         assert s["vehicle"] == "quad-x"
@@ -105,7 +99,7 @@ def test_quad_x_flight_replays_x_and_y_within_1_mm(quad_mcap: Path) -> None:
         assert b["hardest_motor"] == "3" and b["hardest_motor_excess_pct"] > 0
         assert b["com_offset_mm"] == pytest.approx(1000 * np.hypot(*TRUTH[:2]), abs=1.0)
         assert len(b["mean_relative_thrust"]) == 4
-    text = _cli("replay", str(quad_mcap), "--estimator", "ident", "-q")
+    text = run_cli("replay", str(quad_mcap), "--estimator", "ident", "-q")
     assert text.returncode == 0
     assert "balance         CoM" in text.stdout and "motor 3 works hardest" in text.stdout
     caveats = [ln for ln in text.stderr.splitlines() if "caveat:" in ln]
@@ -120,17 +114,17 @@ def test_quad_x_as_px4_would_log_it_replays_x_and_y_within_1_mm(tmp_path: Path) 
     sc = tmp_path / "quad.toml"
     sc.write_text(SCENARIO, encoding="utf-8")
     out = tmp_path / "quad.ulg"
-    proc = _cli(
+    proc = run_cli(
         "simulate", "--scenario-file", str(sc), "--vehicle", "quad-x", "--format", "ulog",
         "--dialect", "px4", "-o", str(out),
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
-    info = json.loads(_cli("info", str(out), "--json").stdout)
+    info = json.loads(run_cli("info", str(out), "--json").stdout)
     assert info["vehicle_from_log"][0].startswith("vehicle: PX4 multirotor from PX4 parameters")
     assert info["missing_for_replay"] == []
     truth = ",".join(f"{v:.9f}" for v in TRUTH)
     for est in ("ident", "kf"):
-        proc = _cli("replay", str(out), "--estimator", est, "--truth", truth, "--json", "-q")
+        proc = run_cli("replay", str(out), "--estimator", est, "--truth", truth, "--json", "-q")
         assert proc.returncode == 0, proc.stderr
         s = json.loads(proc.stdout)
         err = np.array(s["com"][:2]) - TRUTH[:2]
@@ -141,7 +135,7 @@ def test_quad_x_as_px4_would_log_it_replays_x_and_y_within_1_mm(tmp_path: Path) 
 
 
 def test_esc_and_allocation_say_the_quad_lacks_the_papers_structure(quad_mcap: Path) -> None:
-    proc = _cli("replay", str(quad_mcap), "--estimator", "esc", "--json", "-q")
+    proc = run_cli("replay", str(quad_mcap), "--estimator", "esc", "--json", "-q")
     assert proc.returncode == 0, proc.stderr
     s = json.loads(proc.stdout)
     assert s["com"] == [None, None, None]
@@ -154,13 +148,13 @@ def test_esc_and_allocation_say_the_quad_lacks_the_papers_structure(quad_mcap: P
 
 
 def test_info_shows_the_vehicle_of_the_log(quad_mcap: Path) -> None:
-    proc = _cli("info", str(quad_mcap), "--json", "-q")
+    proc = run_cli("info", str(quad_mcap), "--json", "-q")
     assert proc.returncode == 0, proc.stderr
     d = json.loads(proc.stdout)
     assert d["vehicle"]["name"] == "quad-x" and len(d["vehicle"]["thrusters"]) == 4
     assert d["vehicle"]["common_thrust_axis"] == [0.0, 0.0, -1.0]
     assert d["missing_for_replay"] == []  # a quad needs no servo angles
-    text = _cli("info", str(quad_mcap), "--vehicle", "cube", "-q")
+    text = run_cli("info", str(quad_mcap), "--vehicle", "cube", "-q")
     assert "vehicle cube (cube): 4 thrusters, 2 servos" in text.stdout
 
 
@@ -225,7 +219,7 @@ def test_an_unknown_thrust_scale_comes_from_the_hover(quad_mcap: Path, tmp_path:
         'base = "quad-x"\n[thruster_defaults.curve]\nunit = "normalized"\nmax_thrust = nan\n',
         encoding="utf-8",
     )
-    proc = _cli("replay", str(quad_mcap), "--estimator", "kf", "--vehicle", str(veh), "--json")
+    proc = run_cli("replay", str(quad_mcap), "--estimator", "kf", "--vehicle", str(veh), "--json")
     assert proc.returncode == 0, proc.stderr
     s = json.loads(proc.stdout)
     assert any("identified from the hover" in w for w in s["warnings"])
@@ -233,7 +227,7 @@ def test_an_unknown_thrust_scale_comes_from_the_hover(quad_mcap: Path, tmp_path:
 
 
 def test_compare_and_report_take_the_vehicle(quad_mcap: Path, tmp_path: Path) -> None:
-    proc = _cli("compare", str(quad_mcap), "-e", "esc,kf", "--vehicle", "quad-x", "--json", "-q")
+    proc = run_cli("compare", str(quad_mcap), "-e", "esc,kf", "--vehicle", "quad-x", "--json", "-q")
     assert proc.returncode == 0, proc.stderr
     assert "Warning" not in proc.stderr  # no numpy warning for the axis nobody observes
     c = json.loads(proc.stdout)
@@ -241,7 +235,9 @@ def test_compare_and_report_take_the_vehicle(quad_mcap: Path, tmp_path: Path) ->
     assert any("paper's structure" in w for w in c["esc"]["warnings"])
     assert np.all(np.abs(np.array(c["kf"]["com"][:2]) - TRUTH[:2]) < 1e-3)
     out = tmp_path / "quad.html"
-    proc = _cli("report", str(quad_mcap), "-o", str(out), "-e", "kf", "--vehicle", "quad-x", "-q")
+    proc = run_cli(
+        "report", str(quad_mcap), "-o", str(out), "-e", "kf", "--vehicle", "quad-x", "-q"
+    )
     assert proc.returncode == 0, proc.stderr
     html = out.read_text(encoding="utf-8")
     assert "caveat: the x/y estimates" in html

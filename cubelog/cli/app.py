@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager, suppress
 from typing import Annotated, NoReturn
 
@@ -115,40 +115,57 @@ def leave(code: int) -> NoReturn:
     os._exit(code)
 
 
-def main() -> None:
-    """Console-script entry point: usage errors too are one line on stderr, exit code 2."""
+def _dispatch(argv: Sequence[str] | None) -> tuple[int, bool]:
+    """Run the app on ``argv`` (None: the process's arguments): the exit code, and whether the
+    process may end the fast way (:func:`leave`; errors exit the ordinary way)."""
     try:  # typer >= 0.20 vendors click
         from typer._click import exceptions as cx
     except ImportError:  # pragma: no cover - older typer depends on click
         from click import exceptions as cx  # type: ignore[no-redef]
 
-    from cubelog.memtune import tune_memory
-
-    tune_memory()  # a log's arrays: cheap fresh pages for this process (cubelog.memtune)
     exits: tuple[type[BaseException], ...] = (typer.Exit,)
     if hasattr(cx, "Exit"):
         exits = (*exits, cx.Exit)
+    args = None if argv is None else [str(a) for a in argv]
     try:
-        rc = app(prog_name="cubelog", standalone_mode=False)
+        rc = app(args=args, prog_name="cubelog", standalone_mode=False)
     except cx.UsageError as exc:
         if type(exc).__name__ == "NoArgsIsHelpError":
             sys.stdout.write(exc.format_message() if exc.ctx is None else exc.ctx.get_help())
             sys.stdout.write("\n")
-            sys.exit(0)
+            return 0, False
         hint = ""
         if exc.ctx is not None:
             hint = f" (see '{exc.ctx.command_path} --help')"
         error_line(exc.format_message() + hint)
-        sys.exit(2)
+        return 2, False
     except exits as exc:
-        leave(int(getattr(exc, "exit_code", 0) or 0))
+        return int(getattr(exc, "exit_code", 0) or 0), True
     except cx.ClickException as exc:
         error_line(exc.format_message())
-        sys.exit(2)
-    except typer.Abort:
+        return 2, False
+    except (typer.Abort, KeyboardInterrupt):
         err_console.print("cubelog: interrupted")
-        sys.exit(130)
-    except KeyboardInterrupt:
-        err_console.print("cubelog: interrupted")
-        sys.exit(130)
-    leave(rc if isinstance(rc, int) else 0)
+        return 130, False
+    return (rc if isinstance(rc, int) else 0), True
+
+
+def run(argv: Sequence[str]) -> int:
+    """Run ``cubelog ARGV`` in this process, as the command does, and return its exit code.
+
+    What the command writes goes to ``sys.stdout`` and ``sys.stderr``; it does not tune the
+    process's memory (:mod:`cubelog.memtune`) and never ends the process. For notebooks and
+    tests; ``cubelog`` itself is :func:`main`.
+    """
+    return _dispatch(argv)[0]
+
+
+def main() -> None:
+    """Console-script entry point: usage errors too are one line on stderr, exit code 2."""
+    from cubelog.memtune import tune_memory
+
+    tune_memory()  # a log's arrays: cheap fresh pages for this process (cubelog.memtune)
+    code, fast = _dispatch(None)
+    if fast:
+        leave(code)
+    sys.exit(code)
