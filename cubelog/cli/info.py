@@ -64,7 +64,6 @@ def info(
     from rich.markup import escape
     from rich.table import Table
 
-    from cubelog.replay.inputs import missing_for
     from cubelog.vehicle.file import (
         check_vehicle_spec,
         vehicle_for_log,
@@ -86,7 +85,8 @@ def info(
         veh, no_vehicle = None, exc.one_line()
     d["vehicle"] = None if veh is None else vehicle_summary(veh)
     d["no_vehicle"] = no_vehicle or None
-    d["missing_for_replay"] = missing_for(log, veh)
+    # numba stays unimported: info runs no kernel (replay.inputs.missing_for is this call)
+    d["missing_for_replay"] = log.missing_for_replay(servos=veh is None or bool(veh.servos))
     thrust = None if "thrust_cmd" in d["missing_for_replay"] else log.signal("thrust_cmd")
     # replay refuses a log whose thrust is zero throughout (it never flew): say so here too
     d["never_flew"] = bool(thrust is not None and not (thrust.values > 0.0).any())

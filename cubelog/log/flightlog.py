@@ -269,10 +269,16 @@ class FlightLog:
         """Every canonical signal the log provides."""
         return {n: s for n in CANONICAL if (s := self.signal(n)) is not None}
 
-    def missing_for_replay(self) -> list[str]:
-        """Canonical signals every replay needs that the log lacks (none means replay works)."""
+    def missing_for_replay(self, servos: bool = True) -> list[str]:
+        """Canonical signals a replay needs that the log lacks (none means replay works).
+
+        Args:
+            servos: Whether the vehicle has servos; one without needs no servo angles.
+        """
         missing = []
         for need, alternatives in REPLAY_NEEDS.items():
+            if need == "servo_meas" and not servos:
+                continue
             if not any(self.signal(a) is not None for a in alternatives):
                 missing.append(need)
         return missing

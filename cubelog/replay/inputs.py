@@ -263,10 +263,7 @@ def replay_signals(
 def missing_for(log: FlightLog, vehicle: Vehicle | None = None) -> list[str]:
     """The signals a replay of ``log`` on ``vehicle`` needs and the log lacks (a vehicle
     without servos needs no servo angles)."""
-    missing = log.missing_for_replay()
-    if vehicle is not None and not vehicle.servos:
-        missing = [m for m in missing if m != "servo_meas"]
-    return missing
+    return log.missing_for_replay(servos=vehicle is None or bool(vehicle.servos))
 
 
 def build_inputs(
