@@ -15,6 +15,7 @@ from test_ros2 import assert_same, inventory, schema_topics
 from cubelog.errors import LogFormatError
 from cubelog.parsers import detect_format, read_log, ros1
 from cubelog.parsers.base import Damage, LogMeta
+from cubelog.table import Topic
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 REAL = SHARED / "data" / "real"
@@ -149,6 +150,75 @@ def test_writer_round_trip(tmp_path: Path) -> None:
     assert log.meta.params == meta.params
     assert log.meta.text == meta.text
     assert_same(log.topics, topics)
+
+
+def _rosbags_bag(path: Path, topics: list[Topic], meta: LogMeta) -> bytes:
+    """The same bag through rosbags' own writer, one ``Writer.write`` per message (how
+    cubelog wrote ROS 1 bags before its bulk writer)."""
+    import json
+
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from cubelog.parsers.ros2_write import serialize_topic
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    encoded = [serialize_topic(store, t, ros1=True) for t in topics]
+    doc = {
+        "metadata": {k: dict(v) for k, v in meta.metadata.items() if not k.startswith("rosbag")},
+        "params": {k: float(v) for k, v in meta.params.items()},
+        "text": [list(t) for t in meta.text],
+    }
+    string = store.types["std_msgs/msg/String"](data=json.dumps(doc))
+    meta_raw = bytes(store.serialize_ros1(string, "std_msgs/msg/String"))
+    times = [np.asarray(t.time_ns, dtype=np.int64) for t in topics]
+    allt = np.concatenate(times) if times else np.zeros(0, np.int64)
+    with Writer(path) as w:
+        mconn = w.add_connection(ros1.METADATA_TOPIC, "std_msgs/msg/String", typestore=store)
+        w.write(mconn, max(int(allt.min()) if len(allt) else 0, 0), meta_raw)
+        conns = [w.add_connection(t.name, t.type, typestore=store) for t in topics]
+        tid = np.concatenate([np.full(len(t), i) for i, t in enumerate(times)]) if times else allt
+        idx = np.concatenate([np.arange(len(t)) for t in times]) if times else allt
+        for k in np.lexsort((tid, allt)).tolist():
+            w.write(conns[int(tid[k])], int(allt[k]), encoded[int(tid[k])][int(idx[k])])
+    return path.read_bytes()
+
+
+def _bag_cases() -> dict[str, tuple[list[Topic], LogMeta]]:
+    rng = np.random.default_rng(21)
+    big = schema_topics(rng, 6000)  # several 1 MiB chunks
+    tied = schema_topics(np.random.default_rng(3), 50)
+    for t in tied:  # every topic on one clock: ties broken by topic, then row
+        t.time_ns[:] = 1_700_000_000_000_000_000 + np.arange(len(t)) // 3 * 1000
+    text = Topic("/notes", "std_msgs/msg/String", tied[0].time_ns[:5], {}, static={"data": "x"})
+    huge = LogMeta(params={f"P{i}": float(i) for i in range(60_000)})  # 1.1 MB of JSON
+    return {
+        "chunks": (big, LogMeta(params={"KP": 0.5}, text=[(1, "INFO", "hi")])),
+        "ties and a per-message type": ([*tied, text], LogMeta()),
+        "metadata past the threshold": (big[:3], huge),
+        "empty topics": ([Topic(t.name, t.type, t.time_ns[:0], {}) for t in tied[:2]], LogMeta()),
+        "no topics": ([], LogMeta(metadata={"m": {"k": "v"}})),
+    }
+
+
+@pytest.mark.parametrize("case", list(_bag_cases()))
+def test_writer_writes_rosbags_bytes(tmp_path: Path, case: str) -> None:
+    """The bulk writer's bag is rosbags' writer's, byte for byte: records, chunk boundaries
+    at 1 MiB, index records and offsets, chunk infos and the bag header."""
+    topics, meta = _bag_cases()[case]
+    ros1.write(tmp_path / "ours.bag", topics, meta)
+    ours = (tmp_path / "ours.bag").read_bytes()
+    assert ours == _rosbags_bag(tmp_path / "theirs.bag", topics, meta)
+    if case == "chunks":
+        assert ours.count(b"op=\x05") >= 3  # it did split into chunks
+
+
+def test_writer_refuses_times_a_bag_cannot_hold(tmp_path: Path) -> None:
+    t = schema_topics(np.random.default_rng(2), 5)[0]
+    for bad in (-1, 2**32 * 10**9):
+        t.time_ns[0] = bad
+        with pytest.raises(ValueError, match="32-bit seconds"):
+            ros1.write(tmp_path / "x.bag", [t])
 
 
 # ---------------------------------------------------------------- fuzz

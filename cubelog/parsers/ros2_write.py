@@ -13,12 +13,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from cubelog.parsers import cdr
 from cubelog.parsers.base import LogMeta
 from cubelog.table import Topic
 
-__all__ = ["serialize_topic", "write"]
+__all__ = ["serialize_topic", "serialize_topic_packed", "write"]
 
 
 def serialize_topic(store: Any, topic: Topic, *, ros1: bool = False) -> list[bytes]:
@@ -35,15 +36,39 @@ def serialize_topic(store: Any, topic: Topic, *, ros1: bool = False) -> list[byt
     Raises:
         ValueError: When the type is unknown or a column is not a field of it.
     """
-    try:
-        layout = cdr.layout_for_topic(store, topic, ros1=ros1)
-    except ValueError:
-        if topic.type not in store.fielddefs:
-            raise
-        layout = None
+    layout = _layout(store, topic, ros1)
     if layout is not None:
         return cdr.as_payloads(cdr.encode_bulk(layout, topic))
     return _serialize_each(store, topic, ros1)
+
+
+def serialize_topic_packed(
+    store: Any, topic: Topic, *, ros1: bool = False
+) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64]]:
+    """:func:`serialize_topic`'s messages back to back, and where each starts (``n + 1``
+    offsets), without a ``bytes`` object per message when the type lays out flat.
+
+    Raises:
+        ValueError: As :func:`serialize_topic`.
+    """
+    layout = _layout(store, topic, ros1)
+    if layout is not None:
+        packed = cdr.encode_bulk(layout, topic).reshape(-1)
+        return packed, np.arange(len(topic) + 1, dtype=np.int64) * layout.size
+    raw = _serialize_each(store, topic, ros1)
+    offsets = np.zeros(len(raw) + 1, dtype=np.int64)
+    np.cumsum(np.fromiter(map(len, raw), dtype=np.int64, count=len(raw)), out=offsets[1:])
+    return np.frombuffer(b"".join(raw), dtype=np.uint8), offsets
+
+
+def _layout(store: Any, topic: Topic, ros1: bool) -> cdr.Layout | None:
+    """The topic's flat layout, or None for a type that has none (per-message path)."""
+    try:
+        return cdr.layout_for_topic(store, topic, ros1=ros1)
+    except ValueError:
+        if topic.type not in store.fielddefs:
+            raise
+        return None
 
 
 def _serialize_each(store: Any, topic: Topic, ros1: bool) -> list[bytes]:
