@@ -70,11 +70,15 @@ class _PreloadBeforeProbe(importlib.abc.MetaPathFinder):
     of numba's array functions (the simulator's) imports that module as it is unpickled, on the
     light path as on numba's own."""
 
+    armed = True
+
     def find_spec(
         self, fullname: str, path: Sequence[str] | None, target: ModuleType | None = None
     ) -> importlib.machinery.ModuleSpec | None:
-        if fullname == PROBING_MODULE:
-            sys.meta_path.remove(self)
+        # disarmed, not removed: removing itself from sys.meta_path while the import system
+        # walks that list would skip the finder after it
+        if self.armed and fullname == PROBING_MODULE:
+            self.armed = False
             preload_cython_blas()
         return None  # the module itself is found as always
 

@@ -221,8 +221,12 @@ def run_cli(
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), _python_warnings():
             try:
                 code = run([str(a) for a in args])
-            except SystemExit as exc:  # a verb that exits by itself
-                code = exc.code if isinstance(exc.code, int) else int(exc.code is not None)
+            except SystemExit as exc:  # a verb that exits by itself, as the interpreter would
+                if isinstance(exc.code, int) or exc.code is None:
+                    code = exc.code or 0
+                else:
+                    err.write(f"{exc.code}\n")
+                    code = 1
     finally:
         os.chdir(here)
         os.environ.clear()

@@ -56,13 +56,16 @@ def test_round_trip(tmp_path: Path, kind: str) -> None:
 
 
 def test_csv_keeps_each_columns_type_and_bits(tmp_path: Path) -> None:
-    """A float column of whole values, a float32 column, extremes, NaN and infinities, and an
-    integer column read back from CSV with their dtypes and exact values. A CSV export written
-    before the manifest named the dtypes (floats as Python's repr) reads as it did."""
+    """A float column of whole values, float32 and float16 columns, extremes, NaN and
+    infinities, and an integer column read back from CSV with their dtypes and exact values.
+    A CSV export written before the manifest named the dtypes (floats as Python's repr) reads
+    as it did."""
     t = 1_700_000_000_000_000_000 + np.arange(8, dtype=np.int64)
     cols = {
         "whole": np.arange(8, dtype=np.float64),
         "f32": (np.arange(8) / 3.0).astype(np.float32),
+        "f16": np.array([0, 1, 2, 3, 0.1, -65504, np.nan, 6e-8], dtype=np.float16),
+        "f16_whole": np.arange(8, dtype=np.float16),  # DataFlash's 'g' format
         "odd": np.array(
             [5e-324, -0.0, 1e22, np.nan, np.inf, -np.inf, 1 / 3, 1.7976931348623157e308]
         ),

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -37,7 +38,16 @@ def test_lag_is_lfilter_bit_for_bit(walk: np.ndarray, a: float, passes: int) -> 
 
 @pytest.mark.parametrize(
     ("window", "order", "deriv", "delta"),
-    [(51, 3, 1, 1e-3), (51, 3, 0, 1e-3), (5, 3, 1, 0.01), (7, 2, 0, 1.0), (2999, 3, 1, 1e-3)],
+    [
+        (51, 3, 1, 1e-3),
+        (51, 3, 0, 1e-3),
+        (5, 3, 1, 0.01),
+        (7, 2, 0, 1.0),
+        (2999, 3, 1, 1e-3),
+        (3000 - 1, 3, 0, 1.0),
+        (1, 0, 1, 1e-3),  # the batch estimator's window for a 2- or 3-sample log
+        (5, 1, 2, 1.0),  # a derivative above the order: zeros, as scipy
+    ],
 )
 def test_savgol_is_scipys(
     walk: np.ndarray, window: int, order: int, deriv: int, delta: float
@@ -46,7 +56,8 @@ def test_savgol_is_scipys(
     got = filters.savgol(walk, window, order, deriv, delta)
     half = window // 2
     # the edges are the same polynomial fits, the interior the same sums in another order
-    assert np.array_equal(got[:half], ref[:half]) and np.array_equal(got[-half:], ref[-half:])
+    if half:
+        assert np.array_equal(got[:half], ref[:half]) and np.array_equal(got[-half:], ref[-half:])
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * np.max(np.abs(ref)))
 
 
@@ -84,14 +95,23 @@ def test_t_quantile_is_scipy_stats(dof: int) -> None:
         assert filters.t_quantile(p, dof) == student_t.ppf(p, dof)
 
 
-def test_a_compare_does_not_import_scipy_signal_or_stats() -> None:
+def test_no_estimator_imports_scipy_signal_or_stats(hover_mcap: Path) -> None:
+    """Every registered estimator (what a compare runs) on 30 s of the demo log with the smooth
+    differentiator too, in a new interpreter: neither package is imported (``import
+    scipy.signal`` was 2.3 s of a compare on a slow machine)."""
     code = (
-        "import sys, numpy as np\n"
-        "from cubelog.replay import filters, intervals, ekf, batch, ident_data\n"
-        "x = np.random.default_rng(0).normal(size=(400, 3))\n"
-        "filters.lag(x, 0.1, 2); filters.savgol(x, 51, 3, 1, 1e-3)\n"
-        "ident_data._lowpass(x, 100.0, 4.0); intervals.t_quantile95(12)\n"
+        "import sys\n"
+        "from cubelog.log import load\n"
+        "from cubelog.replay import ESTIMATORS, build_inputs, params_for_log\n"
+        "log = load(sys.argv[1])\n"
+        "params, _ = params_for_log(log)\n"
+        "for diff in ('causal', 'smooth'):\n"
+        "    inputs = build_inputs(log, params, differentiator=diff).slice(0, 30_000)\n"
+        "    for name in ESTIMATORS:\n"
+        "        assert ESTIMATORS[name]().run(inputs, params).trace.com is not None\n"
         "print(sorted(m for m in sys.modules if m.startswith(('scipy.signal', 'scipy.stats'))))\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(hover_mcap)], capture_output=True, text=True, check=True
+    )
     assert out.stdout.strip() == "[]", out.stdout

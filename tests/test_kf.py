@@ -221,6 +221,15 @@ def test_kf_short_unobservable_input(hover: dict[str, Any]) -> None:
         assert len(out.trace.com) >= 1
 
 
+def test_batch_on_the_shortest_log_replay_takes(hover: dict[str, Any]) -> None:
+    """10 to 12 samples (build_inputs refuses fewer): the Savitzky-Golay window shrinks to fit
+    the log; the fit says unobservable rather than failing."""
+    inputs, params = hover["inputs"], hover["params"]
+    for n in (10, 11, 12):
+        out = BatchEstimator().run(inputs.slice(0, n), params)
+        assert not any(out.observable) and len(out.trace.com) >= 1
+
+
 def test_cli_replay_kf_json(hover: dict[str, Any]) -> None:
     proc = run_cli("replay", hover["path"], "--estimator", "kf", "--json", cwd=REPO)
     assert proc.returncode == 0, proc.stderr

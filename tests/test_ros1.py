@@ -191,10 +191,19 @@ def _bag_cases() -> dict[str, tuple[list[Topic], LogMeta]]:
     for t in tied:  # every topic on one clock: ties broken by topic, then row
         t.time_ns[:] = 1_700_000_000_000_000_000 + np.arange(len(t)) // 3 * 1000
     text = Topic("/notes", "std_msgs/msg/String", tied[0].time_ns[:5], {}, static={"data": "x"})
+    sizes = np.random.default_rng(5).integers(0, 3000, 900)  # records of varied sizes, among
+    t_var = 1_700_000_000_000_000_000 + np.arange(900, dtype=np.int64) * 7919  # big's chunks
+    varied = [
+        Topic(
+            f"/say{k}", "std_msgs/msg/String", t_var[k : k + 1], {}, static={"data": "y" * int(s)}
+        )
+        for k, s in enumerate(sizes[:40])
+    ]
     huge = LogMeta(params={f"P{i}": float(i) for i in range(60_000)})  # 1.1 MB of JSON
     return {
         "chunks": (big, LogMeta(params={"KP": 0.5}, text=[(1, "INFO", "hi")])),
         "ties and a per-message type": ([*tied, text], LogMeta()),
+        "messages of varied sizes, one-message topics": ([*big[:2], *varied], LogMeta()),
         "metadata past the threshold": (big[:3], huge),
         "empty topics": ([Topic(t.name, t.type, t.time_ns[:0], {}) for t in tied[:2]], LogMeta()),
         "no topics": ([], LogMeta(metadata={"m": {"k": "v"}})),
@@ -211,6 +220,12 @@ def test_writer_writes_rosbags_bytes(tmp_path: Path, case: str) -> None:
     assert ours == _rosbags_bag(tmp_path / "theirs.bag", topics, meta)
     if case == "chunks":
         assert ours.count(b"op=\x05") >= 3  # it did split into chunks
+
+
+def test_writer_refuses_a_topic_twice(tmp_path: Path) -> None:
+    t = schema_topics(np.random.default_rng(2), 5)[0]
+    with pytest.raises(ValueError, match="twice"):
+        ros1.write(tmp_path / "x.bag", [t, t])
 
 
 def test_writer_refuses_times_a_bag_cannot_hold(tmp_path: Path) -> None:

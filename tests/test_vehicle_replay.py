@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -26,8 +25,6 @@ from cubelog.replay.kf import KfEstimator
 from cubelog.replay.run import params_for_log, replay
 from cubelog.vehicle import cube
 from cubelog.vehicle.file import resolve_vehicle, vehicle_from_log
-
-BIN = Path(sys.executable).parent
 
 # A known CoM offset: 0.1 kg at [60, -40, -50] mm on the 1.5 kg quad-x: [3.75, -2.5, -3.125] mm.
 SCENARIO = """

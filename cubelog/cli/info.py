@@ -85,7 +85,7 @@ def info(
         veh, no_vehicle = None, exc.one_line()
     d["vehicle"] = None if veh is None else vehicle_summary(veh)
     d["no_vehicle"] = no_vehicle or None
-    # numba stays unimported: info runs no kernel (replay.inputs.missing_for is this call)
+    # the rule of replay.inputs.missing_for, without importing the replay package
     d["missing_for_replay"] = log.missing_for_replay(servos=veh is None or bool(veh.servos))
     thrust = None if "thrust_cmd" in d["missing_for_replay"] else log.signal("thrust_cmd")
     # replay refuses a log whose thrust is zero throughout (it never flew): say so here too

@@ -135,12 +135,10 @@ def _whole_ns(t: np.ndarray) -> np.ndarray | None:
     return t.astype(np.int64) if bool(np.all(ok)) else None
 
 
-def _float_types(dtypes: Any) -> dict[str, Any]:
-    """pyarrow types for the float columns a manifest's ``dtypes`` names (what cannot be
+def _float_dtypes(dtypes: Any) -> dict[str, np.dtype[Any]]:
+    """The float columns a manifest's ``dtypes`` names, with their numpy types (what cannot be
     understood is left to pyarrow's inference)."""
-    import pyarrow as pa
-
-    out: dict[str, Any] = {}
+    out: dict[str, np.dtype[Any]] = {}
     if not isinstance(dtypes, dict):
         return out
     for name, code in dtypes.items():
@@ -148,18 +146,20 @@ def _float_types(dtypes: Any) -> dict[str, Any]:
             dt = np.dtype(str(code))
         except TypeError:
             continue
-        if dt.kind == "f" and dt.itemsize in (4, 8):
-            out[str(name)] = pa.float32() if dt.itemsize == 4 else pa.float64()
+        if dt.kind == "f" and dt.itemsize in (2, 4, 8):
+            out[str(name)] = dt
     return out
 
 
-def _read_csv(pacsv: Any, f: Path, dtypes: Any = None) -> Any:
+def _read_csv(pacsv: Any, f: Path, dtypes: dict[str, np.dtype[Any]]) -> Any:
     """A CSV table with ``nan``/``inf`` read as floats (pyarrow's default reads ``nan`` as a
     null, and an all-NaN column as type null, which comes back as objects), and the float
     columns of ``dtypes`` (the manifest's) as floats however their values are written."""
-    opts = pacsv.ConvertOptions(
-        null_values=[], strings_can_be_null=False, column_types=_float_types(dtypes)
-    )
+    import pyarrow as pa
+
+    # float16 is parsed as float32 (its decimal is exact in it) and cast back by the reader
+    types = {c: pa.float64() if dt.itemsize == 8 else pa.float32() for c, dt in dtypes.items()}
+    opts = pacsv.ConvertOptions(null_values=[], strings_can_be_null=False, column_types=types)
     return pacsv.read_csv(f, convert_options=opts)
 
 
@@ -243,10 +243,9 @@ class Reader(ReaderBase):
                 result.damage.warn(f"{name}: table {file!r} is outside the export; skipped")
                 continue
             try:  # pyarrow raises many types, also lazily (a damaged column name on access)
-                if f.suffix == ".parquet":
-                    table = pq.read_table(f)
-                else:
-                    table = _read_csv(pacsv, f, e.get("dtypes"))
+                floats = _float_dtypes(e.get("dtypes"))
+                csv = f.suffix != ".parquet"
+                table = _read_csv(pacsv, f, floats) if csv else pq.read_table(f)
                 names = list(table.column_names)
                 if "time_ns" not in names:
                     result.damage.warn(f"{name}: table {f.name} has no time_ns column; skipped")
@@ -259,6 +258,9 @@ class Reader(ReaderBase):
                     )
                     continue
                 cols = {c: table.column(c).to_numpy() for c in names if c != "time_ns"}
+                for c, dt in floats.items():
+                    if c in cols and cols[c].dtype != dt:  # float16 read as float32
+                        cols[c] = cols[c].astype(dt)
                 topic = Topic(
                     name,
                     typ,

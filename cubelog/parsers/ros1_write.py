@@ -7,7 +7,9 @@ over 1 MiB, an index-data record per connection after each chunk, then the conne
 chunk-info records, and the bag header with the index position. rosbags writes each message
 through a Python call (22 µs each on a slow machine, ~4 s for a 40 s simulated flight); here
 every message record of all topics is laid out at once by one compiled pass, and only the
-per-chunk records are built in Python.
+per-chunk records are built in Python. The price is memory: the records of the whole bag are
+held until it is written (about the bag's size, beside the topics' serialised messages), where
+rosbags holds one chunk.
 """
 
 from __future__ import annotations
@@ -202,7 +204,8 @@ def write(path: str | Path, topics: Sequence[Topic], meta: LogMeta | None = None
 
     Raises:
         IsADirectoryError: When ``path`` is a folder.
-        ValueError: For a topic whose type is unknown or whose columns are not its fields.
+        ValueError: For a topic whose type is unknown or whose columns are not its fields, two
+            topics of one name and type, or a time outside unsigned 32-bit seconds.
     """
     from rosbags.typesys import Stores, get_typestore
     from rosbags.typesys.msg import denormalize_msgtype
@@ -220,10 +223,12 @@ def write(path: str | Path, topics: Sequence[Topic], meta: LogMeta | None = None
     String = store.types["std_msgs/msg/String"]
     meta_raw = bytes(store.serialize_ros1(String(data=json.dumps(doc)), "std_msgs/msg/String"))
     payloads = [serialize_topic_packed(store, t, ros1=True) for t in topics]
+    conns = [(METADATA_TOPIC, "std_msgs/msg/String"), *((t.name, t.type) for t in topics)]
+    if len(set(conns)) < len(conns):  # rosbags' writer refuses a connection added twice
+        twice = sorted({c for c in conns if conns.count(c) > 1})
+        raise ValueError(f"a ROS 1 bag holds one connection per topic and type: {twice} twice")
     conn_records = []
-    for cid, (name, typ) in enumerate(
-        [(METADATA_TOPIC, "std_msgs/msg/String"), *((t.name, t.type) for t in topics)]
-    ):
+    for cid, (name, typ) in enumerate(conns):
         msgdef, md5 = store.generate_msgdef(typ)
         conn_records.append(_connection(cid, name, denormalize_msgtype(typ), md5, msgdef))
 

@@ -92,7 +92,10 @@ def lag(x: FloatArray, a: float, passes: int = 1) -> FloatArray:
 
 
 def _savgol_coeffs(window: int, order: int, deriv: int, delta: float) -> FloatArray:
-    """The convolution weights of ``scipy.signal.savgol_coeffs`` (``use="conv"``)."""
+    """The convolution weights of ``scipy.signal.savgol_coeffs`` (``use="conv"``): zeros for a
+    derivative above the polynomial's order, as scipy gives."""
+    if deriv > order:
+        return np.zeros(window)
     half = window // 2
     pos = np.arange(-half, window - half, dtype=np.float64)[::-1]
     a = pos ** np.arange(order + 1).reshape(-1, 1)
