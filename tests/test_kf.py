@@ -148,8 +148,15 @@ def test_kf_kernel_equals_filterpy_random(
     r = 10**log_r * rng.uniform(0.5, 2.0, 3)
     fast = kf_numba(x0, p0, q, r, force, y, stride)
     ref = kf_filterpy(x0, p0, q, r, force, y, stride)
+    # Two correct filters round apart in proportion to the innovation covariance's condition
+    # number: H = [F]x has rank 2, so with a small R one eigenvalue of S = H P H' + R is R
+    # itself (cond(S) ~ 1e7 at R = 1e-8; hypothesis found 1.1e-9 apart there, 2.7e-8 relative)
+    fx, fy, fz = force[0]
+    h = np.array([[0.0, -fz, fy], [fz, 0.0, -fx], [-fy, fx, 0.0]])
+    cond = float(np.linalg.cond(h @ p0 @ h.T + np.diag(r)))
+    rel = max(1e-9, 1e3 * np.finfo(np.float64).eps * cond)
     for a, b in zip(fast, ref, strict=True):  # com, sigma, innovation, final x, final P
-        assert np.max(np.abs(a - b)) <= 1e-9 * max(1.0, float(np.max(np.abs(b))))
+        assert np.max(np.abs(a - b)) <= rel * max(1.0, float(np.max(np.abs(b))))
 
 
 def test_kf_rejects_unknown_backend() -> None:
