@@ -5,11 +5,11 @@ compares them): the connection records at the head of the first chunk (the metad
 its message, then the topics'), uncompressed chunks closed after the message that takes them
 over 1 MiB, an index-data record per connection after each chunk, then the connection and
 chunk-info records, and the bag header with the index position. rosbags writes each message
-through a Python call (22 µs each on a slow machine, ~4 s for a 40 s simulated flight); here
-every message record of all topics is laid out at once by one compiled pass, and only the
-per-chunk records are built in Python. The price is memory: the records of the whole bag are
-held until it is written (about the bag's size, beside the topics' serialised messages), where
-rosbags holds one chunk.
+through a Python call (15 µs each on a slow machine: 3.9-4.2 s for the 264,400 messages of a
+40 s simulated flight); here every message record of all topics is laid out at once by one
+compiled pass, and only the per-chunk records are built in Python. The price is memory: the
+records of the whole bag are held until it is written (about the bag's size, beside the
+topics' serialised messages), where rosbags holds one chunk.
 """
 
 from __future__ import annotations
