@@ -1,8 +1,9 @@
 """Build numba's compile cache once, at install, so that the first command a user runs is warm.
 
 ``python -m cubelog.precompile`` (run by ``make venv`` after ``pip install``) flies a short
-hover-com, writes it as MCAP, reads it back, replays it with ``--check``, compares every
-estimator on it and writes its HTML report: the same library calls as ``cubelog simulate``,
+hover-com, writes it as MCAP, reads it back, replays it with ``--check`` (and a two-point
+``--sweep``, and with ``--servo model``), compares every estimator on it and writes its HTML
+report: the same library calls as ``cubelog simulate``,
 ``replay``, ``compare`` and ``report``; then it writes the flight in every other format the
 simulator writes (ROS 1 and 2 bags, ULog, DataFlash, tlog) and reads each back, and flies a
 quad-x for 2 s (``cubelog simulate --vehicle``'s multirotor simulator). So every kernel
@@ -57,6 +58,8 @@ def precompile(duration: float = PRECOMPILE_DURATION_S) -> dict[str, float]:
     from cubelog.parsers import read_log
     from cubelog.replay import build_inputs
     from cubelog.replay.registry import ESTIMATORS
+    from cubelog.replay.run import truth_of
+    from cubelog.replay.sweep import parse_sweep, sweep_rows
     from cubelog.reports import report_from_paths
     from cubelog.sim.logs import write_sim_log
     from cubelog.sim.multirotor import simulate_multirotor, write_multirotor_log
@@ -79,6 +82,9 @@ def precompile(duration: float = PRECOMPILE_DURATION_S) -> dict[str, float]:
         params, origin = opts.params_for(log)
         inputs = build_inputs(log, params, servo=opts.servo, differentiator=opts.differentiator)
         opts.replay(log, "esc", True, (params, origin), inputs)
+        # ``--sweep`` (its batch kernel) and ``--servo model`` (the servo model on the commands)
+        sweep_rows(parse_sweep(["g1=1,2"]), params, inputs, truth_of(log, opts.truth))
+        build_inputs(log, params, servo="model", differentiator=opts.differentiator)
         times["replay"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
