@@ -26,7 +26,7 @@ import numpy.typing as npt
 from cubelog.jit import njit
 from cubelog.parsers.base import LogMeta
 from cubelog.parsers.ros1_records import METADATA_TOPIC
-from cubelog.parsers.ros2_write import serialize_topic_packed
+from cubelog.parsers.ros2_write import message_order, serialize_topic_packed
 from cubelog.table import Topic
 
 CHUNK_THRESHOLD = 1 << 20
@@ -233,23 +233,15 @@ def write(path: str | Path, topics: Sequence[Topic], meta: LogMeta | None = None
         conn_records.append(_connection(cid, name, denormalize_msgtype(typ), md5, msgdef))
 
     # every topic message in time order (ties: topic order, then row order), as records
-    times = [np.asarray(t.time_ns, dtype=np.int64) for t in topics]
-    allt = np.concatenate(times) if times else np.zeros(0, np.int64)
-    t0 = int(allt.min()) if len(allt) else 0
-    tid = np.concatenate([np.full(len(t), i) for i, t in enumerate(times)]) if times else allt
-    idx = np.concatenate([np.arange(len(t)) for t in times]) if times else allt
-    if len(allt) and (int(allt.min()) < 0 or int(allt.max()) >= 2**32 * 1_000_000_000):
+    tid, _, allt, row = message_order(topics)  # row: the message among all topics' rows
+    t0 = int(allt[0]) if len(allt) else 0
+    if len(allt) and (t0 < 0 or int(allt[-1]) >= 2**32 * 1_000_000_000):
         raise ValueError("ROS 1 bag times are unsigned 32-bit seconds: a stamp is out of range")
-    order = np.lexsort((tid, allt))
-    tid, idx, allt = tid[order], idx[order], allt[order]
     base = np.zeros(len(payloads) + 1, dtype=np.int64)
     np.cumsum([len(b) for b, _ in payloads], out=base[1:])
     src = np.concatenate([b for b, _ in payloads]) if payloads else np.zeros(0, np.uint8)
     starts = np.concatenate([o[:-1] for _, o in payloads]) if payloads else allt
     sizes = np.concatenate([np.diff(o) for _, o in payloads]) if payloads else allt
-    first = np.zeros(len(payloads) + 1, dtype=np.int64)
-    np.cumsum([len(t) for t in times], out=first[1:])
-    row = first[tid] + idx  # the message's row among all topics' messages
     start, size = base[tid] + starts[row], sizes[row]
     prefix = np.zeros(len(allt), dtype=_MSG_PREFIX)
     prefix["header_len"], prefix["op_len"], prefix["op"] = 38, 4, b"op=\x02"

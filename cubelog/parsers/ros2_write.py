@@ -19,7 +19,7 @@ from cubelog.parsers import cdr
 from cubelog.parsers.base import LogMeta
 from cubelog.table import Topic
 
-__all__ = ["serialize_topic", "serialize_topic_packed", "write"]
+__all__ = ["message_order", "serialize_topic", "serialize_topic_packed", "write"]
 
 
 def serialize_topic(store: Any, topic: Topic, *, ros1: bool = False) -> list[bytes]:
@@ -59,6 +59,22 @@ def serialize_topic_packed(
     offsets = np.zeros(len(raw) + 1, dtype=np.int64)
     np.cumsum(np.fromiter(map(len, raw), dtype=np.int64, count=len(raw)), out=offsets[1:])
     return np.frombuffer(b"".join(raw), dtype=np.uint8), offsets
+
+
+def message_order(topics: Sequence[Topic]) -> tuple[npt.NDArray[np.int64], ...]:
+    """Every message of ``topics`` in time order, ties in topic order, then row order (how
+    the ROS writers interleave them).
+
+    Returns:
+        Per message in that order: its topic index, its row in the topic, its time (ns) and
+        its position in the topics' rows laid end to end.
+    """
+    times = [np.asarray(t.time_ns, dtype=np.int64) for t in topics]
+    allt = np.concatenate(times) if times else np.zeros(0, np.int64)
+    tid = np.concatenate([np.full(len(t), i) for i, t in enumerate(times)]) if times else allt
+    idx = np.concatenate([np.arange(len(t)) for t in times]) if times else allt
+    order = np.lexsort((tid, allt))
+    return tid[order], idx[order], allt[order], order
 
 
 def _layout(store: Any, topic: Topic, ros1: bool) -> cdr.Layout | None:
@@ -148,16 +164,10 @@ def write(path: str | Path, topics: Sequence[Topic], meta: LogMeta | None = None
         writer.set_custom_data(f"cubelog.params/{pname}", repr(float(pvalue)))
     with writer:
         conns = [writer.add_connection(t.name, t.type, typestore=store) for t in topics]
-        times = [np.asarray(t.time_ns, dtype=np.int64) for t in topics]
-        allt = np.concatenate(times) if times else np.zeros(0, np.int64)
-        tid = np.concatenate([np.full(len(t), i) for i, t in enumerate(times)]) if times else allt
-        idx = np.concatenate([np.arange(len(t)) for t in times]) if times else allt
-        order = np.lexsort((tid, allt))
+        tid, idx, allt, _ = message_order(topics)
         w = writer.write
-        for k in order.tolist():
-            i = int(tid[k])
-            j = int(idx[k])
-            w(conns[i], int(allt[k]), encoded[i][j])
+        for i, j, t in zip(tid.tolist(), idx.tolist(), allt.tolist(), strict=True):
+            w(conns[i], t, encoded[i][j])
     _quote_custom_data(path / "metadata.yaml")
 
 
