@@ -110,6 +110,38 @@ def test_written_file_reads_back_with_mcap_ros2(written: tuple[Path, list[Topic]
     assert seen == {t.name: 400 for t in topics}
 
 
+def test_rows_out_of_time_order_are_written_in_time_order(tmp_path: Path) -> None:
+    """Rows whose times are not sorted go to the file in log-time order, each message with its
+    own row's time and values and its row number as sequence (read by the mcap library)."""
+    rng = np.random.default_rng(7)
+    topics = []
+    for i, t in enumerate(schema_topics(300, seed=7)):
+        perm = rng.permutation(len(t)) if i < 3 else np.arange(len(t))
+        cols = {k: np.asarray(v)[perm] for k, v in t.columns.items()}
+        topics.append(Topic(t.name, t.type, t.time_ns[perm], cols, t.frame_id, {}, t.static))
+    path = tmp_path / "shuffled.mcap"
+    cmcap.write(path, topics, LogMeta(), chunk_size=8 * 1024)
+    by_name = {t.name: t for t in topics}
+    seen: dict[str, list[int]] = {t.name: [] for t in topics}
+    last = 0
+    with path.open("rb") as f:
+        reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
+        for _schema, channel, message, decoded in reader.iter_decoded_messages(
+            log_time_order=False
+        ):
+            topic = by_name[channel.topic]
+            i = message.sequence
+            seen[channel.topic].append(i)
+            assert message.log_time >= last
+            last = message.log_time
+            assert message.log_time == topic.time_ns[i]
+            for name, col in topic.columns.items():
+                assert _get(decoded, name) == col[i], (channel.topic, name)
+    for t in topics:
+        assert sorted(seen[t.name]) == list(range(len(t)))
+    assert seen[topics[0].name] != list(range(len(topics[0])))  # the shuffle took
+
+
 def test_written_file_is_deterministic(tmp_path: Path) -> None:
     topics = schema_topics(150, seed=3)
     a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
@@ -129,9 +161,9 @@ def test_written_file_is_deterministic(tmp_path: Path) -> None:
 def test_chunks_compressed_in_a_worker_write_the_same_bytes(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Chunks of PAIR_CHUNK and more are compressed (and CRC'd) in a worker thread while the
-    next one is laid out: the file is byte for byte the one written in one thread, and the
-    mcap library reads every chunk of it with its CRC checked."""
+    """Chunks of PAIR_CHUNK and more are compressed (and CRC'd) in two worker threads while
+    the next ones are laid out: the file is byte for byte the one written in one thread, and
+    the mcap library reads every chunk of it with its CRC checked."""
     import threading
 
     from cubelog.parsers import mcap_write
@@ -148,6 +180,7 @@ def test_chunks_compressed_in_a_worker_write_the_same_bytes(
     two, one = tmp_path / "two.mcap", tmp_path / "one.mcap"
     cmcap.write(two, topics, LogMeta(metadata=META), chunk_size=mcap_write.PAIR_CHUNK)
     assert len(where) >= 4 and all(w.startswith("cubelog-mcap") for w in where), where
+    assert len(set(where)) <= 2, where
     monkeypatch.setattr(mcap_write, "PAIR_CHUNK", 1 << 40)
     where.clear()
     cmcap.write(one, topics, LogMeta(metadata=META), chunk_size=512 * 1024)

@@ -5,14 +5,18 @@ message records, the ``mcap`` library's record classes for the rest), because th
 per-message ``Writer.add_message`` is too slow for a million messages. The result is a standard
 indexed MCAP (chunk and message indexes, statistics, metadata index, summary offsets, CRCs):
 ``mcap.reader.make_reader`` seeks in it and ``mcap_ros2.decoder.DecoderFactory`` decodes it.
-Chunks of :data:`PAIR_CHUNK` bytes and more are compressed in a worker thread while the next
-one is laid out; the file is the same byte for byte as when written in one thread.
+Each chunk's message records are laid out by one compiled pass per channel (header fields and
+the CDR bytes from :func:`cubelog.parsers.cdr.encode_bulk`). Chunks of :data:`PAIR_CHUNK` bytes
+and more are compressed in two worker threads while the next ones are laid out; the file is the
+same byte for byte as when written in one thread.
 """
 
 from __future__ import annotations
 
 import struct
+import threading
 import zlib
+from collections import deque
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
@@ -23,6 +27,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from cubelog.jit import njit
 from cubelog.parsers import cdr
 from cubelog.parsers.base import LogMeta
 from cubelog.parsers.mcap_container import (
@@ -40,7 +45,7 @@ __all__ = ["CHUNK_SIZE", "LIBRARY", "OFFERED_QOS", "PAIR_CHUNK", "write"]
 LIBRARY = f"cubelog {__version__}"
 CHUNK_SIZE = 4 * 1024 * 1024
 PAIR_CHUNK = 512 * 1024
-"""Chunks of at least this target size are compressed in a worker thread (see :func:`write`)."""
+"""Chunks of at least this target size are compressed in worker threads (see :func:`write`)."""
 
 
 @lru_cache(maxsize=2)
@@ -50,43 +55,69 @@ def _base_store(ros1: bool = False) -> Any:
     return get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
 
 
-def _record_dtype(size: int) -> np.dtype:
-    return np.dtype(
-        [
-            ("op", "u1"),
-            ("len", "<u8"),
-            ("chan", "<u2"),
-            ("seq", "<u4"),
-            ("log", "<u8"),
-            ("pub", "<u8"),
-            ("data", "u1", (size,)),
-        ]
-    )
+@njit(cache=True, nogil=True)
+def _lay_out(
+    out: npt.NDArray[np.uint8],
+    pos: npt.NDArray[np.int64],
+    cid: int,
+    row: npt.NDArray[np.int64],
+    time: npt.NDArray[np.int64],
+    payload: npt.NDArray[np.uint8],
+) -> None:
+    """Message ``k`` of channel ``cid`` as a Message record at ``out[pos[k]:]``: opcode,
+    record length, channel id, sequence ``row[k]`` (its low 32 bits), log and publish time
+    ``time[k]``, all little-endian, then its CDR message, row ``row[k]`` of ``payload``."""
+    n = payload.shape[1]
+    length = 22 + n
+    for k in range(pos.shape[0]):
+        p = pos[k]
+        r = row[k]
+        t = time[k]
+        out[p] = OP_MESSAGE
+        for b in range(8):
+            out[p + 1 + b] = (length >> (8 * b)) & 0xFF
+        out[p + 9] = cid & 0xFF
+        out[p + 10] = (cid >> 8) & 0xFF
+        for b in range(4):
+            out[p + 11 + b] = (r >> (8 * b)) & 0xFF
+        for b in range(8):
+            v = (t >> (8 * b)) & 0xFF
+            out[p + 15 + b] = v
+            out[p + 23 + b] = v
+        out[p + 31 : p + 31 + n] = payload[r]  # a slice copies in wide words, a byte loop not
 
 
 @dataclass(frozen=True)
 class _ChunkBody:
-    """One chunk before compression: its records' bytes, their offsets in it and log times,
-    its channels and, per channel, the positions of that channel's messages in it."""
+    """One chunk before compression: its records' bytes (a view of the laid-out messages), their
+    offsets in it and log times, its channels and, per channel, the positions of that channel's
+    messages in it."""
 
-    data: bytes
+    data: memoryview
     offs: npt.NDArray[np.int64]
     times: npt.NDArray[np.int64]
     cids: list[int]
     sels: list[npt.NDArray[np.intp]]
 
 
-def _pack(compress: Callable[[bytes], bytes], data: bytes) -> tuple[bytes, int]:
+def _pack(compress: Callable[[memoryview], bytes], data: memoryview) -> tuple[bytes, int]:
     """A chunk's compressed bytes and the CRC-32 of its uncompressed ones (in the worker)."""
     return compress(data), crc32(data)
 
 
-def _compressor(compression: str) -> tuple[str, Callable[[bytes], bytes]]:
+def _compressor(compression: str) -> tuple[str, Callable[[memoryview], bytes]]:
     if compression == "zstd":
         import zstandard
 
-        ctx = zstandard.ZstdCompressor(level=1)
-        return "zstd", ctx.compress
+        local = threading.local()  # a compressor is not thread-safe: one per thread
+
+        def compress(data: memoryview) -> bytes:
+            ctx = getattr(local, "ctx", None)
+            if ctx is None:
+                ctx = local.ctx = zstandard.ZstdCompressor(level=1)
+            return ctx.compress(data)  # type: ignore[no-any-return]
+
+        return "zstd", compress
     if compression == "lz4":
         import lz4.frame
 
@@ -153,7 +184,7 @@ def write(
 
     schemas: dict[str, Schema] = {}
     channels: list[Channel] = []
-    records: list[npt.NDArray[np.uint8]] = []  # per channel: (n, 31 + size) message records
+    payloads: list[npt.NDArray[np.uint8]] = []  # per channel: (n, size) CDR messages
     sizes: list[int] = []
     times: list[npt.NDArray[np.int64]] = []
     for cid, topic in enumerate(topics, start=1):
@@ -175,18 +206,8 @@ def write(
         t = np.asarray(topic.time_ns, dtype=np.int64)
         if len(t) and t.min() < 0:
             raise ValueError(f"{topic.name}: negative timestamps cannot be written to MCAP")
-        payload = cdr.encode_bulk(layout, topic)
-        rsize = 31 + layout.size
-        recs = np.zeros(len(t), dtype=_record_dtype(layout.size))
-        recs["op"] = OP_MESSAGE
-        recs["len"] = 22 + layout.size
-        recs["chan"] = cid
-        recs["seq"] = np.arange(len(t), dtype=np.uint64) & 0xFFFFFFFF
-        recs["log"] = t
-        recs["pub"] = t
-        recs["data"] = payload
-        records.append(recs.view(np.uint8).reshape(len(t), rsize))
-        sizes.append(rsize)
+        payloads.append(cdr.encode_bulk(layout, topic))
+        sizes.append(31 + layout.size)
         times.append(t)
 
     counts = np.array([len(t) for t in times], dtype=np.int64)
@@ -202,6 +223,9 @@ def write(
     c_ord = all_chan[order]
     end_off = np.cumsum(all_size[order])
     start_off = end_off - all_size[order]
+    # per channel, its messages' places in file order (``by_chan[first[c - 1]:first[c]]``)
+    by_chan = np.argsort(c_ord, kind="stable")
+    first = np.concatenate(([0], np.cumsum(counts)))
 
     with open(path, "wb") as f:
         builder = RecordBuilder()
@@ -225,18 +249,21 @@ def write(
         chunk_indexes: list[ChunkIndex] = []
 
         def build(a: int, b: int) -> _ChunkBody:
-            """Chunk ``a .. b`` (message rows in file order) laid out uncompressed."""
+            """Chunk ``a .. b`` (message rows in file order) laid out uncompressed, one compiled
+            pass per channel."""
             offs = start_off[a:b] - start_off[a]
-            cc = c_ord[a:b]
             buf = np.empty(int(end_off[b - 1] - start_off[a]), dtype=np.uint8)
-            rows = row_ord[a:b]
-            cids = np.unique(cc).tolist()
-            sels = [np.flatnonzero(cc == cid) for cid in cids]
-            for cid, sel in zip(cids, sels, strict=True):
-                rec = records[cid - 1]
-                win = np.lib.stride_tricks.sliding_window_view(buf, rec.shape[1], writeable=True)
-                win[offs[sel]] = rec[rows[sel]]
-            return _ChunkBody(buf.tobytes(), offs, t_ord[a:b], cids, sels)
+            cids: list[int] = []
+            sels: list[npt.NDArray[np.intp]] = []
+            for c in range(1, len(topics) + 1):
+                mine = by_chan[first[c - 1] : first[c]]
+                sel = mine[np.searchsorted(mine, a) : np.searchsorted(mine, b)] - a
+                if len(sel):
+                    sel_abs = sel + a
+                    _lay_out(buf, offs[sel], c, row_ord[sel_abs], t_ord[sel_abs], payloads[c - 1])
+                    cids.append(c)
+                    sels.append(sel)
+            return _ChunkBody(buf.data, offs, t_ord[a:b], cids, sels)
 
         def put(body: _ChunkBody, compressed: bytes, data_crc: int) -> None:
             """Write a chunk (compressed, with the CRC of its uncompressed bytes) and its
@@ -290,12 +317,12 @@ def write(
                 )
             )
 
-        # One worker compresses (and CRCs) each chunk while this thread lays out the next one
-        # (both release the GIL); chunks are written in order, at most two in flight. Small or
+        # Two workers compress (and CRC) chunks while this thread lays out the next ones (all
+        # three release the GIL); chunks are written in order, at most three in flight. Small or
         # uncompressed chunks are packed here: handing them over would cost more than it saves.
         threaded = bool(comp_name) and chunk_size >= PAIR_CHUNK
-        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="cubelog-mcap") as pool:
-            pending: tuple[_ChunkBody, Future[tuple[bytes, int]]] | None = None
+        with ThreadPoolExecutor(max_workers=2, thread_name_prefix="cubelog-mcap") as pool:
+            pending: deque[tuple[_ChunkBody, Future[tuple[bytes, int]]]] = deque()
             a = 0
             while a < n_total:
                 b = int(np.searchsorted(end_off, start_off[a] + chunk_size, side="right"))
@@ -305,12 +332,13 @@ def write(
                 if not threaded:
                     put(body, *_pack(compress, body.data))
                     continue
-                packed = pool.submit(_pack, compress, body.data)
-                if pending is not None:
-                    put(pending[0], *pending[1].result())
-                pending = (body, packed)
-            if pending is not None:
-                put(pending[0], *pending[1].result())
+                pending.append((body, pool.submit(_pack, compress, body.data)))
+                if len(pending) > 2:
+                    done, packed = pending.popleft()
+                    put(done, *packed.result())
+            while pending:
+                done, packed = pending.popleft()
+                put(done, *packed.result())
 
         DataEnd(data_section_crc=0).write(builder)
         f.write(builder.end())

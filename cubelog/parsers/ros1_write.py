@@ -86,12 +86,10 @@ def _lay_out(
     ``src[start[k]:start[k] + size[k]]``."""
     for k in range(pos.shape[0]):
         p = pos[k]
-        for b in range(MSG_PREFIX):
-            out[p + b] = prefix[k, b]
+        out[p : p + MSG_PREFIX] = prefix[k]  # slices copy in wide words, byte loops not
         p += MSG_PREFIX
         s = start[k]
-        for b in range(size[k]):
-            out[p + b] = src[s + b]
+        out[p : p + size[k]] = src[s : s + size[k]]
 
 
 class _Chunks:
