@@ -5,6 +5,8 @@ from __future__ import annotations
 import contextlib
 import json
 import struct
+import subprocess
+import sys
 import tempfile
 import time
 import zlib
@@ -427,6 +429,39 @@ def test_real_files(name: str) -> None:
         }
         assert any("_service_event" in w for w in log.damage.warnings)
         assert "rosbag2" in log.meta.metadata
+
+
+def test_compressed_and_plain_chunks_share_one_compiled_kernel(tmp_path: Path) -> None:
+    """A chunk is bytes (read-only) or a decompression buffer (writable) depending on how the
+    file stored it; numba compiles a kernel per writability, so a user's first file of the
+    other kind would compile again. The decoders pass message bytes read-only: a zstd, an lz4
+    and an uncompressed file and a real ROS 2 recording leave one specialization per kernel
+    (in a new process, whose dispatchers no other test has called)."""
+    topics = schema_topics(20_000, seed=3)
+    paths = [REAL / "nav2_turtlebot.mcap"]
+    for comp in ("zstd", "lz4", "none"):
+        paths.append(tmp_path / f"{comp}.mcap")
+        cmcap.write(paths[-1], topics, LogMeta(), compression=comp)
+    code = (
+        "import sys\n"
+        "from cubelog.parsers import read_log, mcap_container, cdr_decode, cdr_columns\n"
+        "for p in sys.argv[1:]:\n"
+        "    read_log(p)\n"
+        "for f in (mcap_container._message_heads, mcap_container._gather_rows,\n"
+        "          cdr_decode._rows_match, cdr_columns._fill):\n"
+        "    print(f.__name__, len(f.signatures))\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code, *map(str, paths)],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    counts = dict(line.split() for line in proc.stdout.splitlines())
+    assert set(counts) == {"_message_heads", "_gather_rows", "_rows_match", "_fill"}
+    assert {int(c) for c in counts.values()} == {1}, counts
 
 
 def test_real_file_values_match_mcap_ros2() -> None:

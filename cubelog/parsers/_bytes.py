@@ -22,7 +22,22 @@ import cubelog.jit  # noqa: F401  (sets numba up before it is imported here)
 from numba import config, types
 from numba.extending import intrinsic
 
-__all__ = ["load_u16", "load_u32", "load_u64", "load_u64_be"]
+__all__ = ["load_u16", "load_u32", "load_u64", "load_u64_be", "readonly"]
+
+
+def readonly(data: Any) -> Any:
+    """``data`` (bytes, a buffer or a uint8 array of any shape) as a read-only uint8 array,
+    without a copy.
+
+    numba compiles a kernel once per argument type, and an array's writability is part of its
+    type. A chunk of a log is bytes (read-only) or a decompression buffer (writable) depending on
+    how the file stored it, so a kernel given both is compiled twice, the second time at a
+    user's first file of the other kind. The decoders hand the message bytes over read-only
+    through this: one specialization, the one ``python -m cubelog.precompile`` builds.
+    """
+    arr = data.view() if isinstance(data, np.ndarray) else np.frombuffer(data, dtype=np.uint8)
+    arr.flags.writeable = False
+    return arr
 
 
 def _loader(width: int, big: bool) -> Any:

@@ -18,6 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from cubelog.jit import njit
+from cubelog.parsers._bytes import readonly
 from cubelog.parsers.cdr_decode import _rows_match, layout_of_first
 from cubelog.parsers.cdr_layout import Layout
 from cubelog.parsers.parallel import pair
@@ -193,7 +194,7 @@ class ColumnSink:
         if self.filled + rows.shape[0] > self.capacity:
             return False
         if len(self.ci) and rows.shape[0]:
-            return bool(_rows_match(rows, self.ci, self.expect).all())
+            return bool(_rows_match(readonly(rows), self.ci, self.expect).all())
         return True
 
     def add(self, rows: npt.NDArray[np.uint8], log_time: npt.NDArray[np.int64]) -> bool:
@@ -286,7 +287,7 @@ class ColumnSink:
     def _fill(self, data: npt.NDArray[np.uint8], pos: npt.NDArray[np.int64], row0: int) -> bool:
         return bool(
             _fill(
-                data,
+                readonly(data),
                 pos,
                 self.layout.size,
                 self.w_off,

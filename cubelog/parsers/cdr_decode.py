@@ -16,6 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from cubelog.jit import njit
+from cubelog.parsers._bytes import readonly
 from cubelog.parsers.cdr_layout import (
     _BASE,
     _NAME,
@@ -223,7 +224,7 @@ def decode_auto(
             if int(ci.max()) >= raw.shape[1]:  # cannot happen for a layout of this size
                 break
             match = _rows_match(
-                np.ascontiguousarray(raw),
+                readonly(np.ascontiguousarray(raw)),
                 np.ascontiguousarray(ci, np.int64),
                 np.ascontiguousarray(expect),
             )

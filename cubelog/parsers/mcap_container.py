@@ -21,6 +21,7 @@ import numpy.typing as npt
 
 from cubelog.jit import njit
 from cubelog.parsers import magic
+from cubelog.parsers._bytes import readonly
 from cubelog.parsers.parallel import pair
 
 MAGIC = magic.MCAP
@@ -283,7 +284,7 @@ def gather(arr: npt.NDArray[np.uint8], offs: npt.NDArray[np.int64], width: int) 
     offs = np.ascontiguousarray(offs, dtype=np.int64)
     if width < 0 or int(offs.min()) < 0 or int(offs.max()) + width > len(arr):
         raise Damaged("message index points outside its chunk")
-    return _gather_rows(arr, offs, width)  # type: ignore[no-any-return]
+    return _gather_rows(readonly(arr), offs, width)  # type: ignore[no-any-return]
 
 
 @njit(cache=True, nogil=True)
@@ -329,7 +330,7 @@ def sink_indexed(data: Any, offs: npt.NDArray[np.int64], cid: int, sink: Any) ->
     Returns:
         Whether they were decoded (False: they do not fit the sink, nothing was written).
     """
-    arr = np.frombuffer(data, dtype=np.uint8)
+    arr = readonly(data)
     offs = np.sort(offs, kind="stable")
     log = np.empty(len(offs), dtype=np.int64)
     if not _message_heads(arr, offs, cid, sink.layout.size, log):
@@ -360,7 +361,7 @@ def sink_many(data: Any, jobs: Sequence[tuple[int, npt.NDArray[np.int64], Any]])
         Per job, whether its messages were decoded (False: they do not fit the sink; no row
         of it was counted).
     """
-    arr = np.frombuffer(data, dtype=np.uint8)
+    arr = readonly(data)
     if sum(len(offs) for _c, offs, _s in jobs) < PAIR_MIN:
         return [sink_indexed(arr, offs, cid, sink) for cid, offs, sink in jobs]
     parts = [(cid, np.sort(offs, kind="stable"), sink) for cid, offs, sink in jobs]
