@@ -219,6 +219,49 @@ def test_writer_round_trip(tmp_path: Path) -> None:
     assert np.all(imu.columns["orientation.w"] == 0)  # fields not given are zero
 
 
+def _bag_contents(path: Path) -> tuple[list[object], bytes]:
+    """Every row of every table and the schema SQL of a bag's db3, and its metadata.yaml."""
+    (db,) = path.glob("*.db3")
+    con = sqlite3.connect(db)
+    rows: list[object] = list(con.execute("SELECT type, name, sql FROM sqlite_master ORDER BY 2"))
+    for (table,) in con.execute("SELECT name FROM sqlite_master WHERE type = 'table' ORDER BY 1"):
+        rows += [table, *con.execute(f"SELECT * FROM {table} ORDER BY rowid")]
+    con.close()
+    return rows, (path / "metadata.yaml").read_bytes()
+
+
+def test_bulk_insert_writes_the_per_message_bag(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """All messages go to SQLite in one executemany: the same rows in the same order (ids,
+    topic ids, times, bytes), the same tables and the same metadata.yaml (counts, start,
+    duration) as rosbags' per-message Writer.write."""
+    from cubelog.parsers import ros2_write
+
+    rng = np.random.default_rng(11)
+    topics = schema_topics(rng, n=400)
+    empty = topics[2]  # a topic without messages: a connection, no rows
+    cols = {k: v[:0] for k, v in empty.columns.items()}
+    topics[2] = Topic(empty.name, empty.type, empty.time_ns[:0], cols, empty.frame_id)
+    meta = LogMeta(metadata={"cubelog.scenario": {"toml": "x = 1\n"}}, params={"KP": 0.5})
+    taken: list[bool] = []
+    bulk_cursor = ros2_write._bulk_cursor
+
+    def spy(writer: object) -> object:
+        cursor = bulk_cursor(writer)
+        taken.append(cursor is not None)
+        return cursor
+
+    monkeypatch.setattr(ros2_write, "_bulk_cursor", spy)
+    ros2.write(tmp_path / "bulk" / "bag", topics, meta)  # one name: the db3's is in the metadata
+    assert taken == [True]  # this rosbags is the one the bulk path knows
+    monkeypatch.setattr(ros2_write, "_bulk_cursor", lambda _writer: None)
+    ros2.write(tmp_path / "each" / "bag", topics, meta)
+    bulk, each = _bag_contents(tmp_path / "bulk" / "bag"), _bag_contents(tmp_path / "each" / "bag")
+    assert sum(isinstance(r, tuple) and len(r) == 4 for r in bulk[0]) == sum(map(len, topics))
+    assert bulk == each
+
+
 def test_multi_file_bag(tmp_path: Path) -> None:
     rng = np.random.default_rng(9)
     topics = schema_topics(rng, 50)[:3]

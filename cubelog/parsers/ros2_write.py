@@ -1,4 +1,5 @@
-"""ROS 2 bag writer (sqlite3 storage, rosbags' writer) and per-topic serialisation.
+"""ROS 2 bag writer (sqlite3 storage, rosbags' writer, messages inserted in bulk) and per-topic
+serialisation.
 
 :func:`serialize_topic` serialises every row of a topic (bulk through a
 :class:`cubelog.parsers.cdr.Layout`, per message with rosbags for types that cannot be laid out
@@ -165,10 +166,60 @@ def write(path: str | Path, topics: Sequence[Topic], meta: LogMeta | None = None
     with writer:
         conns = [writer.add_connection(t.name, t.type, typestore=store) for t in topics]
         tid, idx, allt, _ = message_order(topics)
-        w = writer.write
-        for i, j, t in zip(tid.tolist(), idx.tolist(), allt.tolist(), strict=True):
-            w(conns[i], t, encoded[i][j])
+        cursor = _bulk_cursor(writer)
+        if cursor is None:  # another rosbags: its own per-message path
+            w = writer.write
+            for i, j, t in zip(tid.tolist(), idx.tolist(), allt.tolist(), strict=True):
+                w(conns[i], t, encoded[i][j])
+        else:
+            ids = [c.id for c in conns]
+            cursor.executemany(
+                _INSERT,
+                (
+                    (ids[i], t, encoded[i][j])
+                    for i, j, t in zip(tid.tolist(), idx.tolist(), allt.tolist(), strict=True)
+                ),
+            )
+            for c, t in zip(conns, topics, strict=True):
+                writer.counts[c.id] += len(t)
+            if len(allt):
+                writer.min_timestamp = min(writer.min_timestamp, int(allt.min()))
+                writer.max_timestamp = max(writer.max_timestamp, int(allt.max()))
     _quote_custom_data(path / "metadata.yaml")
+
+
+_INSERT = "INSERT INTO messages (topic_id, timestamp, data) VALUES(?, ?, ?)"
+"""The row rosbags' sqlite3 storage inserts per message (``Sqlite3Writer.write``)."""
+
+
+def _bulk_cursor(writer: Any) -> Any:
+    """The sqlite3 cursor of an open rosbags writer when all its messages can go in one
+    ``executemany``, else None.
+
+    rosbags' ``Writer.write`` checks the connection (a scan of its connections with dataclass
+    comparisons), has the storage insert one row, and counts the message and its time, one
+    Python call chain per message. The bulk path inserts the same rows (same
+    order, same statement) and does the same counting, through the writer's ``storage.cursor``,
+    ``counts``, ``min_timestamp`` and ``max_timestamp``. It is taken only where their shape is
+    the one read here (an uncompressed sqlite3 storage of rosbags 0.11);
+    ``tests/test_ros2.py`` compares its bag with the per-message path's.
+    """
+    from importlib.metadata import version
+
+    from rosbags.rosbag2.enums import CompressionMode
+    from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
+
+    storage = getattr(writer, "storage", None)
+    if (
+        not version("rosbags").startswith("0.11.")
+        or type(storage) is not Sqlite3Writer
+        or getattr(writer, "compression_mode", None) != CompressionMode.NONE
+        or not isinstance(getattr(writer, "counts", None), dict)
+        or not isinstance(getattr(writer, "min_timestamp", None), int)
+        or not isinstance(getattr(writer, "max_timestamp", None), int)
+    ):
+        return None
+    return getattr(storage, "cursor", None)
 
 
 def _quote_custom_data(path: Path) -> None:
