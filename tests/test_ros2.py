@@ -14,6 +14,7 @@ from helpers import FUZZ_EXAMPLES, mutations, read_survives
 from hypothesis import HealthCheck, given, settings
 
 from cubelog import schema
+from cubelog.errors import LogFormatError
 from cubelog.parsers import detect_format, read_log, ros2
 from cubelog.parsers.base import LogMeta
 from cubelog.table import Topic
@@ -336,3 +337,125 @@ def test_fuzz_db3_only_logformaterror(
     tmp_path_factory: pytest.TempPathFactory, data: bytes
 ) -> None:
     read_survives(ros2.Reader, tmp_path_factory.getbasetemp() / "fuzz.db3", data)
+
+
+# ---------------------------------------------------------------- recovery from pages
+
+
+def _sqlite_rows(db: Path) -> tuple[dict[int, tuple[int, int, bytes]], dict[int, tuple[str, str]]]:
+    con = sqlite3.connect(db)
+    msgs = {r[0]: (r[1], r[2], r[3]) for r in con.execute("SELECT * FROM messages")}
+    topics = {r[0]: (r[1], r[2]) for r in con.execute("SELECT id, name, type FROM topics")}
+    con.close()
+    return msgs, topics
+
+
+def _written_bag(folder: Path) -> Path:
+    rng = np.random.default_rng(2)
+    path = folder / "bag"
+    ros2.write(path, schema_topics(rng, n=3000))
+    return path
+
+
+@pytest.mark.parametrize("rel", [*sorted(INVENTORY), "written"])
+def test_page_recovery_finds_every_row_sqlite_reads(rel: str, tmp_path: Path) -> None:
+    """On an intact db3 the page scan (an independent reading of SQLite's file format, with
+    overflow chains) finds exactly SQLite's message and topic rows."""
+    from cubelog.parsers.ros2_recover import recover
+
+    bag = _written_bag(tmp_path) if rel == "written" else REAL / rel
+    (db,) = bag.glob("*.db3")
+    msgs, topics = _sqlite_rows(db)
+    found = recover(db)
+    assert found.messages == msgs
+    assert {k: v[:2] for k, v in found.topics.items()} == topics
+    assert found.bad_pages == 0
+
+
+def _damaged_copy(
+    bag: Path, out: Path, cut: float | None = None, zero_at: float | None = None
+) -> Path:
+    shutil.copytree(bag, out)
+    (db,) = out.glob("*.db3")
+    data = bytearray(db.read_bytes())
+    if cut is not None:
+        data = data[: int(len(data) * cut)] if cut < 1 else data[:-1]
+    if zero_at is not None:
+        at = int(len(data) * zero_at)
+        data[at : at + 4096] = bytes(4096)
+    db.chmod(0o644)
+    db.write_bytes(bytes(data))
+    return out
+
+
+def _subset_of(part: dict[str, Topic], whole: dict[str, Topic]) -> int:
+    """Every message of ``part`` is one of ``whole`` (same time, same values); their number."""
+    n = 0
+    for name, t in part.items():
+        w = whole[name]
+        rows = np.searchsorted(w.time_ns, t.time_ns)
+        assert np.all(rows < len(w)) and np.array_equal(w.time_ns[rows], t.time_ns), name
+        for k, col in t.columns.items():
+            np.testing.assert_array_equal(col, w.columns[k][rows], err_msg=f"{name} {k}")
+        n += len(t)
+    return n
+
+
+@pytest.mark.parametrize("cut", [0.5, 0.9])
+@pytest.mark.parametrize("rel", ["ros2/rosbag2_test", "written"])
+def test_a_cut_db3_yields_the_rows_left_with_a_warning(
+    rel: str, cut: float, tmp_path: Path
+) -> None:
+    """SQLite refuses a db3 cut short (even its schema); the reader recovers the rows of the
+    pages left, says so, and every value it returns is the intact file's."""
+    bag = _written_bag(tmp_path) if rel == "written" else REAL / rel
+    whole = read_log(bag)
+    cut_bag = _damaged_copy(bag, tmp_path / "cut", cut=cut)
+    (db,) = cut_bag.glob("*.db3")
+    with pytest.raises(sqlite3.DatabaseError):
+        sqlite3.connect(db).execute("SELECT count(*) FROM messages").fetchone()
+    log = read_log(cut_bag)
+    assert any("recovered from its" in w for w in log.damage.warnings), log.damage.warnings
+    assert any("metadata.yaml disagrees" in w for w in log.damage.warnings)
+    n = _subset_of(log.topics, whole.topics)
+    total = sum(len(t) for t in whole.topics.values())
+    assert n >= (cut - 0.1) * total, (n, total)  # the rows of the pages left, nearly all
+    assert n < total
+
+
+def test_a_zeroed_page_loses_only_its_rows(tmp_path: Path) -> None:
+    """A page overwritten inside the messages table: SQLite reads the schema but not the
+    table; the rows of the other pages come back (every value the intact file's)."""
+    bag = _written_bag(tmp_path)
+    whole = read_log(bag)
+    log = read_log(_damaged_copy(bag, tmp_path / "zeroed", zero_at=0.4))
+    assert any("read from its pages" in w for w in log.damage.warnings), log.damage.warnings
+    n = _subset_of(log.topics, whole.topics)
+    total = sum(len(t) for t in whole.topics.values())
+    (db,) = bag.glob("*.db3")
+    per_page = total / (db.stat().st_size / 4096)
+    assert 0 < total - n <= 2.5 * per_page, (n, total, per_page)  # the 4 KiB spans two pages
+
+
+def test_an_overwritten_header_still_yields_every_row(tmp_path: Path) -> None:
+    """The db3's first bytes (SQLite's magic, its page size) overwritten: SQLite refuses the
+    file; its pages still hold every row, and they come back with a warning."""
+    bag = REAL / "ros2/rosbag2_test"
+    whole = read_log(bag)
+    damaged = _damaged_copy(bag, tmp_path / "hdr")
+    (db,) = damaged.glob("*.db3")
+    data = bytearray(db.read_bytes())
+    data[8:72] = bytes(64)
+    db.write_bytes(bytes(data))
+    log = read_log(damaged)
+    assert any("not an SQLite database" in w and "recovered" in w for w in log.damage.warnings)
+    assert _subset_of(log.topics, whole.topics) == sum(len(t) for t in whole.topics.values())
+
+
+def test_a_db3_without_rows_is_still_refused(tmp_path: Path) -> None:
+    """A file in a bag folder that is not a database at all: one error, as before."""
+    bag = _damaged_copy(REAL / "ros2/talker", tmp_path / "junk")
+    (db,) = bag.glob("*.db3")
+    db.write_bytes(bytes(range(256)) * 64)
+    with pytest.raises(LogFormatError, match="not an SQLite database"):
+        read_log(bag)

@@ -51,7 +51,8 @@ from __future__ import annotations
 
 import gc
 import sqlite3
-from collections.abc import Collection, Mapping
+from collections import Counter
+from collections.abc import Callable, Collection, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -71,6 +72,7 @@ from cubelog.parsers.ros2_bag import (
 )
 from cubelog.parsers.ros2_pages import TopicRows
 from cubelog.parsers.ros2_pages import fast_rows as _fast_rows
+from cubelog.parsers.ros2_recover import recover
 from cubelog.parsers.ros2_split import split_fast
 from cubelog.parsers.ros2_write import serialize_topic, write
 from cubelog.parsers.ros_decode import decode_topic, finish_topic, typestore
@@ -292,8 +294,10 @@ class Reader(ReaderBase):
     ) -> None:
         try:
             with f.open("rb") as fh:
-                if fh.read(16) != SQLITE_MAGIC:
-                    raise _NotABag("not an SQLite database")
+                magic = fh.read(16) == SQLITE_MAGIC
+            if not magic:  # its header overwritten: perhaps its pages are not
+                self._read_recovered(f, want, rows, skipped, defs, damage, "not an SQLite database")
+                return
             con = _connect(f)
         except (OSError, sqlite3.Error) as exc:
             raise _NotABag(f"cannot open ({exc})") from None
@@ -307,7 +311,9 @@ class Reader(ReaderBase):
                 q += ", offered_qos_profiles" if "offered_qos_profiles" in cols else ", ''"
                 topic_rows = con.execute(q + " FROM topics ORDER BY id").fetchall()
             except sqlite3.Error as exc:
-                raise _NotABag(f"database unreadable ({exc})") from None
+                why = f"database unreadable ({exc})"
+                self._read_recovered(f, want, rows, skipped, defs, damage, why)
+                return
             if not {"topics", "messages"} <= tables:
                 raise _NotABag("no rosbag2 topics/messages tables")
             if "message_definitions" in tables:
@@ -320,20 +326,9 @@ class Reader(ReaderBase):
                             defs.setdefault(ttype, (str(enc), text))
                 except sqlite3.Error as exc:
                     damage.warn(f"{f.name}: message_definitions unreadable ({exc}); ignored")
-            read_ids: dict[int, TopicRows] = {}
-            for tid, name, mtype, fmt, qos in topic_rows:
-                name, mtype = str(name), str(mtype)
-                if want is not None and name not in want:
-                    n = self._count(con, tid)
-                    prev = skipped.get(name, (mtype, 0))
-                    skipped[name] = (mtype, prev[1] + n)
-                    continue
-                tr = rows.setdefault(name, TopicRows(mtype, str(fmt or ""), qos=str(qos or "")))
-                if tr.msgtype != mtype:
-                    damage.warn(f"{name}: type {mtype} in {f.name} differs from {tr.msgtype}")
-                    continue
-                if isinstance(tid, int):
-                    read_ids[tid] = tr
+            read_ids = _topic_slots(
+                topic_rows, lambda tid: self._count(con, tid), want, rows, skipped, f, damage
+            )
             if read_ids:
                 fast = _fast_rows(f, con)
                 if fast is not None:
@@ -350,6 +345,45 @@ class Reader(ReaderBase):
                     self._messages(con, read_ids, f, damage, want is None)
         finally:
             con.close()
+
+    @staticmethod
+    def _read_recovered(
+        f: Path,
+        want: set[str] | None,
+        rows: dict[str, TopicRows],
+        skipped: dict[str, tuple[str, int]],
+        defs: dict[str, tuple[str, str]],
+        damage: Damage,
+        why: str,
+    ) -> None:
+        """A db3 SQLite cannot read: its topics, definitions and messages from its pages
+        (:mod:`cubelog.parsers.ros2_recover`), with a warning.
+
+        Raises:
+            _NotABag: When no topic row is found.
+        """
+        found = recover(f)
+        if not found.topics:
+            extra = f"; {len(found.messages)} message rows but no topic" if found.messages else ""
+            raise _NotABag(f"{why}{extra}")
+        for mtype, (enc, text) in found.definitions.items():
+            if text.strip():
+                defs.setdefault(mtype, (enc, text))
+        per_topic = Counter(t for t, _ts, _d in found.messages.values())
+        topic_rows = [(tid, *row) for tid, row in sorted(found.topics.items())]
+        read_ids = _topic_slots(topic_rows, per_topic.__getitem__, want, rows, skipped, f, damage)
+        kept = [v for _, v in sorted(found.messages.items()) if v[0] in read_ids]
+        orphans = sum(n for t, n in per_topic.items() if t not in found.topics)
+        damage.truncated = True
+        damage.bad_frames += found.bad_pages + orphans
+        lost = f", {found.bad_pages} page(s) with unreadable rows" if found.bad_pages else ""
+        if orphans:
+            lost += f", {orphans} message row(s) of a topic not found skipped"
+        damage.warn(
+            f"{f.name}: {why}; {len(found.messages)} message rows of "
+            f"{len(found.topics)} topics recovered from its {found.pages} pages{lost}"
+        )
+        Reader._file_rows(kept, read_ids, f, damage)
 
     @staticmethod
     def _count(con: sqlite3.Connection, tid: int) -> int:
@@ -413,8 +447,14 @@ class Reader(ReaderBase):
             rows = con.execute(q + " ORDER BY id").fetchall()
         except sqlite3.Error as exc:
             damage.truncated = True
-            damage.warn(f"{f.name}: the messages table is damaged ({exc}); read in pieces")
             rows = Reader._rows_in_pieces(con, q, damage, f)
+            found = recover(f).messages
+            if len(found) > len(rows):
+                rows = [v for _, v in sorted(found.items()) if all_topics or v[0] in topics]
+                how = "its rows read from its pages"
+            else:
+                how = "read in pieces"
+            damage.warn(f"{f.name}: the messages table is damaged ({exc}); {how}")
         if all_topics:
             try:
                 total = int(con.execute("SELECT count(*) FROM messages").fetchone()[0])
@@ -423,6 +463,13 @@ class Reader(ReaderBase):
             if total > len(rows):
                 damage.bad_frames += total - len(rows)
                 damage.warn(f"{f.name}: {total - len(rows)} message row(s) unreadable; skipped")
+        Reader._file_rows(rows, topics, f, damage)
+
+    @staticmethod
+    def _file_rows(
+        rows: list[tuple[Any, ...]], topics: Mapping[int, TopicRows], f: Path, damage: Damage
+    ) -> None:
+        """(topic id, timestamp, data) rows, in rowid order, to their topics (by time)."""
         if not rows:
             return
         tid_t, ts_t, data_t = zip(*rows, strict=True)
@@ -491,6 +538,38 @@ class Reader(ReaderBase):
                 "metadata.yaml disagrees with the database (the database was read): "
                 + "; ".join(problems)
             )
+
+
+def _topic_slots(
+    topic_rows: Sequence[tuple[Any, ...]],
+    count: Callable[[Any], int],
+    want: set[str] | None,
+    rows: dict[str, TopicRows],
+    skipped: dict[str, tuple[str, int]],
+    f: Path,
+    damage: Damage,
+) -> dict[int, TopicRows]:
+    """The topics table's rows ``(id, name, type, format, qos)`` of one db3 to the bag's topics:
+    the wanted ones get (or join) their :class:`TopicRows`, the others are counted as skipped
+    (``count(id)`` messages); a name seen before with another type is skipped with a warning.
+
+    Returns:
+        Topic id -> the rows its messages go to.
+    """
+    read_ids: dict[int, TopicRows] = {}
+    for tid, name, mtype, fmt, qos in topic_rows:
+        name, mtype = str(name), str(mtype)
+        if want is not None and name not in want:
+            prev = skipped.get(name, (mtype, 0))
+            skipped[name] = (mtype, prev[1] + count(tid))
+            continue
+        tr = rows.setdefault(name, TopicRows(mtype, str(fmt or ""), qos=str(qos or "")))
+        if tr.msgtype != mtype:
+            damage.warn(f"{name}: type {mtype} in {f.name} differs from {tr.msgtype}")
+            continue
+        if isinstance(tid, int):
+            read_ids[tid] = tr
+    return read_ids
 
 
 class _NotABag(Exception):
