@@ -641,3 +641,36 @@ def test_truncated_uncompressed_chunk_keeps_its_complete_messages(tmp_path: Path
                 topic.columns[next(iter(topic.columns))],
                 full.topics[name].columns[next(iter(topic.columns))][: len(topic)],
             )
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4"])
+def test_a_cut_compressed_chunk_keeps_the_messages_its_bytes_hold(
+    tmp_path: Path, compression: str
+) -> None:
+    """A file cut inside a compressed chunk: the start of the chunk still decompresses (the
+    bytes were cut, not changed), and its complete messages come back, each the intact file's.
+    The more of the chunk is left, the more messages."""
+    topics = schema_topics(3000, seed=4)
+    path = tmp_path / "one-chunk.mcap"
+    cmcap.write(path, topics, LogMeta(), compression=compression, chunk_size=1 << 30)
+    raw = path.read_bytes()
+    full = read_log(path)
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and len(summary.chunk_indexes) == 1
+    chunk = summary.chunk_indexes[0]
+    counts = []
+    for frac in (0.3, 0.7):
+        p = tmp_path / "cut.mcap"
+        p.write_bytes(raw[: chunk.chunk_start_offset + int(chunk.chunk_length * frac)])
+        log = read_log(p)
+        assert log.damage.truncated
+        assert any("recovered from it" in w for w in log.damage.warnings), log.damage.warnings
+        for name, topic in log.topics.items():
+            whole = full.topics[name]
+            np.testing.assert_array_equal(topic.time_ns, whole.time_ns[: len(topic)])
+            for k, col in topic.columns.items():
+                np.testing.assert_array_equal(col, whole.columns[k][: len(topic)], err_msg=k)
+        counts.append(sum(len(t) for t in log.topics.values()))
+    total = sum(len(t) for t in full.topics.values())
+    assert 0 < counts[0] < counts[1] < total, (counts, total)

@@ -111,6 +111,54 @@ class Block:
     first: int = 0  # offset of the first message in its chunk (for the order of topics)
 
 
+def decompress_prefix(compression: str, data: bytes | memoryview, size: int) -> bytes:
+    """The bytes that the start of a cut compressed chunk decompresses to (at most ``size``).
+
+    The compressed bytes were cut, not changed, so what they decompress to is the chunk's own
+    start; zstd and lz4 frames decode block by block. Input is fed in small pieces so that a
+    damaged frame cannot expand far past ``size``.
+
+    Raises:
+        Damaged: For an unknown compression, a size over :data:`MAX_CHUNK`, or bytes that are
+            not the start of a frame of that compression.
+    """
+    if size > MAX_CHUNK:
+        raise Damaged(f"chunk claims {size} uncompressed bytes")
+    if compression == "":
+        return bytes(data[:size])
+    piece = 4096
+    parts: list[bytes] = []
+    got = 0
+    try:
+        if compression == "zstd":
+            import zstandard
+
+            dec: Any = zstandard.ZstdDecompressor().decompressobj()
+            feed = dec.decompress
+        elif compression == "lz4":
+            import lz4.frame
+
+            dec = lz4.frame.LZ4FrameDecompressor()
+
+            def feed(b: bytes | memoryview) -> bytes:
+                return bytes(dec.decompress(b, max_length=max(size - got, 1)))
+
+        else:
+            raise Damaged(f"unsupported chunk compression {compression!r}")
+        for a in range(0, len(data), piece):
+            out = feed(data[a : a + piece])
+            parts.append(out)
+            got += len(out)
+            if got >= size:
+                break
+    except Damaged:
+        raise
+    except Exception as exc:  # zstd and lz4 raise their own types for bad frames
+        if not parts:
+            raise Damaged(f"{compression}: {exc}") from None
+    return b"".join(parts)[:size]
+
+
 def decompress(compression: str, data: bytes | memoryview, size: int) -> bytes:
     if size > MAX_CHUNK:
         raise Damaged(f"chunk claims {size} uncompressed bytes")

@@ -3,8 +3,9 @@
 :class:`Recovery` is the part of :class:`cubelog.parsers.mcap.Reader` that reads without the
 summary: the summary CRC check that decides it, the front-to-back read with the library's
 ``StreamReader`` (which keeps every record before the damage), the salvage of the complete
-messages of a cut uncompressed chunk, and the metadata records of a file without a metadata
-index. Each loss is reported in :class:`~cubelog.parsers.base.Damage` with a warning.
+messages of a cut chunk (the start of a compressed one decompressed), and the metadata records
+of a file without a metadata index. Each loss is reported in
+:class:`~cubelog.parsers.base.Damage` with a warning.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from cubelog.parsers.mcap_container import (
     BoundedFile,
     Damaged,
     decompress,
+    decompress_prefix,
     split_walk,
 )
 from cubelog.parsers.mcap_decode import State
@@ -73,7 +75,7 @@ class Recovery:
             return f"the footer points at a summary outside the file (byte {start})"
         self._f.seek(start)
         body = self._f.read(footer_at - start)
-        got = zlib.crc32(foot[:FOOTER_LEN - 4], zlib.crc32(body))
+        got = zlib.crc32(foot[: FOOTER_LEN - 4], zlib.crc32(body))
         if got != crc:
             return f"the summary section (bytes {start}-{footer_at}) fails its CRC"
         return ""
@@ -196,14 +198,17 @@ class Recovery:
         if op != OP_CHUNK or avail < 9 + 40:
             return True, 0
         body = self._read_at(start + 9, avail - 9)
-        clen = struct.unpack_from("<I", body, 28)[0]
-        if clen != 0 or len(body) < 40:  # only uncompressed chunks can be read in part
-            return True, 0
+        usize, _crc, clen = struct.unpack_from("<QII", body, 16)
         try:
-            blocks, others = split_walk(body[40:], partial=True)
+            compression = body[32 : 32 + clen].decode()
+            head = 32 + clen + 8  # the compression name, then the records' length
+            if len(body) <= head:
+                return True, 0
+            # a cut chunk: the messages that its bytes left (decompressed, when compressed) hold
+            data = decompress_prefix(compression, memoryview(body)[head:], usize)
+            blocks, others = split_walk(data, partial=True)
         except (Damaged, struct.error, ValueError, UnicodeDecodeError):
             return True, 0
         st.add_records(others)
         st.add_blocks(blocks)
         return True, sum(len(b.log_time) for b in blocks.values())
-
