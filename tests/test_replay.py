@@ -36,6 +36,7 @@ def test_hover_com_replay_json_and_check(hover_mcap: Path) -> None:
     assert s["check_max_diff_m"] <= 1e-6
     assert s["samples"] == 150_000
     assert 20.0 < s["convergence_s"] < 150.0
+    assert not any(w.startswith("log: ") for w in s["warnings"])  # an intact log: no damage
 
 
 def test_check_fails_when_parameters_differ(hover_mcap: Path) -> None:
@@ -98,6 +99,27 @@ def test_missing_signals_name_the_mapping(real_dir: Path) -> None:
     assert "thrust_cmd" in msg and "--mapping" in msg
     r = run_cli("replay", str(real_dir / "ros1" / "test2.bag"))
     assert r.returncode == 2 and "thrust_cmd" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_replay_of_a_damaged_log_says_so(tmp_path: Path) -> None:
+    """A cut log still replays; the reader's warning goes with the result (its JSON, its saved
+    file); when the damage took the signals the replay needs, the error names it."""
+    whole = tmp_path / "whole.mcap"
+    r = run_cli("simulate", "--duration", "30", "--out", str(whole), "--quiet")
+    assert r.returncode == 0, r.stderr
+    raw = whole.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(raw[: len(raw) * 3 // 4])
+    r = run_cli("replay", str(cut), "--json", "--out", str(tmp_path / "cut.cubelog"))
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert any(w.startswith("log: file is truncated") for w in s["warnings"]), s["warnings"]
+    saved = ReplayResult.load(tmp_path / "cut.cubelog")
+    assert saved.summary["warnings"] == s["warnings"]
+    head = tmp_path / "head.mcap"
+    head.write_bytes(raw[:4096])  # inside the first chunk: nothing complete is left
+    r = run_cli("replay", str(head))
+    assert r.returncode == 2 and "the log is damaged: file is truncated" in r.stderr, r.stderr
 
 
 def test_short_log_is_not_observable(tmp_path: Path) -> None:

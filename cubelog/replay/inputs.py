@@ -295,9 +295,11 @@ def build_inputs(
         tried = []
         for m in missing:
             tried.extend(log.tried(m))
+        damaged = log.damage.warnings
+        why = f" (the log is damaged: {damaged[0]})" if damaged else ""
         raise MappingError(
             ", ".join(missing),
-            "needed by the replay but not in the log; a mapping file (--mapping) with "
+            f"needed by the replay but not in the log{why}; a mapping file (--mapping) with "
             "[[signals." + missing[0] + "]] naming the topic and fields would provide it",
             tried[:6],
             log.path,

@@ -228,6 +228,20 @@ def autopilot_assumptions(log: FlightLog, vehicle: Vehicle | None) -> list[str]:
     ]
 
 
+LOG_WARNINGS_SHOWN = 5
+"""The reader's warnings a replay repeats (the rest are counted; ``cubelog info`` lists all)."""
+
+
+def log_warnings(log: FlightLog) -> list[str]:
+    """What the reader found wrong with the log (damage, data dropped), as replay warnings, so
+    that an estimate from a damaged log says so wherever it is shown or saved."""
+    found = list(log.damage.warnings)
+    out = [f"log: {w}" for w in found[:LOG_WARNINGS_SHOWN]]
+    if len(found) > LOG_WARNINGS_SHOWN:
+        out.append(f"log: {len(found) - LOG_WARNINGS_SHOWN} more warning(s) (cubelog info)")
+    return out
+
+
 def replay(
     log: FlightLog,
     estimator: str = "esc",
@@ -274,7 +288,12 @@ def replay(
         )
     veh = inputs.vehicle if inputs.vehicle is not None else vehicle
     out: EstimatorOutput = get_estimator(estimator).run(inputs, params)
-    warnings = list(inputs.warnings) + list(out.warnings) + autopilot_assumptions(log, veh)
+    warnings = (
+        log_warnings(log)
+        + list(inputs.warnings)
+        + list(out.warnings)
+        + autopilot_assumptions(log, veh)
+    )
     obs = np.array(out.observable, dtype=bool)
     other = veh is not None and not is_cube(veh, params.vehicle)
     if other:
