@@ -674,3 +674,33 @@ def test_a_cut_compressed_chunk_keeps_the_messages_its_bytes_hold(
         counts.append(sum(len(t) for t in log.topics.values()))
     total = sum(len(t) for t in full.topics.values())
     assert 0 < counts[0] < counts[1] < total, (counts, total)
+
+
+def test_the_compiled_chunk_walk_gives_the_record_by_record_blocks(tmp_path: Path) -> None:
+    """The front-to-back read finds a chunk's records in one compiled pass and cuts the
+    messages out per channel; it gives the messages (times, bytes, order) and the schema and
+    channel records of the record-by-record walk, on a real recording and a written file,
+    and for a chunk cut short."""
+    from cubelog.parsers import mcap_container as mc
+
+    written = tmp_path / "w.mcap"
+    cmcap.write(written, schema_topics(500, seed=2), LogMeta(), chunk_size=64 * 1024)
+    n_chunks = 0
+    for path in (REAL / "nav2_turtlebot.mcap", written):
+        with path.open("rb") as f:
+            chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+        for c in chunks:
+            data = mc.decompress(c.compression, c.data, c.uncompressed_size)
+            for cut, partial in ((len(data), False), (len(data) * 2 // 3, True)):
+                got, got_other = mc.split_walk(data[:cut], partial=partial)
+                ref, ref_other = mc._split_walk_each(data[:cut], partial)
+                assert [(type(r), r.id) for r in got_other] == [(type(r), r.id) for r in ref_other]
+                assert got.keys() == ref.keys()
+                for cid, b in got.items():
+                    r = ref[cid]
+                    np.testing.assert_array_equal(b.log_time, r.log_time)
+                    assert b.first == r.first
+                    rows = [bytes(x) for x in b.fixed] if b.fixed is not None else b.payloads
+                    assert rows == r.payloads
+            n_chunks += 1
+    assert n_chunks > 5

@@ -25,9 +25,11 @@ Reading (:class:`Reader`):
   chunks and logs are decoded in one pass. The columns are the same either way.
 - Without a readable summary (no summary section, or a truncated / damaged end) the file is
   read front to back with the library's ``StreamReader`` (the machinery of
-  ``NonSeekingReader``), which keeps every record before the damage. A file that ends inside
-  a record sets ``damage.truncated`` with a warning naming the record and the bytes lost; the
-  complete messages of a cut *uncompressed* chunk are recovered too.
+  ``NonSeekingReader``), which keeps every record before the damage; Message Index records
+  are read past unparsed, and each chunk's records are found by one compiled pass
+  (:func:`~cubelog.parsers.mcap_container.split_walk`). A file that ends inside a record sets
+  ``damage.truncated`` with a warning naming the record and the bytes lost; the complete
+  messages of a cut chunk are recovered too (a compressed one's start decompressed).
 - A damaged chunk (bad length, compression or CRC) is skipped with a warning and counted in
   ``damage.bad_frames``; messages that rosbags cannot deserialise are dropped the same way.
 - Each channel is decoded in bulk (:func:`cubelog.parsers.cdr.decode_auto`: one structured

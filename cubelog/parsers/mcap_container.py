@@ -481,11 +481,69 @@ def split_indexed(
     return out
 
 
+@njit(cache=True, nogil=True)
+def _record_heads(
+    data: npt.NDArray[np.uint8], pos: npt.NDArray[np.int64], ops: npt.NDArray[np.uint8]
+) -> tuple[int, int]:
+    """The records of a chunk one after the other: their start and opcode into ``pos``/``ops``
+    (room for ``len(data) // 9 + 1``). Returns (records, status): 0 all complete, 1 the data
+    ends inside a record header, 2 a record runs past the data (counted up to it)."""
+    end = len(data)
+    p = 0
+    n = 0
+    while p < end:
+        if p + 9 > end:
+            return n, 1
+        length = np.uint64(0)
+        for b in range(8):
+            length |= np.uint64(data[p + 1 + b]) << np.uint64(8 * b)
+        if length > np.uint64(end - p - 9):
+            return n, 2
+        pos[n] = p
+        ops[n] = data[p]
+        n += 1
+        p += 9 + int(length)
+    return n, 0
+
+
 def split_walk(data: bytes, partial: bool = False) -> tuple[dict[int, Block], list[Any]]:
-    """Walk a chunk's records one by one -> (blocks by channel, schema/channel records).
+    """Walk a chunk's records -> (blocks by channel, schema/channel records).
+
+    One compiled pass finds the records; the messages are then cut out per channel as
+    :func:`split_indexed` does from message indexes (the same blocks the record-by-record walk
+    gives, which is the fallback when they do not fit).
 
     With ``partial`` (a chunk cut short), stop quietly at the first incomplete record.
     """
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Channel, Schema
+
+    arr = readonly(data)
+    pos = np.empty(len(data) // 9 + 1, dtype=np.int64)
+    ops = np.empty(len(pos), dtype=np.uint8)
+    n, status = _record_heads(arr, pos, ops)
+    if status and not partial:
+        raise Damaged(
+            "chunk ends inside a record header" if status == 1 else "record overruns its chunk"
+        )
+    pos, ops = pos[:n], ops[:n]
+    msgs = pos[ops == OP_MESSAGE]
+    others: list[Any] = []
+    for p in pos[(ops == 0x03) | (ops == 0x04)].tolist():
+        (length,) = struct.unpack_from("<Q", data, p + 1)
+        stream = ReadDataStream(io.BytesIO(data[p + 9 : p + 9 + length]))
+        others.append(Schema.read(stream) if data[p] == 0x03 else Channel.read(stream))
+    blocks: dict[int, Block] | None = {}
+    if len(msgs):
+        cids = gather(arr, msgs + 9, 2).view("<u2").ravel()
+        blocks = split_indexed(data, {int(c): msgs[cids == c] for c in np.unique(cids)})
+    if blocks is not None:
+        return blocks, others
+    return _split_walk_each(data, partial)
+
+
+def _split_walk_each(data: bytes, partial: bool) -> tuple[dict[int, Block], list[Any]]:
+    """:func:`split_walk` record by record (where a message record is odd: it raises then)."""
     from mcap.data_stream import ReadDataStream
     from mcap.records import Channel, Schema
 

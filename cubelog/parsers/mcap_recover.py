@@ -24,6 +24,7 @@ from cubelog.parsers.mcap_container import (
     FOOTER_LEN,
     MAGIC,
     OP_CHUNK,
+    OP_MESSAGE_INDEX,
     PARTS,
     Block,
     BoundedFile,
@@ -33,6 +34,31 @@ from cubelog.parsers.mcap_container import (
     split_walk,
 )
 from cubelog.parsers.mcap_decode import State
+
+
+class _Skipped:
+    """A record read past, not parsed."""
+
+
+SKIPPED = _Skipped()
+
+
+def _without_message_indexes(stream_reader: Any) -> Any:
+    """The mcap library's ``StreamReader`` that reads past Message Index records without
+    parsing them: a front-to-back read takes the messages from the chunks, and the library
+    parses an index entry at a time (1.46 M calls for a 150 s log cut short, most of its
+    read). The stock class where its record dispatch is not the expected one."""
+    if not callable(getattr(stream_reader, "_read_record", None)):
+        return stream_reader
+
+    class Skipping(stream_reader):  # type: ignore[misc, valid-type]
+        def _read_record(self, opcode: int, length: int) -> Any:
+            if opcode == OP_MESSAGE_INDEX:
+                self._stream.read(length)
+                return SKIPPED  # yielded (not None), so the reader's place moves past it
+            return super()._read_record(opcode, length)
+
+    return Skipping
 
 
 class Recovery:
@@ -109,7 +135,9 @@ class Recovery:
         assert self._f is not None
         self._f.seek(0)
         bounded: Any = BoundedFile(self._f, self._size)
-        reader = StreamReader(bounded, emit_chunks=True, record_size_limit=self._size)
+        reader = _without_message_indexes(StreamReader)(
+            bounded, emit_chunks=True, record_size_limit=self._size
+        )
         good_end = reported = 8
         top: dict[int, tuple[list[int], list[bytes]]] = {}
         complete = False
