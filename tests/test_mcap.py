@@ -704,3 +704,21 @@ def test_the_compiled_chunk_walk_gives_the_record_by_record_blocks(tmp_path: Pat
                     assert rows == r.payloads
             n_chunks += 1
     assert n_chunks > 5
+
+
+def test_the_front_to_back_reader_yields_the_librarys_records_but_message_indexes() -> None:
+    """The linear read reads past Message Index records unparsed through a subclass of the
+    library's StreamReader: every other record is the stock reader's, in order."""
+    from cubelog.parsers.mcap_recover import SKIPPED, _without_message_indexes
+
+    path = REAL / "nav2_turtlebot.mcap"
+    skipping = _without_message_indexes(StreamReader)
+    assert skipping is not StreamReader  # this mcap version has the expected record loop
+    with path.open("rb") as f:
+        stock = list(StreamReader(f, emit_chunks=True).records)
+    with path.open("rb") as f:
+        ours = list(skipping(f, emit_chunks=True).records)
+    assert sum(isinstance(r, MessageIndex) for r in stock) > 0
+    assert len(ours) == len(stock)
+    for a, b in zip(stock, ours, strict=True):
+        assert b is SKIPPED if isinstance(a, MessageIndex) else a == b

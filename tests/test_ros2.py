@@ -428,8 +428,12 @@ def test_a_zeroed_page_loses_only_its_rows(tmp_path: Path) -> None:
     table; the rows of the other pages come back (every value the intact file's)."""
     bag = _written_bag(tmp_path)
     whole = read_log(bag)
-    log = read_log(_damaged_copy(bag, tmp_path / "zeroed", zero_at=0.4))
+    damaged = _damaged_copy(bag, tmp_path / "zeroed", zero_at=0.4)
+    log = read_log(damaged)
     assert any("read from its pages" in w for w in log.damage.warnings), log.damage.warnings
+    for name in ("/imu", "/truth/com"):  # a read of some topics gets the same rows of them
+        some = read_log(damaged, topics=[name]).topics[name]
+        np.testing.assert_array_equal(some.time_ns, log.topics[name].time_ns)
     n = _subset_of(log.topics, whole.topics)
     total = sum(len(t) for t in whole.topics.values())
     (db,) = bag.glob("*.db3")

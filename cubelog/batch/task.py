@@ -188,6 +188,7 @@ def _fill(task: LogTask, rows: dict[str, dict[str, Any]]) -> None:
     from cubelog.compare.compare import compare
     from cubelog.errors import CubelogError, MappingError, ReplayError
     from cubelog.log.flightlog import load_for_replay
+    from cubelog.replay.run import own_warnings
 
     def all_rows(**kw: Any) -> None:
         for row in rows.values():
@@ -230,7 +231,7 @@ def _fill(task: LogTask, rows: dict[str, dict[str, Any]]) -> None:
     del log
     for name, row in rows.items():
         s = comp.results[name].summary
-        warns = list(dict.fromkeys(damage + list(s.get("warnings") or [])))
+        warns = list(dict.fromkeys(damage + own_warnings(s)))
         com = s.get("com")
         com_mm = None if com is None else [None if c is None else 1000.0 * c for c in com]
         truth = s.get("com_true")

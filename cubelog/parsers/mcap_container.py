@@ -115,8 +115,8 @@ def decompress_prefix(compression: str, data: bytes | memoryview, size: int) -> 
     """The bytes that the start of a cut compressed chunk decompresses to (at most ``size``).
 
     The compressed bytes were cut, not changed, so what they decompress to is the chunk's own
-    start; zstd and lz4 frames decode block by block. Input is fed in small pieces so that a
-    damaged frame cannot expand far past ``size``.
+    start; zstd and lz4 frames decode block by block. Input is fed 1 KiB at a time (lz4 output
+    is capped at ``size``), so that a damaged frame cannot expand far past ``size``.
 
     Raises:
         Damaged: For an unknown compression, a size over :data:`MAX_CHUNK`, or bytes that are
@@ -126,7 +126,7 @@ def decompress_prefix(compression: str, data: bytes | memoryview, size: int) -> 
         raise Damaged(f"chunk claims {size} uncompressed bytes")
     if compression == "":
         return bytes(data[:size])
-    piece = 4096
+    piece = 1024  # a zstd RLE block of 4 bytes can stand for 128 KiB: at most ~32 MiB a piece
     parts: list[bytes] = []
     got = 0
     try:

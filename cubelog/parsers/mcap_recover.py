@@ -47,8 +47,21 @@ def _without_message_indexes(stream_reader: Any) -> Any:
     """The mcap library's ``StreamReader`` that reads past Message Index records without
     parsing them: a front-to-back read takes the messages from the chunks, and the library
     parses an index entry at a time (1.46 M calls for a 150 s log cut short, most of its
-    read). The stock class where its record dispatch is not the expected one."""
-    if not callable(getattr(stream_reader, "_read_record", None)):
+    read). The stock class where its record loop is not the expected one: ``records`` calling
+    ``self._read_record(opcode, length)`` and reading through ``self._stream``
+    (``tests/test_mcap.py`` compares the two on a real file)."""
+    import inspect
+
+    dispatch = getattr(stream_reader, "_read_record", None)
+    records = getattr(getattr(stream_reader, "records", None), "fget", None) or getattr(
+        stream_reader, "records", None
+    )
+    names = getattr(getattr(records, "__code__", None), "co_names", ())
+    try:
+        params = list(inspect.signature(dispatch).parameters) if callable(dispatch) else []
+    except (TypeError, ValueError):
+        params = []
+    if params != ["self", "opcode", "length"] or not {"_read_record", "_stream"} <= set(names):
         return stream_reader
 
     class Skipping(stream_reader):  # type: ignore[misc, valid-type]

@@ -377,6 +377,9 @@ class Reader(ReaderBase):
         damage.truncated = True
         damage.bad_frames += found.bad_pages + orphans
         lost = f", {found.bad_pages} page(s) with unreadable rows" if found.bad_pages else ""
+        wal = f.with_name(f.name + "-wal")
+        if wal.is_file() and wal.stat().st_size > 0:
+            lost += f"; the rows in {wal.name} are not read"
         if orphans:
             lost += f", {orphans} message row(s) of a topic not found skipped"
         damage.warn(
@@ -448,9 +451,11 @@ class Reader(ReaderBase):
         except sqlite3.Error as exc:
             damage.truncated = True
             rows = Reader._rows_in_pieces(con, q, damage, f)
-            found = recover(f).messages
+            found = [  # the same topics as the query's, to compare like with like
+                v for _, v in sorted(recover(f).messages.items()) if all_topics or v[0] in topics
+            ]
             if len(found) > len(rows):
-                rows = [v for _, v in sorted(found.items()) if all_topics or v[0] in topics]
+                rows = found
                 how = "its rows read from its pages"
             else:
                 how = "read in pieces"

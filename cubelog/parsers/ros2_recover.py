@@ -103,9 +103,10 @@ def _values(rec: bytes) -> list[Any]:
 
 
 def _payload(
-    buf: bytes, cell: int, page_end: int, usable: int, page_size: int
+    buf: Any, cell: int, page_end: int, usable: int, page_size: int, used: set[int]
 ) -> tuple[int, bytes]:
-    """A table leaf cell's rowid and record, following its overflow chain."""
+    """A table leaf cell's rowid and record, following its overflow chain (whose pages go to
+    ``used``: a page already there makes the chain bad, so crafted loops end)."""
     size, p = _varint(buf, cell)
     rowid, p = _varint(buf, p)
     x = usable - 35
@@ -121,12 +122,11 @@ def _payload(
     got = local
     if size > local:
         nxt = int.from_bytes(buf[p + local : p + local + 4], "big")
-        hops = 0
         while got < size:
-            hops += 1
             start = (nxt - 1) * page_size
-            if nxt < 1 or start + page_size > len(buf) or hops > len(buf) // page_size:
-                raise ValueError("overflow chain cut")
+            if nxt < 1 or start + page_size > len(buf) or nxt in used:
+                raise ValueError("overflow chain cut or looping")
+            used.add(nxt)
             take = min(usable - 4, size - got)
             parts.append(buf[start + 4 : start + 4 + take])
             got += take
@@ -179,20 +179,46 @@ def recover(path: Path) -> Recovered:
     return found
 
 
+_MAGIC = b"SQLite format 3\x00"
+_PAGE_TYPES = (0x02, 0x05, 0x0A, 0x0D)
+
+
+def _page_size(raw: Any) -> int:
+    """The page size of a file whose header is not to be trusted: the smallest power of two
+    (512 B to 64 KiB) at whose multiples b-tree page headers are found about as often as at
+    the best one's (a multiple of the true size also lands on page starts, a fraction of it
+    mostly lands inside pages)."""
+    share: dict[int, float] = {}
+    for ps in (512 << k for k in range(8)):
+        starts = np.arange(ps, len(raw) - 8, ps, dtype=np.int64)
+        if not len(starts):
+            continue
+        kind_ok = np.isin(raw[starts], _PAGE_TYPES)
+        ncell = (raw[starts + 3].astype(np.int64) << 8) | raw[starts + 4]
+        share[ps] = float(np.mean(kind_ok & (12 + 2 * ncell <= ps)))
+    if not share or max(share.values()) == 0:
+        return 4096  # SQLite's default
+    best = max(share.values())
+    return min(ps for ps, s in share.items() if s >= 0.8 * best)
+
+
 def _scan(buf: Any, found: Recovered) -> None:
     """:func:`recover` on the file's bytes (an mmap; the rows found are copied out)."""
+    raw = np.frombuffer(buf, dtype=np.uint8)
     page_size = int.from_bytes(buf[16:18], "big")
     page_size = 65536 if page_size == 1 else page_size
-    if page_size < 512 or page_size & (page_size - 1):
-        page_size = 4096  # a damaged header: rosbag2's (SQLite's) default
-    usable = page_size - buf[20] if buf[20] < page_size // 2 else page_size
+    usable = page_size - buf[20]
+    if buf[:16] != _MAGIC or page_size < 512 or page_size & (page_size - 1) or usable < 480:
+        # the header is damaged: its page size and reserved bytes are not trusted
+        page_size = _page_size(raw)
+        usable = page_size
     found.pages = n_pages = -(-len(buf) // page_size)  # a last page cut short included
-    raw = np.frombuffer(buf, dtype=np.uint8)
     pages = np.arange(1, n_pages + 1, dtype=np.int64)
     heads = (pages - 1) * page_size + np.where(pages == 1, 100, 0)
     pages, heads = pages[heads + 8 <= len(buf)], heads[heads + 8 <= len(buf)]
     leaves = pages[raw[heads] == 0x0D]
     one = np.empty(1, dtype=np.int64)
+    used: set[int] = set()  # overflow pages: each belongs to one chain
     for page in leaves.tolist():
         base = (page - 1) * page_size
         end = min(base + page_size, len(buf))  # a cut page: the cells in what is left
@@ -217,7 +243,7 @@ def _scan(buf: Any, found: Recovered) -> None:
                 cell = base + int.from_bytes(buf[at : at + 2], "big")
                 if cell >= end:
                     raise ValueError("cell pointer past its page")
-                rowid, rec = _payload(buf, cell, end, usable, page_size)
+                rowid, rec = _payload(buf, cell, end, usable, page_size, used)
                 _keep(found, rowid, _values(rec))
             except (ValueError, IndexError, UnicodeDecodeError):
                 bad = True

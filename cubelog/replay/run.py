@@ -231,15 +231,24 @@ def autopilot_assumptions(log: FlightLog, vehicle: Vehicle | None) -> list[str]:
 LOG_WARNINGS_SHOWN = 5
 """The reader's warnings a replay repeats (the rest are counted; ``cubelog info`` lists all)."""
 
+LOG_WARNING = "log: "
+"""The prefix of a replay warning that repeats one of the reader's (:func:`log_warnings`)."""
+
 
 def log_warnings(log: FlightLog) -> list[str]:
     """What the reader found wrong with the log (damage, data dropped), as replay warnings, so
     that an estimate from a damaged log says so wherever it is shown or saved."""
     found = list(log.damage.warnings)
-    out = [f"log: {w}" for w in found[:LOG_WARNINGS_SHOWN]]
+    out = [LOG_WARNING + w for w in found[:LOG_WARNINGS_SHOWN]]
     if len(found) > LOG_WARNINGS_SHOWN:
-        out.append(f"log: {len(found) - LOG_WARNINGS_SHOWN} more warning(s) (cubelog info)")
+        out.append(f"{LOG_WARNING}{len(found) - LOG_WARNINGS_SHOWN} more warning(s) (cubelog info)")
     return out
+
+
+def own_warnings(summary: dict[str, Any]) -> list[str]:
+    """A replay summary's warnings without the reader's (for a report or a fleet table that
+    shows the log's warnings once, beside every estimator's)."""
+    return [w for w in summary.get("warnings") or [] if not w.startswith(LOG_WARNING)]
 
 
 def replay(

@@ -22,6 +22,7 @@ def answer_section(data: ReportParts) -> Section | None:
     """The first page: per estimator, the CoM with its interval, whether and when it converged,
     its warnings, and which estimator is recommended and why."""
     from cubelog.replay.registry import RECOMMENDED
+    from cubelog.replay.run import own_warnings
 
     if not data.replays:
         return None
@@ -64,7 +65,7 @@ def answer_section(data: ReportParts) -> Section | None:
             cells.append(
                 "–" if not err else ", ".join("–" if e is None else f"{e:+.2f}" for e in err)
             )
-        cells.append(str(len(s.get("warnings") or [])))
+        cells.append(str(len(own_warnings(s))))
         rows.append(cells)
     cols = ["estimator", "x (mm)", "y (mm)", "z (mm)", "95 % interval", "converged"]
     if truth is not None:
@@ -86,7 +87,7 @@ def answer_section(data: ReportParts) -> Section | None:
             + ("" if truth is None else f" Truth: {fmt_vec_mm(truth)}."),
         )
     )
-    for r in data.replays:
-        for w in r.summary.get("warnings") or []:
+    for r in data.replays:  # the log's own warnings are in the summary section, once
+        for w in own_warnings(r.summary):
             b.append(Text(f"{r.estimator}: {w}", "warn"))
     return sec

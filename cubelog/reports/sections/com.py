@@ -181,6 +181,8 @@ def com_figure(replays: Sequence[ReplayResult], log: FlightLog | None = None) ->
 
 def com_section(data: ReportParts) -> Section | None:
     """The CoM estimates section (None without replays and without a log)."""
+    from cubelog.replay.run import own_warnings
+
     log = data.log
     if not data.replays:
         if log is None:
@@ -202,8 +204,8 @@ def com_section(data: ReportParts) -> Section | None:
             "reference on every observable axis.",
         )
     )
-    for r in data.replays:
-        for w in r.summary.get("warnings") or []:
+    for r in data.replays:  # the log's own warnings are in the summary section, once
+        for w in own_warnings(r.summary):
             sec.blocks.append(Text(f"{r.estimator}: {w}", "warn"))
     sec.blocks.append(com_figure(data.replays, log))
     return sec
