@@ -400,3 +400,29 @@ def test_two_index_records_of_one_connection_in_a_chunk_scan_the_bag(tmp_path: P
     for name in ("/imu_a", "/imu_b", "/imu_c", "/imu_d"):  # read from the chunks themselves
         imu = log.topics[name]
         np.testing.assert_array_equal(imu.columns["angular_velocity.x"], np.arange(n, dtype=float))
+
+
+@pytest.mark.parametrize("name", ["tf_example.bag", "test2.bag"])
+def test_a_damaged_version_line_still_reads_every_message(name: str, tmp_path: Path) -> None:
+    """The bag's first bytes overwritten after '#ROSBAG' (its version line and bag header
+    record): detected as a bag still, every record after them scanned, with a warning."""
+    whole = read_log(REAL / "ros1" / name)
+    data = bytearray((REAL / "ros1" / name).read_bytes())
+    data[8:72] = bytes(64)
+    bag = tmp_path / name
+    bag.write_bytes(bytes(data))
+    assert detect_format(bag) == "ros1"
+    log = read_log(bag)
+    assert any("version line is damaged" in w for w in log.damage.warnings)
+    assert {n: len(t) for n, t in log.topics.items()} == {
+        n: len(t) for n, t in whole.topics.items()
+    }
+    for n, t in log.topics.items():
+        np.testing.assert_array_equal(t.time_ns, whole.topics[n].time_ns)
+
+
+def test_another_bag_version_is_named(tmp_path: Path) -> None:
+    bag = tmp_path / "old.bag"
+    bag.write_bytes(b"#ROSBAG V1.2\n" + bytes(200))
+    with pytest.raises(LogFormatError, match=r"version 1\.2"):
+        read_log(bag)

@@ -10,10 +10,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["MCAP", "ROS1", "detect_dataflash", "detect_mcap", "detect_ros1"]
+__all__ = ["MCAP", "ROS1", "ROS1_PREFIX", "detect_dataflash", "detect_mcap", "detect_ros1"]
 
 MCAP = b"\x89MCAP0\r\n"
 ROS1 = b"#ROSBAG V2.0\n"
+ROS1_PREFIX = b"#ROSBAG"
+"""What a ROS 1 bag whose version line was damaged still starts with (the records may be fine)."""
 DATAFLASH_FMT = b"\xa3\x95\x80"  # header bytes, then the FMT message id
 
 
@@ -38,9 +40,10 @@ def detect_ros1(path: Path, head: bytes) -> bool:
         head: Its first bytes.
 
     Returns:
-        True when ``head`` starts with ``#ROSBAG V2.0\\n``.
+        True when ``head`` starts with ``#ROSBAG`` (``#ROSBAG V2.0\\n`` in a bag that is not
+        damaged there; :class:`cubelog.parsers.ros1.Reader` warns about the rest).
     """
-    return head.startswith(ROS1)
+    return head.startswith(ROS1_PREFIX)
 
 
 def detect_dataflash(path: Path, head: bytes) -> bool:

@@ -33,6 +33,7 @@ Writing
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Collection, Sequence
 from pathlib import Path
 from typing import Any
@@ -42,6 +43,7 @@ import numpy as np
 from cubelog.errors import LogFormatError
 from cubelog.parsers import cdr
 from cubelog.parsers.base import Damage, LogMeta, ParsedLog, Progress, ReaderBase
+from cubelog.parsers.magic import ROS1_PREFIX
 from cubelog.parsers.magic import detect_ros1 as detect
 from cubelog.parsers.pagealloc import without_hugepage_advice
 from cubelog.parsers.ros1_chunks import ChunkPlan, read_chunks
@@ -194,8 +196,13 @@ class Reader(ReaderBase):
                 head = f.read(len(MAGIC))
         except OSError as exc:
             raise LogFormatError(self.path, f"cannot read: {exc.strerror or exc}") from None
-        if head != MAGIC:
+        if not head.startswith(ROS1_PREFIX):
             raise LogFormatError(self.path, "not a ROS 1 bag (expected '#ROSBAG V2.0')", 0)
+        other = re.match(rb"#ROSBAG V(\d+\.\d+)\n", head)
+        if other and head != MAGIC:
+            version = other.group(1).decode()
+            raise LogFormatError(self.path, f"ROS bag version {version} (only 2.0 is read)", 8)
+        self._version_line_ok = head == MAGIC  # else damaged: read as 2.0, with a warning
 
     def close(self) -> None:
         """Nothing to release."""
@@ -230,6 +237,8 @@ class Reader(ReaderBase):
 
     def _read(self, topics: Collection[str] | None, progress: Progress | None) -> ParsedLog:
         damage = Damage()
+        if not getattr(self, "_version_line_ok", True):
+            damage.warn("the bag's version line is damaged (expected '#ROSBAG V2.0'); read as 2.0")
         try:
             conns, msgs = _read_indexed(self.path, damage, progress, topics)
         except Exception as exc:  # rosbags ReaderError, struct/Value/Assertion errors ...
