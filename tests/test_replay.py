@@ -116,6 +116,9 @@ def test_a_replay_of_a_damaged_log_says_so(tmp_path: Path) -> None:
     assert any(w.startswith("log: file is truncated") for w in s["warnings"]), s["warnings"]
     saved = ReplayResult.load(tmp_path / "cut.cubelog")
     assert saved.summary["warnings"] == s["warnings"]
+    r = run_cli("compare", str(cut), "--estimators", "esc,kf")
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.count("log: file is truncated") == 1  # once for the log, not per estimator
     head = tmp_path / "head.mcap"
     head.write_bytes(raw[:4096])  # inside the first chunk: nothing complete is left
     r = run_cli("replay", str(head))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -69,6 +70,11 @@ def compare(
             results[str(path)] = opts.compare(log, names)
         except CubelogError as exc:
             fail(exc.one_line())
+        if not as_json:  # the reader's warnings once per log (JSON: in each estimator's)
+            from cubelog.replay.run import log_warnings
+
+            for w in log_warnings(log):
+                sys.stderr.write(f"cubelog: warning: {path}: {' '.join(w.split())}\n")
     if out is not None:
         next(iter(results.values())).save(out)
     if as_json:
