@@ -6,9 +6,9 @@ hover-com, writes it as MCAP, reads it back, replays it with ``--check`` (and a 
 report: the same library calls as ``cubelog simulate``,
 ``replay``, ``compare`` and ``report``; then it writes the flight in every other format the
 simulator writes (ROS 1 and 2 bags, ULog, DataFlash, tlog) and reads each back, and flies a
-quad-x for 2 s (``cubelog simulate --vehicle``'s multirotor simulator), and reads an MCAP cut
-short (the front-to-back read of a damaged file). So every kernel
-those commands run is compiled for the argument types they pass, and stored where
+quad-x for 2 s (``cubelog simulate --vehicle``'s multirotor simulator), and reads an MCAP
+and a ROS 1 bag cut short (the recovery reads of damaged files). So every kernel those
+commands run is compiled for the argument types they pass, and stored where
 numba caches (next to the sources; in a user cache folder when site-packages is read-only; in
 ``NUMBA_CACHE_DIR`` when that is set). It also writes cubelog's own bytecode (``compileall``, as
 ``pip install`` does for a non-editable install), which an editable install under
@@ -102,10 +102,11 @@ def precompile(duration: float = PRECOMPILE_DURATION_S) -> dict[str, float]:
             other = Path(tmp) / name
             write_sim_log(short, other, fmt)
             read_log(other)
-        # a damaged MCAP (cut inside a chunk): the front-to-back read's kernels
-        cut = Path(tmp) / "cut.mcap"
-        cut.write_bytes(path.read_bytes()[: path.stat().st_size * 2 // 3])
-        read_log(cut)
+        # a damaged MCAP and ROS 1 bag (cut short): the kernels of their recovery reads
+        bag = Path(tmp) / "p.bag"
+        for whole, cut in ((path, Path(tmp) / "cut.mcap"), (bag, Path(tmp) / "cut.bag")):
+            cut.write_bytes(whole.read_bytes()[: whole.stat().st_size * 2 // 3])
+            read_log(cut)
         times["formats"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()

@@ -426,3 +426,42 @@ def test_another_bag_version_is_named(tmp_path: Path) -> None:
     bag.write_bytes(b"#ROSBAG V1.2\n" + bytes(200))
     with pytest.raises(LogFormatError, match=r"version 1\.2"):
         read_log(bag)
+
+
+@pytest.mark.parametrize("name", ["ardrone_imu.bag", "tilt_laser.bag"])
+def test_the_compiled_chunk_scan_reads_what_the_record_walk_reads(
+    name: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A damaged bag is scanned record by record; the messages inside a chunk go through one
+    compiled pass. Cut, zeroed and bit-flipped copies give the same topics, values and
+    warnings as with every record walked in Python (the pass turned off)."""
+    from cubelog.parsers import ros1_recover
+
+    data = (REAL / "ros1" / name).read_bytes()
+    rng = np.random.default_rng(4)
+    damaged = []
+    for k in range(3):
+        b = bytearray(data)
+        if k == 0:
+            b = b[: len(b) * 2 // 3]
+        elif k == 1:
+            b[len(b) // 2 : len(b) // 2 + 4096] = bytes(4096)
+        else:
+            for j in rng.integers(13, len(b), 40).tolist():
+                b[j] ^= 0x5A
+        p = tmp_path / f"d{k}.bag"
+        p.write_bytes(bytes(b))
+        damaged.append(p)
+    fast = [read_log(p) for p in damaged]
+    monkeypatch.setattr(ros1_recover, "_message_run", lambda _b, start, *_a: (0, start))
+    slow = [read_log(p) for p in damaged]
+    scanned = 0
+    for a, b in zip(fast, slow, strict=True):
+        assert a.damage.warnings == b.damage.warnings
+        scanned += any("scanned the records" in w for w in a.damage.warnings)
+        assert a.topics.keys() == b.topics.keys()
+        for n, t in a.topics.items():
+            np.testing.assert_array_equal(t.time_ns, b.topics[n].time_ns)
+            for c, col in t.columns.items():
+                np.testing.assert_array_equal(col, b.topics[n].columns[c])
+    assert scanned >= 1

@@ -2,7 +2,9 @@
 
 When the index is damaged or missing, or the bag is unindexed or truncated, :func:`_scan` walks
 the records (resynchronising on the next ``op=`` header field after garbage) and keeps every
-readable connection and message; the complete messages of a cut chunk are kept too. What is
+readable connection and message; the complete messages of a cut chunk are kept too. Inside a
+chunk, each run of plain message records is read by one compiled pass (:func:`_message_run`);
+any other record goes through the record-by-record walk, which reads the same. What is
 lost is counted in :class:`~cubelog.parsers.base.Damage`.
 """
 
@@ -11,9 +13,13 @@ from __future__ import annotations
 import bz2
 import struct
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
+from cubelog.jit import njit
+from cubelog.parsers._bytes import readonly
 from cubelog.parsers.base import Damage
 from cubelog.parsers.ros1_records import (
     _OP_BAGHEADER,
@@ -57,6 +63,101 @@ def _record_ok(buf: bytes, p: int) -> bool:
     return p + 8 + hlen + dlen <= n
 
 
+_NAME_OP, _NAME_CONN, _NAME_TIME = (int.from_bytes(n, "little") for n in (b"op", b"conn", b"time"))
+
+
+@njit(cache=True, nogil=True)
+def _message_run(
+    buf: npt.NDArray[np.uint8],
+    start: int,
+    conn: npt.NDArray[np.int64],
+    time: npt.NDArray[np.int64],
+    dstart: npt.NDArray[np.int64],
+    dlen: npt.NDArray[np.int64],
+) -> tuple[int, int]:
+    """The well-formed message-data records from ``start`` on, up to the first record that is
+    anything else (one compiled pass over a chunk's records).
+
+    A record is taken when the record-by-record walk would read it as a message: its header
+    (at most ``_MAX_HEADER`` bytes) is whole ``u32 len, name=value`` fields, its last ``op``
+    field's value starts with 2, its last ``conn`` value is 4 bytes and its last ``time`` value
+    8, and its data lies inside ``buf``.
+
+    Returns:
+        (messages found, where the walk stops: at the first other record, or ``len(buf)``).
+    """
+    n = len(buf)
+    p: Any = start
+    k = 0
+    cap = len(conn)
+    while p < n and k < cap:
+        if p + 4 > n:
+            break
+        hlen = np.int64(buf[p]) | np.int64(buf[p + 1]) << 8 | np.int64(buf[p + 2]) << 16
+        hlen |= np.int64(buf[p + 3]) << 24
+        if hlen > _MAX_HEADER or p + 8 + hlen > n:
+            break
+        q = p + 4
+        hend = q + hlen
+        op: Any = -1
+        c: Any = -1
+        t: Any = -1
+        ok = True
+        while q < hend:
+            if q + 4 > hend:
+                ok = False
+                break
+            size = np.int64(buf[q]) | np.int64(buf[q + 1]) << 8 | np.int64(buf[q + 2]) << 16
+            size |= np.int64(buf[q + 3]) << 24
+            q += 4
+            if q + size > hend:
+                ok = False
+                break
+            eq = -1
+            for j in range(size):
+                if buf[q + j] == 61:  # '='
+                    eq = j
+                    break
+            if eq < 0:
+                ok = False
+                break
+            v = q + eq + 1
+            vlen = size - eq - 1
+            name: Any = 0
+            for j in range(min(eq, 4)):  # the name's first bytes, little-endian
+                name |= np.int64(buf[q + j]) << (8 * j)
+            if eq == 2 and name == _NAME_OP:
+                op = np.int64(buf[v]) if vlen >= 1 else 256
+            elif eq == 4 and name == _NAME_CONN:
+                c = -2
+                if vlen == 4:
+                    c = np.int64(buf[v]) | np.int64(buf[v + 1]) << 8 | np.int64(buf[v + 2]) << 16
+                    c |= np.int64(buf[v + 3]) << 24
+            elif eq == 4 and name == _NAME_TIME:
+                t = -2
+                if vlen == 8:
+                    sec = np.int64(buf[v]) | np.int64(buf[v + 1]) << 8 | np.int64(buf[v + 2]) << 16
+                    sec |= np.int64(buf[v + 3]) << 24
+                    ns = np.int64(buf[v + 4]) | np.int64(buf[v + 5]) << 8
+                    ns |= np.int64(buf[v + 6]) << 16 | np.int64(buf[v + 7]) << 24
+                    t = sec * 1_000_000_000 + ns
+            q += size
+        if not ok or op != 2 or c < 0 or t < 0:
+            break
+        ds = hend + 4
+        dl = np.int64(buf[hend]) | np.int64(buf[hend + 1]) << 8 | np.int64(buf[hend + 2]) << 16
+        dl |= np.int64(buf[hend + 3]) << 24
+        if ds + dl > n:
+            break
+        conn[k] = c
+        time[k] = t
+        dstart[k] = ds
+        dlen[k] = dl
+        k += 1
+        p = ds + dl
+    return k, p
+
+
 def _resync(buf: bytes, start: int) -> int:
     """The start of the next well-formed record at or after ``start`` (``len(buf)`` if none).
 
@@ -89,9 +190,40 @@ def _scan(data: bytes, damage: Damage) -> tuple[list[_Conn], dict[int, _Msgs]]:
         damage.warn(f"damaged record at {where}; {nxt - pos} bytes skipped to the next record")
         return nxt
 
+    def messages_from(buf: bytes, pos: int) -> int:
+        """The run of plain message records at ``pos`` (compiled), filed as the walk below
+        files each; returns where it stopped."""
+        arr = readonly(buf)
+        cap = (len(buf) - pos) // 8 + 1
+        conn, t = np.empty(cap, np.int64), np.empty(cap, np.int64)
+        ds, dl = np.empty(cap, np.int64), np.empty(cap, np.int64)
+        k, stop = _message_run(arr, pos, conn, t, ds, dl)
+        if k:
+            conn, t, ds, dl = conn[:k], t[:k], ds[:k], dl[:k]
+            ids, first = np.unique(conn, return_index=True)
+            for cid in ids[np.argsort(first)].tolist():  # in the order they first appear
+                sel = np.flatnonzero(conn == cid)
+                m = msgs.setdefault(cid, _Msgs())
+                if not m.parts:
+                    m.parts.append([])
+                part = m.parts[0]
+                assert isinstance(part, list)
+                part.extend(
+                    [
+                        buf[a : a + b]
+                        for a, b in zip(ds[sel].tolist(), dl[sel].tolist(), strict=True)
+                    ]
+                )
+                times.setdefault(cid, []).extend(t[sel].tolist())
+        return int(stop)
+
     def walk(buf: bytes, start: int, top: bool) -> int:
         pos, n = start, len(buf)
         while pos < n:
+            if not top:  # a chunk's records: runs of messages in one compiled pass
+                pos = messages_from(buf, pos)
+                if pos >= n:
+                    break
             if pos + 4 > n:
                 if top:
                     damage.truncated = True
