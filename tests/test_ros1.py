@@ -422,10 +422,16 @@ def test_a_damaged_version_line_still_reads_every_message(name: str, tmp_path: P
 
 
 def test_another_bag_version_is_named(tmp_path: Path) -> None:
+    """The format before 2.0 is refused by name; a flipped minor digit of 2.0 is damage."""
     bag = tmp_path / "old.bag"
     bag.write_bytes(b"#ROSBAG V1.2\n" + bytes(200))
     with pytest.raises(LogFormatError, match=r"version 1\.2"):
         read_log(bag)
+    flipped = tmp_path / "flipped.bag"
+    flipped.write_bytes(b"#ROSBAG V2.1\n" + (REAL / "ros1" / "tf_example.bag").read_bytes()[13:])
+    log = read_log(flipped)
+    assert any("version line is damaged" in w for w in log.damage.warnings)
+    assert sum(len(t) for t in log.topics.values()) == 518
 
 
 @pytest.mark.parametrize("name", ["ardrone_imu.bag", "tilt_laser.bag"])

@@ -69,7 +69,7 @@ def compare(
         try:
             results[str(path)] = opts.compare(log, names)
         except CubelogError as exc:
-            fail(exc.one_line())
+            fail(exc.one_line())  # one line: a missing signal names the damage itself
         if not as_json:  # the reader's warnings once per log (JSON: in each estimator's)
             from cubelog.replay.run import log_warnings
 

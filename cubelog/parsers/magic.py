@@ -14,7 +14,7 @@ __all__ = ["MCAP", "ROS1", "ROS1_PREFIX", "detect_dataflash", "detect_mcap", "de
 
 MCAP = b"\x89MCAP0\r\n"
 ROS1 = b"#ROSBAG V2.0\n"
-ROS1_PREFIX = b"#ROSBAG"
+ROS1_PREFIX = b"#ROSBAG "
 """What a ROS 1 bag whose version line was damaged still starts with (the records may be fine)."""
 DATAFLASH_FMT = b"\xa3\x95\x80"  # header bytes, then the FMT message id
 
@@ -40,7 +40,7 @@ def detect_ros1(path: Path, head: bytes) -> bool:
         head: Its first bytes.
 
     Returns:
-        True when ``head`` starts with ``#ROSBAG`` (``#ROSBAG V2.0\\n`` in a bag that is not
+        True when ``head`` starts with ``#ROSBAG `` (``#ROSBAG V2.0\\n`` in a bag that is not
         damaged there; :class:`cubelog.parsers.ros1.Reader` warns about the rest).
     """
     return head.startswith(ROS1_PREFIX)

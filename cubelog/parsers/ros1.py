@@ -178,6 +178,10 @@ def _read_indexed(
 # ---------------------------------------------------------------- reader
 
 
+class _DamagedVersionLine(Exception):
+    """The bag starts with ``#ROSBAG`` but not with its 2.0 version line (read as 2.0)."""
+
+
 class Reader(ReaderBase):
     """Reads a ROS 1 bag.
 
@@ -198,9 +202,9 @@ class Reader(ReaderBase):
             raise LogFormatError(self.path, f"cannot read: {exc.strerror or exc}") from None
         if not head.startswith(ROS1_PREFIX):
             raise LogFormatError(self.path, "not a ROS 1 bag (expected '#ROSBAG V2.0')", 0)
-        other = re.match(rb"#ROSBAG V(\d+\.\d+)\n", head)
-        if other and head != MAGIC:
-            version = other.group(1).decode()
+        other = re.match(rb"#ROSBAG V(\d+)\.\d+\n", head)
+        if other and other.group(1) != b"2":  # V1.2, the format before 2.0 (a flipped digit of
+            version = head[9:-1].decode()  # V2.0 reads as damaged 2.0)
             raise LogFormatError(self.path, f"ROS bag version {version} (only 2.0 is read)", 8)
         self._version_line_ok = head == MAGIC  # else damaged: read as 2.0, with a warning
 
@@ -237,15 +241,15 @@ class Reader(ReaderBase):
 
     def _read(self, topics: Collection[str] | None, progress: Progress | None) -> ParsedLog:
         damage = Damage()
-        if not getattr(self, "_version_line_ok", True):
-            damage.warn("the bag's version line is damaged (expected '#ROSBAG V2.0'); read as 2.0")
         try:
+            if not getattr(self, "_version_line_ok", True):  # rosbags refuses it: scan
+                raise _DamagedVersionLine("its version line is damaged, expected '#ROSBAG V2.0'")
             conns, msgs = _read_indexed(self.path, damage, progress, topics)
         except Exception as exc:  # rosbags ReaderError, struct/Value/Assertion errors ...
-            damage.warn(
-                f"the bag index cannot be used ({type(exc).__name__}: {exc}); "
-                "scanned the records instead"
-            )
+            why = f"{type(exc).__name__}: {exc}"
+            if isinstance(exc, _DamagedVersionLine):
+                why = str(exc)
+            damage.warn(f"the bag index cannot be used ({why}); scanned the records instead")
             data = self.path.read_bytes()
             conns, msgs = _scan(data, damage)
             if not conns and not any(m.count() for m in msgs.values()):

@@ -194,7 +194,7 @@ def _scan(data: bytes, damage: Damage) -> tuple[list[_Conn], dict[int, _Msgs]]:
         """The run of plain message records at ``pos`` (compiled), filed as the walk below
         files each; returns where it stopped."""
         arr = readonly(buf)
-        cap = (len(buf) - pos) // 8 + 1
+        cap = (len(buf) - pos) // 46 + 1  # a message record is at least 46 bytes
         conn, t = np.empty(cap, np.int64), np.empty(cap, np.int64)
         ds, dl = np.empty(cap, np.int64), np.empty(cap, np.int64)
         k, stop = _message_run(arr, pos, conn, t, ds, dl)
