@@ -21,7 +21,7 @@ import numpy.typing as npt
 
 from cubelog.jit import njit
 from cubelog.parsers import magic
-from cubelog.parsers._bytes import readonly
+from cubelog.parsers._bytes import load_u64, readonly
 from cubelog.parsers.parallel import pair
 
 MAGIC = magic.MCAP
@@ -494,9 +494,7 @@ def _record_heads(
     while p < end:
         if p + 9 > end:
             return n, 1
-        length = np.uint64(0)
-        for b in range(8):
-            length |= np.uint64(data[p + 1 + b]) << np.uint64(8 * b)
+        length = load_u64(data, p + 1)
         if length > np.uint64(end - p - 9):
             return n, 2
         pos[n] = p

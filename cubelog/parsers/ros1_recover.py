@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from cubelog.jit import njit
-from cubelog.parsers._bytes import readonly
+from cubelog.parsers._bytes import load_u32, readonly
 from cubelog.parsers.base import Damage
 from cubelog.parsers.ros1_records import (
     _OP_BAGHEADER,
@@ -93,8 +93,7 @@ def _message_run(
     while p < n and k < cap:
         if p + 4 > n:
             break
-        hlen = np.int64(buf[p]) | np.int64(buf[p + 1]) << 8 | np.int64(buf[p + 2]) << 16
-        hlen |= np.int64(buf[p + 3]) << 24
+        hlen = np.int64(load_u32(buf, p))
         if hlen > _MAX_HEADER or p + 8 + hlen > n:
             break
         q = p + 4
@@ -107,8 +106,7 @@ def _message_run(
             if q + 4 > hend:
                 ok = False
                 break
-            size = np.int64(buf[q]) | np.int64(buf[q + 1]) << 8 | np.int64(buf[q + 2]) << 16
-            size |= np.int64(buf[q + 3]) << 24
+            size = np.int64(load_u32(buf, q))
             q += 4
             if q + size > hend:
                 ok = False
@@ -131,22 +129,16 @@ def _message_run(
             elif eq == 4 and name == _NAME_CONN:
                 c = -2
                 if vlen == 4:
-                    c = np.int64(buf[v]) | np.int64(buf[v + 1]) << 8 | np.int64(buf[v + 2]) << 16
-                    c |= np.int64(buf[v + 3]) << 24
+                    c = np.int64(load_u32(buf, v))
             elif eq == 4 and name == _NAME_TIME:
                 t = -2
                 if vlen == 8:
-                    sec = np.int64(buf[v]) | np.int64(buf[v + 1]) << 8 | np.int64(buf[v + 2]) << 16
-                    sec |= np.int64(buf[v + 3]) << 24
-                    ns = np.int64(buf[v + 4]) | np.int64(buf[v + 5]) << 8
-                    ns |= np.int64(buf[v + 6]) << 16 | np.int64(buf[v + 7]) << 24
-                    t = sec * 1_000_000_000 + ns
+                    t = np.int64(load_u32(buf, v)) * 1_000_000_000 + np.int64(load_u32(buf, v + 4))
             q += size
         if not ok or op != 2 or c < 0 or t < 0:
             break
         ds = hend + 4
-        dl = np.int64(buf[hend]) | np.int64(buf[hend + 1]) << 8 | np.int64(buf[hend + 2]) << 16
-        dl |= np.int64(buf[hend + 3]) << 24
+        dl = np.int64(load_u32(buf, hend))
         if ds + dl > n:
             break
         conn[k] = c
@@ -190,6 +182,15 @@ def _scan(data: bytes, damage: Damage) -> tuple[list[_Conn], dict[int, _Msgs]]:
         damage.warn(f"damaged record at {where}; {nxt - pos} bytes skipped to the next record")
         return nxt
 
+    def file_of(cid: int) -> tuple[list[bytes], list[int]]:
+        """The payload and time lists a connection's scanned messages go to."""
+        m = msgs.setdefault(cid, _Msgs())
+        if not m.parts:
+            m.parts.append([])
+        part = m.parts[0]
+        assert isinstance(part, list)
+        return part, times.setdefault(cid, [])
+
     def messages_from(buf: bytes, pos: int) -> int:
         """The run of plain message records at ``pos`` (compiled), filed as the walk below
         files each; returns where it stopped."""
@@ -203,18 +204,10 @@ def _scan(data: bytes, damage: Damage) -> tuple[list[_Conn], dict[int, _Msgs]]:
             ids, first = np.unique(conn, return_index=True)
             for cid in ids[np.argsort(first)].tolist():  # in the order they first appear
                 sel = np.flatnonzero(conn == cid)
-                m = msgs.setdefault(cid, _Msgs())
-                if not m.parts:
-                    m.parts.append([])
-                part = m.parts[0]
-                assert isinstance(part, list)
-                part.extend(
-                    [
-                        buf[a : a + b]
-                        for a, b in zip(ds[sel].tolist(), dl[sel].tolist(), strict=True)
-                    ]
-                )
-                times.setdefault(cid, []).extend(t[sel].tolist())
+                part, stamps = file_of(cid)
+                pairs = zip(ds[sel].tolist(), dl[sel].tolist(), strict=True)
+                part.extend([buf[a : a + b] for a, b in pairs])
+                stamps.extend(t[sel].tolist())
         return int(stop)
 
     def walk(buf: bytes, start: int, top: bool) -> int:
@@ -275,13 +268,9 @@ def _scan(data: bytes, damage: Damage) -> tuple[list[_Conn], dict[int, _Msgs]]:
                 elif op == bytes([_OP_MSG]):
                     cid = _u32(h, "conn")
                     t = _time(h, "time")
-                    m = msgs.setdefault(cid, _Msgs())
-                    if not m.parts:
-                        m.parts.append([])
-                    part = m.parts[0]
-                    assert isinstance(part, list)
+                    part, stamps = file_of(cid)
                     part.append(buf[dstart : dstart + dlen])
-                    times.setdefault(cid, []).append(t)
+                    stamps.append(t)
                 elif op == bytes([_OP_CHUNK]) and top:
                     comp = h.get("compression", b"none").decode("latin-1")
                     try:
