@@ -7,8 +7,8 @@ report: the same library calls as ``cubelog simulate``,
 ``replay``, ``compare`` and ``report``; then it writes the flight in every other format the
 simulator writes (ROS 1 and 2 bags, ULog, DataFlash, tlog) and reads each back, and flies a
 quad-x for 2 s (``cubelog simulate --vehicle``'s multirotor simulator), and reads an MCAP
-and a ROS 1 bag cut short (the recovery reads of damaged files). So every kernel those
-commands run is compiled for the argument types they pass, and stored where
+and a ROS 1 bag cut short and a cut lz4 frame (the recovery reads of damaged files). So every
+kernel those commands run is compiled for the argument types they pass, and stored where
 numba caches (next to the sources; in a user cache folder when site-packages is read-only; in
 ``NUMBA_CACHE_DIR`` when that is set). It also writes cubelog's own bytecode (``compileall``, as
 ``pip install`` does for a non-editable install), which an editable install under
@@ -107,6 +107,12 @@ def precompile(duration: float = PRECOMPILE_DURATION_S) -> dict[str, float]:
         for whole, cut in ((path, Path(tmp) / "cut.mcap"), (bag, Path(tmp) / "cut.bag")):
             cut.write_bytes(whole.read_bytes()[: whole.stat().st_size * 2 // 3])
             read_log(cut)
+        # and the decoding of a cut lz4 chunk (ROS 1 and MCAP), on a cut frame
+        import lz4.frame
+
+        from cubelog.parsers.lz4_prefix import lz4_frame_prefix
+
+        lz4_frame_prefix(lz4.frame.compress(bag.read_bytes()[:100_000])[:20_000], 100_000)
         times["formats"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()

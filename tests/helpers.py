@@ -97,6 +97,17 @@ def read_survives(reader: Any, path: Path, data: bytes) -> ParsedLog | None:
     return log
 
 
+def assert_prefix_of(log: ParsedLog, whole: ParsedLog) -> int:
+    """Every topic of ``log`` (a damaged file's read) is the start of the same topic of
+    ``whole`` (the intact file's): times and every column. Returns the messages in ``log``."""
+    for name, topic in log.topics.items():
+        full = whole.topics[name]
+        np.testing.assert_array_equal(topic.time_ns, full.time_ns[: len(topic)], err_msg=name)
+        for k, col in topic.columns.items():
+            np.testing.assert_array_equal(col, full.columns[k][: len(topic)], err_msg=k)
+    return sum(len(t) for t in log.topics.values())
+
+
 BYTE_OPS = st.lists(
     st.one_of(
         st.tuples(st.just("flip"), st.integers(0, 8191), st.integers(0, 7)),

@@ -1,8 +1,10 @@
-"""The compiled byte helpers the MAVLink readers are built on: unaligned loads and the x25 CRC.
+"""The compiled byte helpers the readers are built on: unaligned loads, the x25 CRC and the
+decoding of cut lz4 frames.
 
 The loads are checked against numpy's own decoding of the same bytes at every alignment, and the
 sliced x25 CRC against pymavlink's ``x25crc`` (the CRC the MAVLink tools check frames with) at
-every length around the 8-byte slices, from every alignment.
+every length around the 8-byte slices, from every alignment. The lz4 decoding is checked
+against the lz4 library's own frames.
 """
 
 from __future__ import annotations
@@ -11,6 +13,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import FUZZ_EXAMPLES
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from numba import njit
 from pymavlink.generator.mavcrc import x25crc
 
@@ -144,3 +149,86 @@ def test_mavlink_readers_without_jit_read_the_same(tmp_path: Path) -> None:
     assert runs[0] == runs[1]
     topics = runs[0][1].split()
     assert "ATTITUDE" in topics and "IMU" in topics and "ATT" in topics  # data, not headers
+
+
+# ---------------------------------------------------------------- lz4 frames cut short
+
+
+def _records(n: int, seed: int) -> bytes:
+    """Bytes shaped like a ROS 1 chunk: repeated record headers around random doubles."""
+    rng = np.random.default_rng(seed)
+    return b"".join(
+        b"\x04\x00\x00\x00op=\x02" + i.to_bytes(4, "little") + rng.standard_normal(4).tobytes()
+        for i in range(n)
+    )
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [
+        {"block_size": 6},  # 1 MiB blocks, as roslz4 writes them
+        {"block_size": 4, "block_linked": True},  # matches reach into the block before
+        {"block_size": 4, "block_checksum": True, "content_checksum": True, "store_size": False},
+        {"block_size": 7, "compression_level": 9},
+    ],
+)
+def test_a_cut_lz4_frame_decodes_to_a_prefix_of_its_content(settings: dict[str, object]) -> None:
+    """The lz4 library's own frames, cut anywhere: what comes back is the start of the original
+    content, never less for a longer cut, about as much as the cut left (the library itself
+    gives nothing of a block it does not hold whole), and all of it from the whole frame."""
+    import lz4.frame
+
+    from cubelog.parsers.lz4_prefix import lz4_frame_prefix
+
+    content = _records(20_000, seed=1)
+    frame = lz4.frame.compress(content, **settings)  # type: ignore[arg-type]
+    assert lz4_frame_prefix(frame, len(content)) == content
+    assert lz4_frame_prefix(frame, 1000) == content[:1000]
+    got_before = 0
+    for cut in np.linspace(7, len(frame) - 1, 120).astype(int):
+        got = lz4_frame_prefix(frame[:cut], len(content))
+        assert got == content[: len(got)], cut
+        assert len(got) >= got_before, cut
+        got_before = len(got)
+    half = len(lz4_frame_prefix(frame[: len(frame) // 2], len(content)))
+    assert 0.45 < half / len(content) < 0.55, half
+    if settings["block_size"] == 6:  # one block: the library keeps nothing of the cut frame
+        assert lz4.frame.LZ4FrameDecompressor().decompress(frame[: len(frame) // 2]) == b""
+
+
+def test_a_cut_lz4_frame_of_stored_blocks_and_not_a_frame() -> None:
+    import lz4.frame
+
+    from cubelog.parsers.lz4_prefix import lz4_frame_prefix
+
+    content = np.random.default_rng(2).bytes(300_000)  # incompressible: stored blocks
+    frame = lz4.frame.compress(content, block_size=4)
+    got = lz4_frame_prefix(frame[: len(frame) // 2], len(content))
+    assert got == content[: len(got)] and len(got) > 0.45 * len(content)
+    for junk in (b"", b"\x04\x22\x4d", b"\x04\x22\x4d\x18\x00\x40\x00", content[:100]):
+        with pytest.raises(ValueError, match="LZ4 frame"):
+            lz4_frame_prefix(junk, 100)
+
+
+@settings(max_examples=FUZZ_EXAMPLES, deadline=None)
+@given(st.data())
+def test_a_damaged_lz4_frame_never_reads_or_writes_out_of_bounds(data: st.DataObject) -> None:
+    """Changed bytes (not only cut ones) decode to something or to an error, never past the
+    limit (offsets before the output, lengths past the input)."""
+    import lz4.frame
+
+    from cubelog.parsers.lz4_prefix import lz4_frame_prefix
+
+    frame = bytearray(lz4.frame.compress(_records(300, seed=3), block_size=4))
+    flg = frame[4]
+    cut = data.draw(st.integers(7, len(frame)))
+    for at, value in data.draw(st.lists(st.tuples(st.integers(4, cut - 1), st.integers(0, 255)))):
+        frame[at] = value
+    limit = data.draw(st.integers(0, 20_000))
+    if frame[4] == flg:  # the frame header still reads: only the blocks are damaged
+        assert len(lz4_frame_prefix(bytes(frame[:cut]), limit)) <= limit
+    else:  # another version or a dictionary is refused; another flag only changes the blocks
+        try:
+            assert len(lz4_frame_prefix(bytes(frame[:cut]), limit)) <= limit
+        except ValueError as exc:
+            assert "LZ4 frame" in str(exc)

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from helpers import FUZZ_EXAMPLES
+from helpers import FUZZ_EXAMPLES, assert_prefix_of
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.reader import NonSeekingReader, make_reader
@@ -666,12 +666,7 @@ def test_a_cut_compressed_chunk_keeps_the_messages_its_bytes_hold(
         log = read_log(p)
         assert log.damage.truncated
         assert any("recovered from it" in w for w in log.damage.warnings), log.damage.warnings
-        for name, topic in log.topics.items():
-            whole = full.topics[name]
-            np.testing.assert_array_equal(topic.time_ns, whole.time_ns[: len(topic)])
-            for k, col in topic.columns.items():
-                np.testing.assert_array_equal(col, whole.columns[k][: len(topic)], err_msg=k)
-        counts.append(sum(len(t) for t in log.topics.values()))
+        counts.append(assert_prefix_of(log, full))
     total = sum(len(t) for t in full.topics.values())
     assert 0 < counts[0] < counts[1] < total, (counts, total)
 

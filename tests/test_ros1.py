@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import FUZZ_EXAMPLES, mutations, read_survives
+from helpers import FUZZ_EXAMPLES, assert_prefix_of, mutations, read_survives
 from hypothesis import HealthCheck, given, settings
 from test_ros2 import assert_same, inventory, schema_topics
 
@@ -101,6 +101,28 @@ def test_truncated_bag_recovers(tmp_path: Path) -> None:
     assert any("scanned" in w for w in log.damage.warnings)
     n = sum(len(t) for t in log.topics.values())
     assert 1000 < n < 4093
+
+
+def test_a_real_lz4_bag_cut_inside_its_chunk_keeps_the_messages_before_the_cut(
+    tmp_path: Path,
+) -> None:
+    """tf_example.bag (roslz4) is one chunk, one lz4 block: cut inside it, the bag was refused
+    (the lz4 library gives nothing of a block it does not hold whole). The bytes before the
+    cut still decode, and each message that comes back is the intact bag's, times and values;
+    more is kept when more is left."""
+    whole_path = REAL / "ros1/tf_example.bag"
+    data = whole_path.read_bytes()
+    whole = read_log(whole_path)
+    counts = []
+    for frac in (0.3, 0.5):
+        p = tmp_path / f"cut{frac}.bag"
+        p.write_bytes(data[: int(len(data) * frac)])
+        log = read_log(p)
+        assert log.damage.truncated
+        assert any("last chunk is cut" in w for w in log.damage.warnings), log.damage.warnings
+        assert_prefix_of(log, whole)
+        counts.append(len(log.topics["/tf"]))
+    assert 0 < counts[0] < counts[1] < len(whole.topics["/tf"]), counts
 
 
 def test_not_a_bag(tmp_path: Path) -> None:

@@ -22,6 +22,7 @@ import numpy.typing as npt
 from cubelog.jit import njit
 from cubelog.parsers import magic
 from cubelog.parsers._bytes import load_u64, readonly
+from cubelog.parsers.lz4_prefix import lz4_frame_prefix
 from cubelog.parsers.parallel import pair
 
 MAGIC = magic.MCAP
@@ -115,8 +116,9 @@ def decompress_prefix(compression: str, data: bytes | memoryview, size: int) -> 
     """The bytes that the start of a cut compressed chunk decompresses to (at most ``size``).
 
     The compressed bytes were cut, not changed, so what they decompress to is the chunk's own
-    start; zstd and lz4 frames decode block by block. Input is fed 1 KiB at a time (lz4 output
-    is capped at ``size``), so that a damaged frame cannot expand far past ``size``.
+    start. zstd frames decode block by block; input is fed 1 KiB at a time, so that a damaged
+    frame cannot expand far past ``size``. lz4 frames decode to their last whole sequence
+    (:func:`cubelog.parsers.lz4_prefix.lz4_frame_prefix`), at most ``size`` bytes.
 
     Raises:
         Damaged: For an unknown compression, a size over :data:`MAX_CHUNK`, or bytes that are
@@ -126,36 +128,29 @@ def decompress_prefix(compression: str, data: bytes | memoryview, size: int) -> 
         raise Damaged(f"chunk claims {size} uncompressed bytes")
     if compression == "":
         return bytes(data[:size])
+    if compression == "lz4":  # to the last whole sequence, not only the last whole block
+        try:
+            return lz4_frame_prefix(data, size)
+        except ValueError as exc:
+            raise Damaged(f"lz4: {exc}") from None
+    if compression != "zstd":
+        raise Damaged(f"unsupported chunk compression {compression!r}")
+    import zstandard
+
     piece = 1024  # a zstd RLE block of 4 bytes can stand for 128 KiB: at most ~32 MiB a piece
     parts: list[bytes] = []
     got = 0
+    dec = zstandard.ZstdDecompressor().decompressobj()
     try:
-        if compression == "zstd":
-            import zstandard
-
-            dec: Any = zstandard.ZstdDecompressor().decompressobj()
-            feed = dec.decompress
-        elif compression == "lz4":
-            import lz4.frame
-
-            dec = lz4.frame.LZ4FrameDecompressor()
-
-            def feed(b: bytes | memoryview) -> bytes:
-                return bytes(dec.decompress(b, max_length=max(size - got, 1)))
-
-        else:
-            raise Damaged(f"unsupported chunk compression {compression!r}")
         for a in range(0, len(data), piece):
-            out = feed(data[a : a + piece])
+            out = dec.decompress(data[a : a + piece])
             parts.append(out)
             got += len(out)
             if got >= size:
                 break
-    except Damaged:
-        raise
-    except Exception as exc:  # zstd and lz4 raise their own types for bad frames
+    except Exception as exc:  # ZstdError for a bad frame; never a traceback on a damaged file
         if not parts:
-            raise Damaged(f"{compression}: {exc}") from None
+            raise Damaged(f"zstd: {exc}") from None
     return b"".join(parts)[:size]
 
 

@@ -21,6 +21,7 @@ import numpy.typing as npt
 from cubelog.jit import njit
 from cubelog.parsers._bytes import load_u32, readonly
 from cubelog.parsers.base import Damage
+from cubelog.parsers.lz4_prefix import lz4_frame_prefix
 from cubelog.parsers.ros1_records import (
     _OP_BAGHEADER,
     _OP_CHUNK,
@@ -40,6 +41,7 @@ from cubelog.parsers.ros1_records import (
 _OP_FIELD = b"\x04\x00\x00\x00op="
 _NEEDS = {_OP_MSG: ("conn", "time"), _OP_CONN: ("conn", "topic"), _OP_CHUNK: ("size",)}
 _MAX_HEADER = 1 << 16
+_MAX_CUT_CHUNK = 1 << 30  # bytes a cut chunk may decompress to (a header's size is 32 bits)
 
 
 def _record_ok(buf: bytes, p: int) -> bool:
@@ -306,6 +308,11 @@ def _scan(data: bytes, damage: Damage) -> tuple[list[_Conn], dict[int, _Msgs]]:
 def _partial_chunk(
     h: dict[str, bytes], comp: bytes, walk: Callable[[bytes, int, bool], int], damage: Damage
 ) -> None:
+    """Walk what the start of a cut chunk decompresses to (``comp``: its data up to the cut).
+
+    An lz4 chunk is decoded to its last whole sequence (:func:`lz4_frame_prefix`); a bz2 one
+    only to its last whole bz2 block (900 kB: a chunk is usually one, so nothing comes back).
+    """
     name = h.get("compression", b"none").decode("latin-1")
     inner = b""
     try:
@@ -314,10 +321,11 @@ def _partial_chunk(
         elif name == "bz2":
             inner = bz2.BZ2Decompressor().decompress(comp)
         elif name == "lz4":
-            import lz4.frame
-
-            d = lz4.frame.LZ4FrameDecompressor()
-            inner = d.decompress(comp)
+            try:
+                size = _u32(h, "size")
+            except (KeyError, ValueError):
+                size = min(255 * len(comp), _MAX_CUT_CHUNK)  # lz4 expands at most 255 times
+            inner = lz4_frame_prefix(comp, min(size, _MAX_CUT_CHUNK))
     except Exception:  # partial data: keep nothing from this chunk
         inner = b""
     if inner:
