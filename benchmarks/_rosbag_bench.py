@@ -101,7 +101,9 @@ def run(n_messages: int, workdir: Path, ros1: bool = False) -> dict[str, Any]:
 
     Returns:
         ``format``, ``messages``, ``cubelog_msgs_per_s``, ``library_msgs_per_s``, ``speedup``,
-        ``array_bytes`` (sum of ``nbytes`` of the decoded columns), plus the write time and,
+        ``array_bytes`` (sum of ``nbytes`` of the decoded columns),
+        ``cubelog_every_column_msgs_per_s`` (the read and the first use of every column: a
+        column that kept one value is written at its first use), plus the write time and,
         when the library path hit its time budget, ``library_messages`` (the prefix timed).
     """
     from cubelog.parsers import ros1 as ros1_format
@@ -121,13 +123,17 @@ def run(n_messages: int, workdir: Path, ros1: bool = False) -> dict[str, Any]:
 
     # Best of two whole reads, as parse_mcap.py does: the first also loads the compiled
     # kernels and builds the typestore (the library path below is warmed up likewise).
-    cub_s = float("inf")
+    cub_s = every_s = float("inf")
     n = array_bytes = 0
     for _ in range(2):
         t = time.perf_counter()
         with fmt.Reader(path) as r:
             log = r.read()
         cub_s = min(cub_s, time.perf_counter() - t)
+        for x in log.topics.values():  # every column used: constant ones written now
+            for _col in x.columns.values():
+                pass
+        every_s = min(every_s, time.perf_counter() - t)
         n = sum(len(x) for x in log.topics.values())
         assert n == n_messages, (n, n_messages)
         array_bytes = sum(c.nbytes for x in log.topics.values() for c in x.columns.values())
@@ -138,6 +144,7 @@ def run(n_messages: int, workdir: Path, ros1: bool = False) -> dict[str, Any]:
         "format": "ros1" if ros1 else "ros2",
         "messages": n,
         "cubelog_msgs_per_s": n / cub_s,
+        "cubelog_every_column_msgs_per_s": n / every_s,
         "library_msgs_per_s": lib_n / lib_s,
         "speedup": (n / cub_s) / (lib_n / lib_s),
         "array_bytes": int(array_bytes),

@@ -7,7 +7,10 @@ written, then read by cubelog's bulk decoder and by the library's own per-messag
 alone and report their peak RSS against the bytes of the decoded arrays.
 
 Prints a table, then one JSON line last with ``msgs_per_s_<format>`` (cubelog's rate: the
-whole ``Reader.read()``, which decodes every column of a fixed-layout topic), ``speedup_mcap``,
+whole ``Reader.read()``; a column of a fixed-layout topic that kept the first message's value,
+a covariance most often, is checked there and written at its first use),
+``msgs_per_s_<format>_every_column`` for mcap, ros2 and ros1 (the read and the first use of
+every column, as the library path decodes every field), ``speedup_mcap``,
 ``speedup_ros2``, ``speedup_ros1``, ``speedup_dataflash``, ``speedup_tlog``, ``speedup_ulog``
 (over the library's per-message path, warmed up on the file first) and ``peak_rss_over_arrays``
 (max over formats of (peak RSS - import base) / decoded array bytes, where the import base is
@@ -200,6 +203,12 @@ def main() -> None:
             f"{peak / 1e6:>13.1f}{cold:>7.2f}{ratio:>15.2f}{full:>13.2f}{rt:>18.2f}"
             f"{r.get('runtime', '?')!s:>10}"
         )
+    for fmt, r in results.items():
+        if "cubelog_every_column_msgs_per_s" in r:
+            print(
+                f"{fmt}: read and every column used (a column that kept one value is written "
+                f"at its first use) {float(r['cubelog_every_column_msgs_per_s']):,.0f} msg/s"
+            )
     print(
         "ratio = (peak RSS - import base) / decoded array bytes, in a new process that imports "
         "the reader, measures its RSS and reads the file (issue 13's measure); after kernels = "
@@ -216,6 +225,13 @@ def main() -> None:
     }
     out.update(
         {f"speedup_{f}": round(float(results[f]["speedup"]), 2) for f in FORMATS if f in results}
+    )
+    out.update(
+        {
+            f"msgs_per_s_{f}_every_column": int(float(r["cubelog_every_column_msgs_per_s"]))
+            for f, r in results.items()
+            if "cubelog_every_column_msgs_per_s" in r
+        }
     )
     out.update({f"rss_ratio_{f}": round(v, 3) for f, v in colds.items()})
     out["peak_rss_over_arrays"] = round(max(colds.values()), 3) if colds else None

@@ -70,7 +70,9 @@ def run(n_messages: int, workdir: Path, library_budget_s: float = 30.0) -> dict[
 
     Returns:
         ``format``, ``messages``, ``cubelog_msgs_per_s``, ``library_msgs_per_s``, ``speedup``,
-        ``array_bytes`` (sum of ``nbytes`` of the decoded columns and times), plus
+        ``array_bytes`` (sum of ``nbytes`` of the decoded columns and times),
+        ``cubelog_every_column_msgs_per_s`` (the read and the first use of every column: a
+        column that kept one value is written at its first use), plus
         ``write_s``, ``cubelog_read_s``, ``library_messages_timed`` and ``library_prefix``
         (True when the library rate comes from a prefix of the file).
     """
@@ -86,7 +88,7 @@ def run(n_messages: int, workdir: Path, library_budget_s: float = 30.0) -> dict[
     write_s = time.perf_counter() - t
     del topics
 
-    best = float("inf")
+    best = every = float("inf")
     array_bytes = 0
     decoded = 0
     for _ in range(2):
@@ -94,6 +96,10 @@ def run(n_messages: int, workdir: Path, library_budget_s: float = 30.0) -> dict[
         with cmcap.Reader(path) as reader:
             log = reader.read()
         best = min(best, time.perf_counter() - t)
+        for tp in log.topics.values():  # every column used: constant ones written now
+            for _col in tp.columns.values():
+                pass
+        every = min(every, time.perf_counter() - t)
         decoded = sum(len(tp) for tp in log.topics.values())
         array_bytes = sum(
             tp.time_ns.nbytes + sum(c.nbytes for c in tp.columns.values())
@@ -123,6 +129,7 @@ def run(n_messages: int, workdir: Path, library_budget_s: float = 30.0) -> dict[
         "format": "mcap",
         "messages": total,
         "cubelog_msgs_per_s": round(cube_rate),
+        "cubelog_every_column_msgs_per_s": round(total / every),
         "library_msgs_per_s": round(lib_rate),
         "speedup": round(cube_rate / lib_rate, 2),
         "array_bytes": int(array_bytes),

@@ -627,3 +627,112 @@ def test_ros2_spans_unsorted_and_mixed_topics_equal_general(
         assert a[4] == b[4]
         for x, y in zip(a[1:4], b[1:4], strict=True):
             assert np.array_equal(x, y)
+
+
+def _imu_fields(i: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Message ``i``'s three covariances: one entry changes late (0.25 up to message 0.8 n,
+    then ``i``), one turns into -0.0 (equal to 0.0 as a number, not as bytes) from 0.5 n, one is 0.5 in every
+    message, the rest stay 0."""
+    c_orient = np.zeros(9)
+    c_orient[0] = float(i) if i >= 0.8 * n else 0.25  # not 0: fresh pages are zeros
+    c_gyro = np.zeros(9)
+    if i >= 0.5 * n:
+        c_gyro[4] = -0.0
+    return c_orient, c_gyro, np.full(9, 0.5)
+
+
+def _held_imu_log(path: Path, n: int, fmt: str) -> None:
+    """An IMU topic with constant, late-changing and varying fields, by the format's own
+    writer: rosbags (ROS 1 with small chunks, ROS 2), mcap_ros2 (chunks of ~12,700 messages,
+    decoded in two halves)."""
+    from rosbags.rosbag1 import Writer as Writer1
+    from rosbags.rosbag2 import Writer as Writer2
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC if fmt == "ros1" else Stores.ROS2_HUMBLE)
+    types = store.types
+    imu_t, hdr_t, time_t = (
+        types[k]
+        for k in ("sensor_msgs/msg/Imu", "std_msgs/msg/Header", "builtin_interfaces/msg/Time")
+    )
+    quat_t, vec_t = types["geometry_msgs/msg/Quaternion"], types["geometry_msgs/msg/Vector3"]
+
+    def message(i: int, t: int) -> Any:
+        stamp = time_t(t // 10**9, t % 10**9)
+        header = hdr_t(i, stamp, "imu") if fmt == "ros1" else hdr_t(stamp, "imu")
+        c_orient, c_gyro, c_acc = _imu_fields(i, n)
+        return imu_t(
+            header,
+            quat_t(0.0, 0.0, 0.0, 1.0),
+            c_orient,
+            vec_t(float(i), 2.0 * i, 3.0),
+            c_gyro,
+            vec_t(-float(i), 0.0, 9.81),
+            c_acc,
+        )
+
+    times = [1_700_000_000_000_000_000 + i * 2_000_000 for i in range(n)]
+    if fmt == "mcap":
+        from mcap_ros2.writer import Writer
+
+        msgdef = store.generate_msgdef("sensor_msgs/msg/Imu", ros_version=2)[0]
+        with path.open("wb") as f:
+            w = Writer(f, chunk_size=4 << 20)
+            schema = w.register_msgdef("sensor_msgs/msg/Imu", msgdef)
+            for i, t in enumerate(times):
+                m = message(i, t)
+                d = {
+                    "header": {
+                        "stamp": {"sec": t // 10**9, "nanosec": t % 10**9},
+                        "frame_id": "imu",
+                    },
+                    "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+                    "orientation_covariance": m.orientation_covariance.tolist(),
+                    "angular_velocity": {"x": float(i), "y": 2.0 * i, "z": 3.0},
+                    "angular_velocity_covariance": m.angular_velocity_covariance.tolist(),
+                    "linear_acceleration": {"x": -float(i), "y": 0.0, "z": 9.81},
+                    "linear_acceleration_covariance": m.linear_acceleration_covariance.tolist(),
+                }
+                w.write_message("/imu", schema, d, log_time=t, publish_time=t)
+            w.finish()
+        return
+    w: Any = Writer1(path) if fmt == "ros1" else Writer2(path, version=9)
+    if fmt == "ros1":
+        w.chunk_threshold = 64 * 1024
+    ser = store.serialize_ros1 if fmt == "ros1" else store.serialize_cdr
+    with w:
+        conn = w.add_connection("/imu", "sensor_msgs/msg/Imu", typestore=store)
+        for i, t in enumerate(times):
+            w.write(conn, t, ser(message(i, t), "sensor_msgs/msg/Imu"))
+
+
+@pytest.mark.parametrize("fmt", ["mcap", "ros2", "ros1"])
+def test_fields_held_as_constant_equal_general(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, fmt: str
+) -> None:
+    """The sinks hold a field that has had the first message's value so far as constant (not
+    copied), copy one that changes (late in the file, in another chunk or half than the first
+    batch; or only in its bytes: -0.0), and write a column still constant when it is first
+    used: every column equals the general path's, bit for bit."""
+    general = {"mcap": _general_mcap, "ros2": _general_ros2, "ros1": _general_ros1}[fmt]
+    n = 40_000
+    p = tmp_path / {"mcap": "imu.mcap", "ros2": "imu", "ros1": "imu.bag"}[fmt]
+    _held_imu_log(p, n, fmt)
+    if fmt == "mcap":
+        calls = _counting_pairs(monkeypatch)
+    fast, slow, sunk = _both(p, general, monkeypatch)
+    assert sunk == n
+    if fmt == "mcap":
+        assert calls[0] >= 2  # chunks decoded in two halves
+    cols = fast.topics["/imu"].columns
+    held = set(getattr(cols, "_constant", {}))
+    assert {"angular_velocity_covariance[0]", "linear_acceleration_covariance[0]"} <= held
+    assert not held & {"orientation_covariance[0]", "angular_velocity_covariance[4]"}
+    assert "angular_velocity.x" not in held
+    _assert_same(fast, slow)
+    got = cols["orientation_covariance[0]"]
+    want = np.where(np.arange(n) >= 0.8 * n, np.arange(n, dtype=np.float64), 0.25)
+    assert np.array_equal(got, want)
+    signs = np.signbit(cols["angular_velocity_covariance[4]"])
+    assert np.array_equal(signs, np.arange(n) >= 0.5 * n)
+    assert np.array_equal(cols["linear_acceleration_covariance[8]"], np.full(n, 0.5))

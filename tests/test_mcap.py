@@ -448,7 +448,7 @@ def test_compressed_and_plain_chunks_share_one_compiled_kernel(tmp_path: Path) -
         "for p in sys.argv[1:]:\n"
         "    read_log(p)\n"
         "for f in (mcap_container._message_heads, mcap_container._gather_rows,\n"
-        "          cdr_decode._rows_match, cdr_columns._fill):\n"
+        "          cdr_decode._rows_match, cdr_columns._fill, cdr_columns._varying):\n"
         "    print(f.__name__, len(f.signatures))\n"
     )
     proc = subprocess.run(
@@ -460,7 +460,7 @@ def test_compressed_and_plain_chunks_share_one_compiled_kernel(tmp_path: Path) -
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     counts = dict(line.split() for line in proc.stdout.splitlines())
-    assert set(counts) == {"_message_heads", "_gather_rows", "_rows_match", "_fill"}
+    assert set(counts) == {"_message_heads", "_gather_rows", "_rows_match", "_fill", "_varying"}
     assert {int(c) for c in counts.values()} == {1}, counts
 
 

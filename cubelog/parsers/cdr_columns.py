@@ -7,18 +7,22 @@ layout (size and constant bytes, as :func:`cubelog.parsers.cdr.decode_auto` chec
 fields are copied into the columns, so that the raw messages of a topic are never held whole
 beside its columns. A batch that does not fit (another shape, more messages than announced)
 makes :meth:`ColumnSink.add` return False: the reader then decodes that topic the general way
-(:func:`cubelog.parsers.cdr.decode_auto`), and the result is the same.
+(:func:`cubelog.parsers.cdr.decode_auto`), and the result is the same. Fields that keep the
+first message's value (covariances, most often) are checked and not copied, and their columns
+written when first used (see :class:`ColumnSink`).
 """
 
 from __future__ import annotations
 
+import threading
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from cubelog.jit import njit
-from cubelog.parsers._bytes import readonly
+from cubelog.parsers._bytes import load_u32, load_u64, readonly
 from cubelog.parsers.cdr_decode import _rows_match, layout_of_first
 from cubelog.parsers.cdr_layout import Layout
 from cubelog.parsers.parallel import pair
@@ -29,6 +33,15 @@ __all__ = ["ColumnSink", "start_sink"]
 _HALVES_MIN = 8192  # messages: fewer are decoded in one pass
 
 
+FITS = 0
+""":func:`_fill` wrote every row."""
+OTHER_LAYOUT = 1
+""":func:`_fill`: a message runs past the bytes or differs from the template in a constant byte
+(nothing of the batch may be used)."""
+NOT_CONSTANT = 2
+""":func:`_fill`: a field held as constant differs from the template (see :class:`ColumnSink`)."""
+
+
 @njit(cache=True, nogil=True)
 def _fill(
     data: npt.NDArray[np.uint8],
@@ -37,6 +50,9 @@ def _fill(
     w_off: npt.NDArray[np.int64],
     w_mask: npt.NDArray[np.uint64],
     w_val: npt.NDArray[np.uint64],
+    c_off: npt.NDArray[np.int64],
+    c_mask: npt.NDArray[np.uint64],
+    c_val: npt.NDArray[np.uint64],
     src_off: npt.NDArray[np.int64],
     fsize: npt.NDArray[np.int64],
     dst_off: npt.NDArray[np.int64],
@@ -44,54 +60,80 @@ def _fill(
     out64: npt.NDArray[np.uint64],
     out32: npt.NDArray[np.uint32],
     row0: int,
-) -> bool:
+) -> int:
     """Copy the fields of the messages at ``pos`` in ``data`` into the column buffer.
 
     The constant bytes are checked 8 at a time: the little-endian word at ``w_off`` under
-    ``w_mask`` must equal ``w_val``. Indices are unsigned (no negative-index wraparound in
-    the compiled loads, so that byte loads combine into word loads).
+    ``w_mask`` must equal ``w_val``. The fields held as constant (``c_*``, one word each) are
+    checked the same way and not copied; the others (``src_off``, ``fsize``, ``dst_off``) are
+    copied. Indices are unsigned (no negative-index wraparound in the compiled loads, so that
+    byte loads combine into word loads).
 
     Returns:
-        False (nothing written) when a message runs past ``data`` or differs from the template
-        in a constant byte.
+        :data:`FITS`; :data:`OTHER_LAYOUT` when a message runs past ``data`` or differs from the
+        template in a constant byte; :data:`NOT_CONSTANT` when a field held as constant differs
+        (rows written before either are never used).
     """
     n = len(pos)
     end = np.uint64(len(data))
     usize = np.uint64(size)
     nw = len(w_off)
+    nc = len(c_off)
     nf = len(src_off)
-    for i in range(n):  # rows written before a mismatch are never used (filled stays)
+    for i in range(n):
         if pos[i] < 0:
-            return False
+            return OTHER_LAYOUT
         p = np.uint64(pos[i])
         if p + usize > end:
-            return False
+            return OTHER_LAYOUT
         for j in range(nw):
-            at = p + np.uint64(w_off[j])
-            v = np.uint64(0)
-            for b in range(8):
-                v |= np.uint64(data[at + np.uint64(b)]) << np.uint64(8 * b)
-            if v & w_mask[j] != w_val[j]:
-                return False
+            if load_u64(data, p + np.uint64(w_off[j])) & w_mask[j] != w_val[j]:
+                return OTHER_LAYOUT
+        for j in range(nc):
+            if load_u64(data, p + np.uint64(c_off[j])) & c_mask[j] != c_val[j]:
+                return NOT_CONSTANT
         r = np.uint64(row0 + i)
         for f in range(nf):
             s = fsize[f]
             src = p + np.uint64(src_off[f])
-            if s == 8:  # byte loads combined into one 8-byte load, one aligned store
-                v = np.uint64(0)
-                for b in range(8):
-                    v |= np.uint64(data[src + np.uint64(b)]) << np.uint64(8 * b)
-                out64[np.uint64(dst_off[f] >> 3) + r] = v
+            if s == 8:  # one unaligned 8-byte load, one aligned store
+                out64[np.uint64(dst_off[f] >> 3) + r] = load_u64(data, src)
             elif s == 4:
-                w = np.uint32(0)
-                for b in range(4):
-                    w |= np.uint32(data[src + np.uint64(b)]) << np.uint32(8 * b)
-                out32[np.uint64(dst_off[f] >> 2) + r] = w
+                out32[np.uint64(dst_off[f] >> 2) + r] = load_u32(data, src)
             else:
                 dst = np.uint64(dst_off[f]) + r * np.uint64(s)
                 for b in range(s):
                     out[dst + np.uint64(b)] = data[src + np.uint64(b)]
-    return True
+    return FITS
+
+
+@njit(cache=True, nogil=True)
+def _varying(
+    data: npt.NDArray[np.uint8],
+    pos: npt.NDArray[np.int64],
+    size: int,
+    c_off: npt.NDArray[np.int64],
+    c_mask: npt.NDArray[np.uint64],
+    c_val: npt.NDArray[np.uint64],
+    differs: npt.NDArray[np.bool_],
+) -> None:
+    """Set ``differs[j]`` when field word ``j`` differs from the template in any message at
+    ``pos`` (messages past the end of ``data`` are left out)."""
+    end = len(data)
+    left = len(c_off)
+    for j in range(len(c_off)):
+        if differs[j]:
+            left -= 1
+    for i in range(len(pos)):
+        if left == 0:
+            return
+        p = pos[i]
+        if p < 0 or p + size > end:
+            continue
+        for j in range(len(c_off)):
+            if not differs[j] and load_u64(data, p + c_off[j]) & c_mask[j] != c_val[j]:
+                differs[j] = True
+                left -= 1
 
 
 def const_words(
@@ -134,12 +176,44 @@ def const_words(
 
 
 class _SinkColumns(LazyColumns):
-    """:class:`~cubelog.table.LazyColumns` over ready columns (nothing left to copy out)."""
+    """:class:`~cubelog.table.LazyColumns` over ready columns (nothing left to copy out); a
+    column held as constant is written (its value in every row) when first used."""
 
-    def __init__(self, cols: dict[str, npt.NDArray[Any]], rows: int) -> None:
+    def __init__(
+        self, cols: dict[str, npt.NDArray[Any]], rows: int, constant: dict[str, Any]
+    ) -> None:
         super().__init__(np.empty(0), list(cols))
         self._records = cols  # type: ignore[assignment]  # name -> column, as records[name]
         self.rows = rows
+        self._constant = constant
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        value = self._constant.pop(key, None)
+        if value is not None:
+            self._records[key][...] = value
+        return super().__getitem__(key)
+
+    def __setitem__(self, key: str, value: np.ndarray) -> None:
+        self._constant.pop(key, None)
+        super().__setitem__(key, value)
+
+    def __delitem__(self, key: str) -> None:
+        self._constant.pop(key, None)
+        super().__delitem__(key)
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """Which fields the kernel copies (the others are held as constant: checked, not copied)."""
+
+    stored: frozenset[int]
+    src_off: npt.NDArray[np.int64]
+    size: npt.NDArray[np.int64]
+    dst_off: npt.NDArray[np.int64]
+    c_fields: tuple[int, ...]
+    c_off: npt.NDArray[np.int64]
+    c_mask: npt.NDArray[np.uint64]
+    c_val: npt.NDArray[np.uint64]
 
 
 class ColumnSink:
@@ -148,6 +222,14 @@ class ColumnSink:
     All columns live in one buffer (widest fields first, so that every column is aligned);
     each column is a contiguous view of it. The log (receive) time of each message is kept
     beside them.
+
+    A field that has had the template's value in every message so far (a covariance, a
+    status) is held as constant: the kernel checks it like the constant bytes and does not
+    copy it, so its column's pages are never touched while the topic is read (often half of a
+    log's decoded bytes). The fields that vary in the first batch are copied from the start;
+    one that changes later is written with the template's value in every row and copied from
+    then on, and the batch is decoded again. A column still constant at the end is written
+    when first used (:class:`_SinkColumns`). The values are the same either way.
 
     Args:
         layout: The layout of every message (its template is the topic's first message).
@@ -179,13 +261,69 @@ class ColumnSink:
             at += capacity * sizes[i]
         fields = layout.dtype.fields
         assert fields is not None
-        self.src_off = np.array([fields[n][1] for n in names], dtype=np.int64)
-        self.size = np.array(sizes, dtype=np.int64)
-        self.dst_off = start
+        self._names = names
+        self._src = [int(fields[n][1]) for n in names]
+        self._sizes = sizes
+        self._start = [int(x) for x in start]
         self._cols: dict[str, npt.NDArray[Any]] = {
             n: self.buf[start[i] : start[i] + capacity * sizes[i]].view(layout.dtype[n])
             for i, n in enumerate(names)
         }
+        template = np.frombuffer(layout.template, dtype=np.uint8)
+        self._value = {
+            i: template[self._src[i] : self._src[i] + sizes[i]].view(layout.dtype[n])[0]
+            for i, n in enumerate(names)
+        }
+        # fields held as constant need a word of the message around them (8 bytes or more)
+        held = set() if layout.size < 8 else {i for i in range(len(names)) if sizes[i] <= 8}
+        self._plan = self._make_plan(frozenset(set(range(len(names))) - held))
+        self._probed = False
+        self._lock = threading.RLock()
+
+    def _make_plan(self, stored: frozenset[int]) -> _Plan:
+        held = tuple(i for i in range(len(self._names)) if i not in stored)
+        words = [
+            const_words(
+                np.arange(self._src[i], self._src[i] + self._sizes[i]), self.layout.template
+            )
+            for i in held
+        ]
+        order = sorted(stored)
+        return _Plan(
+            stored,
+            np.array([self._src[i] for i in order], dtype=np.int64),
+            np.array([self._sizes[i] for i in order], dtype=np.int64),
+            np.array([self._start[i] for i in order], dtype=np.int64),
+            held,
+            np.array([int(w[0][0]) for w in words], dtype=np.int64),
+            np.array([int(w[1][0]) for w in words], dtype=np.uint64),
+            np.array([int(w[2][0]) for w in words], dtype=np.uint64),
+        )
+
+    def _store(self, data: npt.NDArray[np.uint8], pos: npt.NDArray[np.int64]) -> None:
+        """Copy from now on the fields held as constant that differ in the messages at
+        ``pos``; when rows may already have been written without them (any batch but the
+        first), their columns are first given the template's value in every row."""
+        with self._lock:
+            plan = self._plan
+            if not plan.c_fields:
+                return
+            differs = np.zeros(len(plan.c_fields), dtype=np.bool_)
+            _varying(data, pos, self.layout.size, plan.c_off, plan.c_mask, plan.c_val, differs)
+            if not differs.any():
+                return  # another thread stored them already (or the batch does not fit)
+            new = [i for i, d in zip(plan.c_fields, differs, strict=True) if d]
+            if self._probed:
+                for i in new:
+                    self._cols[self._names[i]][...] = self._value[i]
+            self._plan = self._make_plan(plan.stored | frozenset(new))
+
+    def _probe(self, data: npt.NDArray[np.uint8], pos: npt.NDArray[np.int64]) -> None:
+        """Before anything is written: copy the fields that vary in the first batch."""
+        with self._lock:
+            if not self._probed:
+                self._store(data, pos)
+                self._probed = True
 
     def fits(self, rows: npt.NDArray[np.uint8]) -> bool:
         """Whether a batch has this layout (width, constant bytes) and room is left."""
@@ -198,7 +336,8 @@ class ColumnSink:
         return True
 
     def add(self, rows: npt.NDArray[np.uint8], log_time: npt.NDArray[np.int64]) -> bool:
-        """Decode a ``(m, size)`` batch (and its log times) into the columns.
+        """Decode a ``(m, size)`` batch (and its log times) into the columns (by the same pass
+        as :meth:`add_at`, the rows one after another).
 
         Returns:
             False (and nothing is written) when the batch does not fit the layout.
@@ -207,12 +346,11 @@ class ColumnSink:
         if not self.fits(rows):
             return False
         m = rows.shape[0]
-        rec = rows.view(self.layout.dtype).reshape(m)
-        a, b = self.filled, self.filled + m
-        for name, col in self._cols.items():
-            col[a:b] = rec[name]
-        self.log[a:b] = log_time
-        self.filled = b
+        pos = np.arange(m, dtype=np.int64) * self.layout.size
+        if m and not self._fill(rows.reshape(-1), pos, self.filled):
+            return False  # not after fits (the same checks): never a half-counted batch
+        self.log[self.filled : self.filled + m] = log_time
+        self.filled += m
         return True
 
     def add_at(
@@ -252,9 +390,7 @@ class ColumnSink:
         self.filled += m
         return True
 
-    def fill_rows(
-        self, data: npt.NDArray[np.uint8], pos: npt.NDArray[np.int64], row0: int
-    ) -> bool:
+    def fill_rows(self, data: npt.NDArray[np.uint8], pos: npt.NDArray[np.int64], row0: int) -> bool:
         """Decode the messages at ``pos`` into rows ``row0 ..`` without counting them (the
         caller writes their log times to :attr:`log` and calls :meth:`commit`): two threads
         may fill disjoint rows at once (the kernel releases the GIL).
@@ -285,23 +421,32 @@ class ColumnSink:
         self.filled += m
 
     def _fill(self, data: npt.NDArray[np.uint8], pos: npt.NDArray[np.int64], row0: int) -> bool:
-        return bool(
-            _fill(
-                readonly(data),
+        data = readonly(data)
+        if not self._probed:
+            self._probe(data, pos)
+        while True:
+            plan = self._plan
+            code = _fill(
+                data,
                 pos,
                 self.layout.size,
                 self.w_off,
                 self.w_mask,
                 self.w_val,
-                self.src_off,
-                self.size,
-                self.dst_off,
+                plan.c_off,
+                plan.c_mask,
+                plan.c_val,
+                plan.src_off,
+                plan.size,
+                plan.dst_off,
                 self.buf,
                 self.buf64,
                 self.buf32,
                 row0,
             )
-        )
+            if code != NOT_CONSTANT:
+                return bool(code == FITS)
+            self._store(data, pos)  # then the batch again, copying what changed
 
     def columns(self) -> LazyColumns:
         """The filled columns (views of the first ``filled`` rows when fewer came), as the
@@ -311,7 +456,8 @@ class ColumnSink:
             cols = dict(self._cols)
         else:
             cols = {k: v[: self.filled] for k, v in self._cols.items()}
-        return _SinkColumns(cols, self.filled)
+        constant = {self._names[i]: self._value[i] for i in self._plan.c_fields}
+        return _SinkColumns(cols, self.filled, constant)
 
     def log_time(self) -> npt.NDArray[np.int64]:
         """The log time of each filled message."""
