@@ -9,10 +9,12 @@ alone and report their peak RSS against the bytes of the decoded arrays.
 Prints a table, then one JSON line last with ``msgs_per_s_<format>`` (cubelog's rate: the
 whole ``Reader.read()``; a column of a fixed-layout topic that kept the first message's value,
 a covariance most often, is checked there and written at its first use),
-``msgs_per_s_<format>_every_column`` for mcap, ros2 and ros1 (the read and the first use of
-every column, as the library path decodes every field), ``speedup_mcap``,
+``msgs_per_s_<format>_every_column`` and ``speedup_<format>_every_column`` for mcap, ros2
+and ros1 (the read and the first use of every column, as the library path decodes every
+field: the like-for-like speedup), ``speedup_mcap``,
 ``speedup_ros2``, ``speedup_ros1``, ``speedup_dataflash``, ``speedup_tlog``, ``speedup_ulog``
-(over the library's per-message path, warmed up on the file first) and ``peak_rss_over_arrays``
+(``msgs_per_s_<format>`` over the library's per-message path, warmed up on the file first)
+and ``peak_rss_over_arrays``
 (max over formats of (peak RSS - import base) / decoded array bytes, where the import base is
 the RSS the probe process measures on itself right after importing cubelog and the format's
 reader, before decoding: issue 13's measure), ``rss_ratio_<format>`` (the same per format),
@@ -205,9 +207,11 @@ def main() -> None:
         )
     for fmt, r in results.items():
         if "cubelog_every_column_msgs_per_s" in r:
+            every = float(r["cubelog_every_column_msgs_per_s"])
             print(
                 f"{fmt}: read and every column used (a column that kept one value is written "
-                f"at its first use) {float(r['cubelog_every_column_msgs_per_s']):,.0f} msg/s"
+                f"at its first use) {every:,.0f} msg/s, "
+                f"{every / float(r['library_msgs_per_s']):.1f}x the library path"
             )
     print(
         "ratio = (peak RSS - import base) / decoded array bytes, in a new process that imports "
@@ -226,13 +230,11 @@ def main() -> None:
     out.update(
         {f"speedup_{f}": round(float(results[f]["speedup"]), 2) for f in FORMATS if f in results}
     )
-    out.update(
-        {
-            f"msgs_per_s_{f}_every_column": int(float(r["cubelog_every_column_msgs_per_s"]))
-            for f, r in results.items()
-            if "cubelog_every_column_msgs_per_s" in r
-        }
-    )
+    for f, r in results.items():
+        if "cubelog_every_column_msgs_per_s" in r:
+            every = float(r["cubelog_every_column_msgs_per_s"])
+            out[f"msgs_per_s_{f}_every_column"] = int(every)
+            out[f"speedup_{f}_every_column"] = round(every / float(r["library_msgs_per_s"]), 2)
     out.update({f"rss_ratio_{f}": round(v, 3) for f, v in colds.items()})
     out["peak_rss_over_arrays"] = round(max(colds.values()), 3) if colds else None
     out.update({f"rss_ratio_after_kernels_{f}": round(v, 3) for f, v in ratios.items()})

@@ -16,9 +16,12 @@ Prints a table, then one JSON line last, e.g.
   fresh pages; ``memory_tuning`` says what it changed); ``--no-tune`` leaves the defaults.
 - Memory: ``peak_rss_gb`` (the process's peak resident set), ``base_rss_gb`` (after the
   imports, before the load), ``decoded_gb`` (the decoded arrays: every column and timestamp
-  array of the log) and ``peak_rss_over_decoded`` (``(peak - base) / decoded``: what the whole
-  report needs per byte of decoded log). The peak is read before the baseline's pass, which
-  copies out any column still held lazily.
+  array of the log, as written) and ``peak_rss_over_decoded`` (``(peak - base) / decoded``:
+  what the whole report needs per byte of decoded log). ``held_gb`` of the decoded bytes are
+  columns of one value (covariances) that the report never used, so never written
+  (:class:`cubelog.parsers.cdr_columns.ColumnSink`): they are in ``decoded_gb``, not in the
+  peak. The peak is read before the baseline's pass, which copies out any column still held
+  lazily.
 - ``collect_s`` in parts: ``collect_signals_s`` (the canonical signals replay reads, built
   from the topics), ``collect_inputs_s`` (aligned on the gyro clock), ``collect_replay_esc_s``
   (the estimator and its summary) and ``collect_allocation_s`` (the allocation rerun, its own
@@ -133,6 +136,13 @@ def decoded_gb(log: FlightLog) -> float:
     return total / 1e9
 
 
+def held_gb(log: FlightLog) -> float:
+    """GB of the columns still held as constant (one value in every message, written at their
+    first use; see :class:`cubelog.parsers.cdr_columns.ColumnSink`): counted in
+    :func:`decoded_gb`, not in the peak RSS read before it."""
+    return sum(int(getattr(t.columns, "held_nbytes", 0)) for t in log.topics.values()) / 1e9
+
+
 def report_topics(log: FlightLog) -> int:
     """How many of the log's topics the report's signals read (every canonical signal)."""
     from cubelog.log.mapping import CANONICAL
@@ -199,6 +209,7 @@ def main() -> None:
             pdf_s = time.perf_counter() - t0
             pdf_bytes = pdf.stat().st_size
         peak_rss = peak_rss_gb()
+        held = held_gb(log)
         decoded = decoded_gb(log)
         read_s = min(floor_read(log_path) for _ in range(2))
         pass_s = min(floor_pass(log) for _ in range(2))
@@ -224,6 +235,7 @@ def main() -> None:
             "base_rss_gb": round(base_rss, 3),
             "peak_rss_gb": round(peak_rss, 3),
             "decoded_gb": round(decoded, 3),
+            "held_gb": round(held, 3),
             "peak_rss_over_decoded": round((peak_rss - base_rss) / max(decoded, 1e-9), 2),
             "end_to_end_html_s": round(end_to_end, 2),
             "floor_read_s": round(read_s, 3),
@@ -249,6 +261,7 @@ def main() -> None:
         ("topics the report reads / in the log", f"{result['report_topics']}/{len(log.topics)}")
     )
     rows.append(("decoded arrays (GB)", f"{decoded:.3f}"))
+    rows.append(("  of which held as constant, unwritten at the peak (GB)", f"{held:.3f}"))
     rows.append(("RSS after imports (GB)", f"{base_rss:.3f}"))
     rows.append(("peak RSS (GB)", f"{peak_rss:.3f}"))
     rows.append(("(peak - imports) / decoded", result["peak_rss_over_decoded"]))

@@ -13,9 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import FUZZ_EXAMPLES
-from hypothesis import given, settings
-from hypothesis import strategies as st
 from numba import njit
 from pymavlink.generator.mavcrc import x25crc
 
@@ -155,23 +152,67 @@ def test_mavlink_readers_without_jit_read_the_same(tmp_path: Path) -> None:
 
 
 def _records(n: int, seed: int) -> bytes:
-    """Bytes shaped like a ROS 1 chunk: repeated record headers around random doubles."""
+    """Bytes shaped like a ROS 1 chunk: repeated record headers around random doubles, with
+    zero runs and short repeats between them (long matches with length bytes, and matches that
+    overlap their own output)."""
     rng = np.random.default_rng(seed)
-    return b"".join(
-        b"\x04\x00\x00\x00op=\x02" + i.to_bytes(4, "little") + rng.standard_normal(4).tobytes()
-        for i in range(n)
-    )
+    parts = []
+    for i in range(n):
+        parts.append(b"\x04\x00\x00\x00op=\x02" + i.to_bytes(4, "little"))
+        parts.append(rng.standard_normal(4).tobytes())
+        if i % 97 == 0:
+            parts.append(bytes(int(rng.integers(300, 3000))))  # a long match
+        if i % 89 == 0:
+            parts.append(b"ab" * int(rng.integers(20, 400)))  # a match at offset 2
+    return b"".join(parts)
 
 
-@pytest.mark.parametrize(
-    "settings",
-    [
-        {"block_size": 6},  # 1 MiB blocks, as roslz4 writes them
-        {"block_size": 4, "block_linked": True},  # matches reach into the block before
-        {"block_size": 4, "block_checksum": True, "content_checksum": True, "store_size": False},
-        {"block_size": 7, "compression_level": 9},
-    ],
-)
+LZ4_SETTINGS = [
+    {"block_size": 6},  # 1 MiB blocks, as roslz4 writes them
+    {"block_size": 4, "block_linked": True},  # matches reach into the block before
+    {"block_size": 4, "block_linked": False},  # every block on its own
+    {"block_size": 4, "block_checksum": True, "content_checksum": True, "store_size": False},
+    {"block_size": 7, "compression_level": 9},
+]
+
+
+def test_the_lz4_test_frames_hold_long_and_overlapping_matches() -> None:
+    """The content below decodes through every rule: a sequence whose match needs length bytes
+    (19 or more bytes) and one whose offset is shorter than its match."""
+    import lz4.frame
+
+    frame = lz4.frame.compress(_records(20_000, seed=1), block_size=6)
+    src = np.frombuffer(frame, dtype=np.uint8)
+    ip, end = 7 + 4, 7 + 4 + (int.from_bytes(frame[7:11], "little") & 0x7FFFFFFF)
+    long = overlap = 0
+    while ip < end:
+        token = int(src[ip])
+        ip += 1
+        lit = token >> 4
+        if lit == 15:
+            while src[ip] == 255:
+                lit += 255
+                ip += 1
+            lit += int(src[ip])
+            ip += 1
+        ip += lit
+        if ip >= end:
+            break
+        off = int(src[ip]) | int(src[ip + 1]) << 8
+        ip += 2
+        ml = token & 15
+        if ml == 15:
+            while src[ip] == 255:
+                ml += 255
+                ip += 1
+            ml += int(src[ip])
+            ip += 1
+        long += ml + 4 >= 19
+        overlap += off < ml + 4
+    assert long >= 5 and overlap >= 5, (long, overlap)
+
+
+@pytest.mark.parametrize("settings", LZ4_SETTINGS)
 def test_a_cut_lz4_frame_decodes_to_a_prefix_of_its_content(settings: dict[str, object]) -> None:
     """The lz4 library's own frames, cut anywhere: what comes back is the start of the original
     content, never less for a longer cut, about as much as the cut left (the library itself
@@ -191,7 +232,7 @@ def test_a_cut_lz4_frame_decodes_to_a_prefix_of_its_content(settings: dict[str, 
         assert len(got) >= got_before, cut
         got_before = len(got)
     half = len(lz4_frame_prefix(frame[: len(frame) // 2], len(content)))
-    assert 0.45 < half / len(content) < 0.55, half
+    assert 0.3 < half / len(content) < 0.7, half
     if settings["block_size"] == 6:  # one block: the library keeps nothing of the cut frame
         assert lz4.frame.LZ4FrameDecompressor().decompress(frame[: len(frame) // 2]) == b""
 
@@ -210,25 +251,86 @@ def test_a_cut_lz4_frame_of_stored_blocks_and_not_a_frame() -> None:
             lz4_frame_prefix(junk, 100)
 
 
-@settings(max_examples=FUZZ_EXAMPLES, deadline=None)
-@given(st.data())
-def test_a_damaged_lz4_frame_never_reads_or_writes_out_of_bounds(data: st.DataObject) -> None:
-    """Changed bytes (not only cut ones) decode to something or to an error, never past the
-    limit (offsets before the output, lengths past the input)."""
+def test_a_cut_lz4_frame_claiming_a_huge_size_takes_what_its_bytes_can_fill() -> None:
+    """A damaged chunk header may claim gigabytes: the output is sized by the bytes at hand."""
+    import tracemalloc
+
     import lz4.frame
 
     from cubelog.parsers.lz4_prefix import lz4_frame_prefix
 
-    frame = bytearray(lz4.frame.compress(_records(300, seed=3), block_size=4))
-    flg = frame[4]
-    cut = data.draw(st.integers(7, len(frame)))
-    for at, value in data.draw(st.lists(st.tuples(st.integers(4, cut - 1), st.integers(0, 255)))):
-        frame[at] = value
-    limit = data.draw(st.integers(0, 20_000))
-    if frame[4] == flg:  # the frame header still reads: only the blocks are damaged
+    content = _records(200, seed=4)
+    frame = lz4.frame.compress(content, block_size=6)[:200]
+    tracemalloc.start()
+    try:
+        got = lz4_frame_prefix(frame, 3 << 30)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert got == content[: len(got)] and len(got) > 0
+    assert peak < 1 << 20, peak
+
+
+_LZ4_FUZZ = r"""
+import sys
+import numpy as np
+import lz4.frame
+sys.path.insert(0, sys.argv[1])
+from test_byte_kernels import LZ4_SETTINGS, _records
+from cubelog.parsers.lz4_prefix import lz4_frame_prefix
+rng = np.random.default_rng(5)
+frames = [lz4.frame.compress(_records(300, seed=3), **s) for s in LZ4_SETTINGS]
+n = 0
+for k in range(3000):
+    frame = bytearray(frames[k % len(frames)])
+    cut = int(rng.integers(7, len(frame) + 1))
+    for _ in range(int(rng.integers(0, 6))):
+        frame[int(rng.integers(4, cut))] = int(rng.integers(0, 256))
+    limit = int(rng.integers(0, 20_000))
+    try:
         assert len(lz4_frame_prefix(bytes(frame[:cut]), limit)) <= limit
-    else:  # another version or a dictionary is refused; another flag only changes the blocks
-        try:
-            assert len(lz4_frame_prefix(bytes(frame[:cut]), limit)) <= limit
-        except ValueError as exc:
-            assert "LZ4 frame" in str(exc)
+        n += 1
+    except ValueError as exc:
+        assert "LZ4 frame" in str(exc)
+print(n)
+"""
+
+
+def test_a_damaged_lz4_frame_never_reads_or_writes_out_of_bounds(tmp_path: Path) -> None:
+    """Changed bytes (not only cut ones) decode to something or to a ValueError, never to an
+    index outside the input or the output: the decoder compiled with numba's bounds checks
+    (a fresh cache, so nothing compiled without them is loaded) raises IndexError on any."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, NUMBA_BOUNDSCHECK="1", NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    here = str(Path(__file__).resolve().parent)
+    proc = subprocess.run(
+        [sys.executable, "-c", _LZ4_FUZZ, here],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert int(proc.stdout.split()[-1]) > 1000  # most damaged frames still decode
+
+
+def _frame_of(block: bytes) -> bytes:
+    """An LZ4 frame (version 01, independent blocks, 64 KiB) of one compressed block."""
+    return b"\x04\x22\x4d\x18\x60\x40\x82" + len(block).to_bytes(4, "little") + block
+
+
+def test_an_lz4_match_before_the_output_start_stops_the_decoding() -> None:
+    """A match whose offset reaches before the first output byte cannot come from a frame that
+    was only cut: decoding stops at it with what came before (numba wraps a negative index
+    even with bounds checks, so this is checked by value)."""
+    from cubelog.parsers.lz4_prefix import lz4_frame_prefix
+
+    ok = _frame_of(b"\x34XYZ\x03\x00" + b"\x10!")  # "XYZ", 8 bytes from 3 back, "!"
+    assert lz4_frame_prefix(ok, 100) == b"XYZ" + b"XYZXYZXY" + b"!"
+    assert lz4_frame_prefix(_frame_of(b"\x34XYZ\x04\x00" + b"\x10!"), 100) == b"XYZ"
+    assert lz4_frame_prefix(_frame_of(b"\x34XYZ\x00\x00" + b"\x10!"), 100) == b"XYZ"
+    assert lz4_frame_prefix(ok, 5) == b"XYZXY"

@@ -631,8 +631,8 @@ def test_ros2_spans_unsorted_and_mixed_topics_equal_general(
 
 def _imu_fields(i: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Message ``i``'s three covariances: one entry changes late (0.25 up to message 0.8 n,
-    then ``i``), one turns into -0.0 (equal to 0.0 as a number, not as bytes) from 0.5 n, one is 0.5 in every
-    message, the rest stay 0."""
+    then ``i``), one turns into -0.0 (equal to 0.0 as a number, not as bytes) from 0.5 n, one
+    is 0.5 in every message, the rest stay 0."""
     c_orient = np.zeros(9)
     c_orient[0] = float(i) if i >= 0.8 * n else 0.25  # not 0: fresh pages are zeros
     c_gyro = np.zeros(9)
@@ -736,3 +736,33 @@ def test_fields_held_as_constant_equal_general(
     signs = np.signbit(cols["angular_velocity_covariance[4]"])
     assert np.array_equal(signs, np.arange(n) >= 0.5 * n)
     assert np.array_equal(cols["linear_acceleration_covariance[8]"], np.full(n, 0.5))
+
+
+def test_a_field_held_as_constant_keeps_its_bytes() -> None:
+    """A column written from the constant it was held as has the template's bytes, not its
+    value converted back: a bool byte of 2 (an odd writer, damage) stays 2, as the copying
+    path keeps it, in the rows filled before and after another field changes."""
+    from rosbags.typesys import Stores, get_typestore
+
+    from cubelog.parsers.cdr_columns import start_sink
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    roi = store.types["sensor_msgs/msg/RegionOfInterest"]
+    n = 500
+    msgs = [
+        bytearray(store.serialize_cdr(roi(1, 2, 3, 4 + (i >= 300), True), roi.__msgtype__))
+        for i in range(n)
+    ]
+    size = len(msgs[0])
+    for m in msgs:
+        m[size - 1] = 2  # do_rectify, the last byte
+    data = np.frombuffer(b"".join(msgs), dtype=np.uint8)
+    sink = start_sink(store, roi.__msgtype__, bytes(msgs[0]), n)
+    assert sink is not None
+    pos = np.arange(n, dtype=np.int64) * size
+    assert sink.add_at(data, pos[:100], np.arange(100))
+    assert sink.add_at(data, pos[100:], np.arange(100, n))  # width changes at 300: stored
+    cols = sink.columns()
+    assert "do_rectify" in getattr(cols, "held", ())
+    assert np.array_equal(cols["width"], 4 + (np.arange(n) >= 300))
+    assert np.array_equal(np.asarray(cols["do_rectify"]).view(np.uint8), np.full(n, 2))

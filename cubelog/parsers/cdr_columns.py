@@ -175,22 +175,42 @@ def const_words(
     )
 
 
+def write_constant(col: npt.NDArray[Any], value: npt.NDArray[np.uint8]) -> None:
+    """Give every row of a contiguous column the bytes ``value`` (one element's bytes, copied
+    as bytes: a bool byte of 2 stays 2, a -0.0 stays -0.0)."""
+    col.view(np.uint8).reshape(len(col), len(value))[...] = value
+
+
 class _SinkColumns(LazyColumns):
     """:class:`~cubelog.table.LazyColumns` over ready columns (nothing left to copy out); a
     column held as constant is written (its value in every row) when first used."""
 
     def __init__(
-        self, cols: dict[str, npt.NDArray[Any]], rows: int, constant: dict[str, Any]
+        self,
+        cols: dict[str, npt.NDArray[Any]],
+        rows: int,
+        constant: dict[str, npt.NDArray[np.uint8]],
     ) -> None:
         super().__init__(np.empty(0), list(cols))
         self._records = cols  # type: ignore[assignment]  # name -> column, as records[name]
         self.rows = rows
         self._constant = constant
 
+    @property
+    def held(self) -> tuple[str, ...]:
+        """The columns held as constant and not written yet (written when first used)."""
+        return tuple(self._constant)
+
+    @property
+    def held_nbytes(self) -> int:
+        """The bytes those columns take once written."""
+        return sum(int(self._records[k].nbytes) for k in self._constant)
+
     def __getitem__(self, key: str) -> np.ndarray:
-        value = self._constant.pop(key, None)
-        if value is not None:
-            self._records[key][...] = value
+        value = self._constant.get(key)
+        if value is not None:  # written, then no longer held (another thread may write too)
+            write_constant(self._records[key], value)
+            self._constant.pop(key, None)
         return super().__getitem__(key)
 
     def __setitem__(self, key: str, value: np.ndarray) -> None:
@@ -270,9 +290,8 @@ class ColumnSink:
             for i, n in enumerate(names)
         }
         template = np.frombuffer(layout.template, dtype=np.uint8)
-        self._value = {
-            i: template[self._src[i] : self._src[i] + sizes[i]].view(layout.dtype[n])[0]
-            for i, n in enumerate(names)
+        self._value = {  # each field's bytes in the template
+            i: template[self._src[i] : self._src[i] + sizes[i]].copy() for i in range(len(names))
         }
         # fields held as constant need a word of the message around them (8 bytes or more)
         held = set() if layout.size < 8 else {i for i in range(len(names)) if sizes[i] <= 8}
@@ -315,7 +334,7 @@ class ColumnSink:
             new = [i for i, d in zip(plan.c_fields, differs, strict=True) if d]
             if self._probed:
                 for i in new:
-                    self._cols[self._names[i]][...] = self._value[i]
+                    write_constant(self._cols[self._names[i]], self._value[i])
             self._plan = self._make_plan(plan.stored | frozenset(new))
 
     def _probe(self, data: npt.NDArray[np.uint8], pos: npt.NDArray[np.int64]) -> None:

@@ -30,6 +30,7 @@ _i64: Callable[[Any], int] = np.int64  # type: ignore[assignment]
 """Signed 64-bit in the kernels (numba makes a float of signed and unsigned mixed)."""
 MAGIC = 0x184D2204
 HEADER_MIN = 7  # magic, FLG, BD, HC
+MAX_RATIO = 256  # output bytes per input byte, at most (a match length byte adds 255)
 
 
 @njit(cache=True, nogil=True)
@@ -146,7 +147,9 @@ def lz4_frame_prefix(data: bytes | memoryview, limit: int) -> bytes:
     Raises:
         ValueError: When ``data`` does not start with an LZ4 frame header it can read.
     """
-    out = np.empty(max(int(limit), 0), dtype=np.uint8)
+    # a sequence of n input bytes stands for at most ~255 n output bytes: never more memory
+    # than the bytes at hand can fill, whatever size the damaged header claims
+    out = np.empty(max(min(int(limit), MAX_RATIO * len(data) + 64), 0), dtype=np.uint8)
     got = int(_frame(readonly(data), out))
     if got < 0:
         raise ValueError("not the start of an LZ4 frame")

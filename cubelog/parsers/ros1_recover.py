@@ -322,12 +322,15 @@ def _partial_chunk(
             inner = bz2.BZ2Decompressor().decompress(comp)
         elif name == "lz4":
             try:
-                size = _u32(h, "size")
+                size = _u32(h, "size") or _MAX_CUT_CHUNK
             except (KeyError, ValueError):
-                size = min(255 * len(comp), _MAX_CUT_CHUNK)  # lz4 expands at most 255 times
+                size = _MAX_CUT_CHUNK  # the decoder allocates what the bytes can fill
             inner = lz4_frame_prefix(comp, min(size, _MAX_CUT_CHUNK))
     except Exception:  # partial data: keep nothing from this chunk
         inner = b""
     if inner:
-        walk(inner, 0, False)
-        damage.warn("the last chunk is cut; kept the messages before the cut")
+        end = walk(inner, 0, False)
+        damage.warn(
+            f"the last chunk is cut: the messages in the first {end} of the {len(inner)} "
+            f"bytes it decompresses to are kept"
+        )
