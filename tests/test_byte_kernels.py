@@ -185,28 +185,24 @@ def test_the_lz4_test_frames_hold_long_and_overlapping_matches() -> None:
     src = np.frombuffer(frame, dtype=np.uint8)
     ip, end = 7 + 4, 7 + 4 + (int.from_bytes(frame[7:11], "little") & 0x7FFFFFFF)
     long = overlap = 0
+
+    def length(n: int, at: int) -> tuple[int, int]:  # the token's 4 bits, then 255-runs
+        if n == 15:
+            while src[at] == 255:
+                n += 255
+                at += 1
+            n += int(src[at])
+            at += 1
+        return n, at
+
     while ip < end:
         token = int(src[ip])
-        ip += 1
-        lit = token >> 4
-        if lit == 15:
-            while src[ip] == 255:
-                lit += 255
-                ip += 1
-            lit += int(src[ip])
-            ip += 1
+        lit, ip = length(token >> 4, ip + 1)
         ip += lit
         if ip >= end:
             break
         off = int(src[ip]) | int(src[ip + 1]) << 8
-        ip += 2
-        ml = token & 15
-        if ml == 15:
-            while src[ip] == 255:
-                ml += 255
-                ip += 1
-            ml += int(src[ip])
-            ip += 1
+        ml, ip = length(token & 15, ip + 2)
         long += ml + 4 >= 19
         overlap += off < ml + 4
     assert long >= 5 and overlap >= 5, (long, overlap)
