@@ -177,8 +177,9 @@ def const_words(
 
 def write_constant(col: npt.NDArray[Any], value: npt.NDArray[np.uint8]) -> None:
     """Give every row of a contiguous column the bytes ``value`` (one element's bytes, copied
-    as bytes: a bool byte of 2 stays 2, a -0.0 stays -0.0)."""
-    col.view(np.uint8).reshape(len(col), len(value))[...] = value
+    as bytes: a bool byte of 2 stays 2, a -0.0 stays -0.0), as an unsigned integer fill."""
+    word = np.dtype(f"<u{len(value)}")
+    col.view(word)[...] = value.view(word)[0]
 
 
 class _SinkColumns(LazyColumns):
