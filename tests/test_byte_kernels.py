@@ -267,6 +267,21 @@ def test_a_cut_lz4_frame_claiming_a_huge_size_takes_what_its_bytes_can_fill() ->
     assert peak < 1 << 20, peak
 
 
+def test_a_cut_lz4_frame_of_a_highly_compressed_chunk_keeps_its_start() -> None:
+    """Runs of zeros compress some 200 times: the output is sized for that (a bound too small
+    for the bytes at hand would cut the decoding short)."""
+    import lz4.frame
+
+    from cubelog.parsers.lz4_prefix import lz4_frame_prefix
+
+    rng = np.random.default_rng(6)
+    content = b"".join(bytes(60_000) + rng.bytes(8) for _ in range(70))
+    frame = lz4.frame.compress(content, block_size=7)
+    assert len(frame) * 200 < len(content)
+    got = lz4_frame_prefix(frame[: len(frame) // 2], 1 << 32)
+    assert got == content[: len(got)] and len(got) > 0.45 * len(content), len(got)
+
+
 _LZ4_FUZZ = r"""
 import sys
 import numpy as np

@@ -122,7 +122,7 @@ def test_a_real_lz4_bag_cut_inside_its_chunk_keeps_the_messages_before_the_cut(
         assert any("last chunk is cut" in w for w in log.damage.warnings), log.damage.warnings
         assert_prefix_of(log, whole)
         counts.append(len(log.topics["/tf"]))
-    assert 0 < counts[0] < counts[1] < len(whole.topics["/tf"]), counts
+    assert counts == [93, 228] and len(whole.topics["/tf"]) == 517, counts
 
 
 def test_not_a_bag(tmp_path: Path) -> None:

@@ -205,7 +205,7 @@ class _SinkColumns(LazyColumns):
     @property
     def held_nbytes(self) -> int:
         """The bytes those columns take once written."""
-        return sum(int(self._records[k].nbytes) for k in self._constant)
+        return sum(int(self._records[k].nbytes) for k in tuple(self._constant))
 
     def __getitem__(self, key: str) -> np.ndarray:
         value = self._constant.get(key)
