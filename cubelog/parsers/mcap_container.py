@@ -22,7 +22,6 @@ import numpy.typing as npt
 from cubelog.jit import njit
 from cubelog.parsers import magic
 from cubelog.parsers._bytes import load_u64, readonly
-from cubelog.parsers.lz4_prefix import lz4_frame_prefix
 from cubelog.parsers.parallel import pair
 
 MAGIC = magic.MCAP
@@ -129,6 +128,8 @@ def decompress_prefix(compression: str, data: bytes | memoryview, size: int) -> 
     if compression == "":
         return bytes(data[:size])
     if compression == "lz4":  # to the last whole sequence, not only the last whole block
+        from cubelog.parsers.lz4_prefix import lz4_frame_prefix  # damaged files only
+
         try:
             return lz4_frame_prefix(data, size)
         except ValueError as exc:

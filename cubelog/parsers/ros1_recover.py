@@ -21,7 +21,6 @@ import numpy.typing as npt
 from cubelog.jit import njit
 from cubelog.parsers._bytes import load_u32, readonly
 from cubelog.parsers.base import Damage
-from cubelog.parsers.lz4_prefix import lz4_frame_prefix
 from cubelog.parsers.ros1_records import (
     _OP_BAGHEADER,
     _OP_CHUNK,
@@ -321,6 +320,8 @@ def _partial_chunk(
         elif name == "bz2":
             inner = bz2.BZ2Decompressor().decompress(comp)
         elif name == "lz4":
+            from cubelog.parsers.lz4_prefix import lz4_frame_prefix  # a cut chunk only
+
             try:
                 size = _u32(h, "size") or _MAX_CUT_CHUNK
             except (KeyError, ValueError):

@@ -53,6 +53,7 @@ import gc
 import sqlite3
 from collections import Counter
 from collections.abc import Callable, Collection, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -221,17 +222,15 @@ class Reader(ReaderBase):
         damage: Damage,
         meta: LogMeta,
     ) -> ParsedLog:
-        want = set(topics) if topics is not None else None
-        rows: dict[str, TopicRows] = {}
-        skipped: dict[str, tuple[str, int]] = {}
-        defs: dict[str, tuple[str, str]] = {}
+        st = _DbRead(set(topics) if topics is not None else None, damage)
+        rows, skipped, defs = st.rows, st.skipped, st.defs
         total = sum(f.stat().st_size for f in bag.files)
         done = 0
         read_any = False
         errors: list[str] = []
         for f in bag.files:
             try:
-                self._read_db(f, want, rows, skipped, defs, damage, len(bag.files) == 1)
+                self._read_db(f, st, len(bag.files) == 1)
                 read_any = True
             except _NotABag as exc:
                 errors.append(f"{f.name}: {exc}")
@@ -282,21 +281,12 @@ class Reader(ReaderBase):
             meta.start_ns = int(start) if start and start.lstrip("-").isdigit() else None
         return result
 
-    def _read_db(
-        self,
-        f: Path,
-        want: set[str] | None,
-        rows: dict[str, TopicRows],
-        skipped: dict[str, tuple[str, int]],
-        defs: dict[str, tuple[str, str]],
-        damage: Damage,
-        single: bool = False,
-    ) -> None:
+    def _read_db(self, f: Path, st: _DbRead, single: bool = False) -> None:
         try:
             with f.open("rb") as fh:
                 magic = fh.read(16) == SQLITE_MAGIC
             if not magic:  # its header overwritten: perhaps its pages are not
-                self._read_recovered(f, want, rows, skipped, defs, damage, "not an SQLite database")
+                self._read_recovered(f, st, "not an SQLite database")
                 return
             con = _connect(f)
         except (OSError, sqlite3.Error) as exc:
@@ -312,7 +302,7 @@ class Reader(ReaderBase):
                 topic_rows = con.execute(q + " FROM topics ORDER BY id").fetchall()
             except sqlite3.Error as exc:
                 why = f"database unreadable ({exc})"
-                self._read_recovered(f, want, rows, skipped, defs, damage, why)
+                self._read_recovered(f, st, why)
                 return
             if not {"topics", "messages"} <= tables:
                 raise _NotABag("no rosbag2 topics/messages tables")
@@ -323,17 +313,15 @@ class Reader(ReaderBase):
                         "FROM message_definitions"
                     ):
                         if isinstance(ttype, str) and isinstance(text, str) and text.strip():
-                            defs.setdefault(ttype, (str(enc), text))
+                            st.defs.setdefault(ttype, (str(enc), text))
                 except sqlite3.Error as exc:
-                    damage.warn(f"{f.name}: message_definitions unreadable ({exc}); ignored")
-            read_ids = _topic_slots(
-                topic_rows, lambda tid: self._count(con, tid), want, rows, skipped, f, damage
-            )
+                    st.damage.warn(f"{f.name}: message_definitions unreadable ({exc}); ignored")
+            read_ids = _topic_slots(topic_rows, lambda tid: self._count(con, tid), st, f)
             if read_ids:
                 fast = _fast_rows(f, con)
                 if fast is not None:
                     # a lone storage file: fixed-layout topics go straight into columns
-                    store = typestore(defs)[0] if single else None
+                    store = typestore(st.defs)[0] if single else None
                     rows_found = list(fast)
                     del fast
                     split_fast(rows_found, read_ids, store)  # empties rows_found
@@ -342,36 +330,29 @@ class Reader(ReaderBase):
                     for tr in read_ids.values():
                         tr.cut()
                 else:
-                    self._messages(con, read_ids, f, damage, want is None)
+                    self._messages(con, read_ids, f, st.damage, st.want is None)
         finally:
             con.close()
 
     @staticmethod
-    def _read_recovered(
-        f: Path,
-        want: set[str] | None,
-        rows: dict[str, TopicRows],
-        skipped: dict[str, tuple[str, int]],
-        defs: dict[str, tuple[str, str]],
-        damage: Damage,
-        why: str,
-    ) -> None:
+    def _read_recovered(f: Path, st: _DbRead, why: str) -> None:
         """A db3 SQLite cannot read: its topics, definitions and messages from its pages
         (:mod:`cubelog.parsers.ros2_recover`), with a warning.
 
         Raises:
             _NotABag: When no topic row is found.
         """
+        damage = st.damage
         found = recover(f)
         if not found.topics:
             extra = f"; {len(found.messages)} message rows but no topic" if found.messages else ""
             raise _NotABag(f"{why}{extra}")
         for mtype, (enc, text) in found.definitions.items():
             if text.strip():
-                defs.setdefault(mtype, (enc, text))
+                st.defs.setdefault(mtype, (enc, text))
         per_topic = Counter(t for t, _ts, _d in found.messages.values())
         topic_rows = [(tid, *row) for tid, row in sorted(found.topics.items())]
-        read_ids = _topic_slots(topic_rows, per_topic.__getitem__, want, rows, skipped, f, damage)
+        read_ids = _topic_slots(topic_rows, per_topic.__getitem__, st, f)
         kept = [v for _, v in sorted(found.messages.items()) if v[0] in read_ids]
         orphans = sum(n for t, n in per_topic.items() if t not in found.topics)
         damage.truncated = True
@@ -545,14 +526,20 @@ class Reader(ReaderBase):
             )
 
 
+@dataclass
+class _DbRead:
+    """What the storage files of one bag read into: the wanted topics (None: all), their rows,
+    the topics skipped (type, messages), the message definitions found, the damage."""
+
+    want: set[str] | None
+    damage: Damage
+    rows: dict[str, TopicRows] = field(default_factory=dict)
+    skipped: dict[str, tuple[str, int]] = field(default_factory=dict)
+    defs: dict[str, tuple[str, str]] = field(default_factory=dict)
+
+
 def _topic_slots(
-    topic_rows: Sequence[tuple[Any, ...]],
-    count: Callable[[Any], int],
-    want: set[str] | None,
-    rows: dict[str, TopicRows],
-    skipped: dict[str, tuple[str, int]],
-    f: Path,
-    damage: Damage,
+    topic_rows: Sequence[tuple[Any, ...]], count: Callable[[Any], int], st: _DbRead, f: Path
 ) -> dict[int, TopicRows]:
     """The topics table's rows ``(id, name, type, format, qos)`` of one db3 to the bag's topics:
     the wanted ones get (or join) their :class:`TopicRows`, the others are counted as skipped
@@ -564,13 +551,13 @@ def _topic_slots(
     read_ids: dict[int, TopicRows] = {}
     for tid, name, mtype, fmt, qos in topic_rows:
         name, mtype = str(name), str(mtype)
-        if want is not None and name not in want:
-            prev = skipped.get(name, (mtype, 0))
-            skipped[name] = (mtype, prev[1] + count(tid))
+        if st.want is not None and name not in st.want:
+            prev = st.skipped.get(name, (mtype, 0))
+            st.skipped[name] = (mtype, prev[1] + count(tid))
             continue
-        tr = rows.setdefault(name, TopicRows(mtype, str(fmt or ""), qos=str(qos or "")))
+        tr = st.rows.setdefault(name, TopicRows(mtype, str(fmt or ""), qos=str(qos or "")))
         if tr.msgtype != mtype:
-            damage.warn(f"{name}: type {mtype} in {f.name} differs from {tr.msgtype}")
+            st.damage.warn(f"{name}: type {mtype} in {f.name} differs from {tr.msgtype}")
             continue
         if isinstance(tid, int):
             read_ids[tid] = tr
